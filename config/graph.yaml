@@ -1,0 +1,30 @@
+# Parameters of the simulated graph (ROS 2 --params-file format). SI units.
+# Values under /** are read by every node that declares them.
+/**:
+  ros__parameters:
+    sample_time_s: 0.005
+    frame_id: hexapole_measurement
+
+hexapole_simulator:
+  ros__parameters:
+    seed: 0
+    measurement_delay_steps: 2
+    exposure_time_s: 0.005
+    measurement_noise_m: [3.0e-9, 3.0e-9, 8.0e-9]
+    buoyancy: true
+    force_gain_n: 0.53e-12        # true k_Ihat at reference_current_a
+    reference_current_a: 1.2
+
+hexapole_controller:
+  ros__parameters:
+    mode: minimum_variance
+    minimum_variance_gain_n_per_m: 1.7593e-6   # gamma / (3 t_s)
+    proportional_gain_n_per_m: 1.68e-6
+    delay_steps: 2
+    force_gain_n: 0.53e-12        # calibrated k_Ihat
+    max_current_a: 1.2
+
+hexapole_coil_output:
+  ros__parameters:
+    current_limit_a: 1.2
+    command_timeout_s: 0.05

@@ -1,0 +1,1 @@
+"""Hexapole control: force model, inverse model and current allocation, controllers and their nodes."""

@@ -1,0 +1,100 @@
+"""Controller node: feedback linearisation plus P or minimum-variance control.
+
+Subscribes /hexapole/bead/position and /hexapole/setpoint (PointStamped, metres);
+publishes /hexapole/coil_currents/command and /hexapole/controller/status.
+All control logic is in servo.py; this node converts messages and parameters.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PointStamped
+from hexapole_msgs.msg import BeadPosition, CoilCurrents, ControllerStatus
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+
+from . import controller_parameters as cp
+from .ros_conventions import (
+    CONTROL_QOS, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_SETPOINT,
+    declare_parameters, fill_xyz, msg_to_time, point_to_array,
+)
+from .setpoint_gate import SetpointGate
+from .stability import PROPORTIONAL
+
+class ControllerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("hexapole_controller")
+        self.params = declare_parameters(self, cp.DEFAULTS, cp.DESCRIPTIONS)
+        self.inverse_model = cp.make_inverse_model(self.params)
+        self.servo = cp.make_servo(self.params, self.inverse_model)
+        self.gate = SetpointGate(tuple(self.params["workspace_half_width_m"]), self.params["frame_id"])
+        if self.gate.offer(self.params["initial_setpoint_m"], self.params["frame_id"]) is not None:
+            raise ValueError(f"initial_setpoint_m {self.params['initial_setpoint_m']} is outside the workspace")
+        self.rejected_measurements = 0
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.command_pub = self.create_publisher(CoilCurrents, TOPIC_COMMAND, CONTROL_QOS)
+        self.status_pub = self.create_publisher(ControllerStatus, TOPIC_CONTROLLER_STATUS, CONTROL_QOS)
+        self.create_subscription(BeadPosition, TOPIC_BEAD_POSITION, self._on_position, CONTROL_QOS)
+        self.create_subscription(PointStamped, TOPIC_SETPOINT, self._on_setpoint, CONTROL_QOS)
+        self.get_logger().info(f"mode {self.servo.mode}, P stability bound {cp.stability_bound(PROPORTIONAL, self.params) * 1e6:.3f} uN/m")
+
+    def _on_set_parameters(self, changes) -> SetParametersResult:
+        proposed = dict(self.params)
+        for change in changes:
+            if change.name not in cp.LIVE_PARAMETERS:
+                return SetParametersResult(successful=False, reason=f"{change.name} cannot be changed while running")
+            proposed[change.name] = change.value
+        problem = cp.check(proposed)
+        if problem:
+            self.get_logger().warning(f"parameter change refused: {problem}")
+            return SetParametersResult(successful=False, reason=problem)
+        self.params = proposed
+        self.servo = cp.make_servo(proposed, self.inverse_model)
+        self.get_logger().info(f"now mode {proposed['mode']}, gains P {proposed['proportional_gain_n_per_m']:.4g}, MV {proposed['minimum_variance_gain_n_per_m']:.4g} N/m")
+        return SetParametersResult(successful=True)
+
+    def _on_setpoint(self, msg: PointStamped) -> None:
+        reason = self.gate.offer(point_to_array(msg.point), msg.header.frame_id)
+        if reason:
+            self.get_logger().warning(f"setpoint refused ({self.gate.rejected} so far): {reason}")
+
+    def _on_position(self, msg: BeadPosition) -> None:
+        started = time.perf_counter()
+        measured = point_to_array(msg.position)
+        if msg.status != BeadPosition.STATUS_TRACKING or not np.all(np.isfinite(measured)) or msg.header.frame_id not in (self.params["frame_id"], ""):
+            self.rejected_measurements += 1
+            self.get_logger().warning(f"measurement refused (status {msg.status}, frame {msg.header.frame_id!r}); {self.rejected_measurements} so far", throttle_duration_sec=1.0)
+            return
+        command = self.servo.update(measured, self.gate.setpoint_m)
+        now = self.get_clock().now().to_msg()
+        out = CoilCurrents()
+        out.header.stamp, out.header.frame_id = now, msg.header.frame_id
+        out.measurement_stamp = msg.header.stamp
+        out.currents_a = command.allocation.currents_a.tolist()
+        self.command_pub.publish(out)
+        status = ControllerStatus()
+        status.header.stamp, status.header.frame_id = now, msg.header.frame_id
+        status.mode = self.servo.mode
+        fill_xyz(status.setpoint_m, self.gate.setpoint_m)
+        fill_xyz(status.error_m, command.error_m)
+        fill_xyz(status.desired_force_n, command.desired_force_n)
+        fill_xyz(status.applied_force_n, command.allocation.applied_force_n)
+        status.force_scale = float(command.allocation.scale)
+        status.saturated = bool(command.allocation.saturated)
+        status.compute_time_s = time.perf_counter() - started
+        status.measurement_age_s = msg_to_time(now) - msg_to_time(msg.header.stamp)
+        status.rejected_setpoints = self.gate.rejected
+        status.rejected_measurements = self.rejected_measurements
+        self.status_pub.publish(status)
+
+
+def main(args=None) -> None:
+    from .node_runner import run_node
+    run_node(ControllerNode, args)
+
+
+if __name__ == "__main__":
+    main()

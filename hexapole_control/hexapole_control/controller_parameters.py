@@ -1,0 +1,84 @@
+"""Parameters of the controller: defaults, descriptions, validation and the servo they build.
+
+Pure (no rclpy): the controller node and the offline loop both build their
+servo from the same parameter dictionary, e.g. one read from a ROS params YAML.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .actuator_geometry import MEASUREMENT_FRAME_ID
+from .bead import BeadProperties
+from .controllers import MinimumVarianceController, paper_stability_bound_n_per_m
+from .inverse_force_model import DEFAULT_BIAS, InverseForceModel
+from .servo import MODES, VisualServo
+from .setpoint_gate import DEFAULT_WORKSPACE_HALF_WIDTH_M
+from .stability import MINIMUM_VARIANCE, PROPORTIONAL
+
+_bead = BeadProperties()
+DEFAULTS = {
+    "mode": MINIMUM_VARIANCE,
+    "proportional_gain_n_per_m": 1.68e-6,
+    "minimum_variance_gain_n_per_m": MinimumVarianceController.optimal_gain_n_per_m(_bead.drag_n_s_per_m, 0.005, 2),
+    "allow_unstable_gain": False,
+    "delay_steps": 2,
+    "sample_time_s": 0.005,
+    "drag_n_s_per_m": _bead.drag_n_s_per_m,
+    "force_gain_n": 0.53e-12,
+    "max_current_a": 1.2,
+    "bias": DEFAULT_BIAS,
+    "workspace_half_width_m": DEFAULT_WORKSPACE_HALF_WIDTH_M,
+    "frame_id": MEASUREMENT_FRAME_ID,
+    "initial_setpoint_m": (0.0, 0.0, 0.0),
+}
+DESCRIPTIONS = {
+    "mode": "control law: 'proportional', 'minimum_variance' or 'off' (zero current)",
+    "proportional_gain_n_per_m": "K_p of eq. (12), N/m",
+    "minimum_variance_gain_n_per_m": "K of C = K (d+1)/(1 + ... + q^d), N/m; optimum gamma/((d+1) t_s)",
+    "allow_unstable_gain": "accept gains above the discrete stability bound",
+    "delay_steps": "measurement delay d of the loop, samples",
+    "sample_time_s": "camera frame period t_s, s",
+    "drag_n_s_per_m": "bead drag gamma, N s/m (stability bound)",
+    "force_gain_n": "calibrated force gain k_Ihat at max_current_a, N",
+    "max_current_a": "I_max, the current of |I_hat| = 1, A",
+    "bias": "common parts (c_x, c_y, c_z) of the normalised pair currents",
+    "workspace_half_width_m": "setpoints outside +-these (x, y, z) metres are refused",
+    "frame_id": "frame of positions and setpoints",
+    "initial_setpoint_m": "setpoint before any is received, metres",
+}
+LIVE_PARAMETERS = {"mode", "proportional_gain_n_per_m", "minimum_variance_gain_n_per_m", "allow_unstable_gain"}
+
+
+
+
+def stability_bound(law: str, params: dict) -> float:
+    """The discrete-model stability bound (N/m) for a law under these parameters."""
+    return paper_stability_bound_n_per_m(law, int(params["delay_steps"]), params["sample_time_s"], params["drag_n_s_per_m"])
+
+
+def check(params: dict) -> str | None:
+    """Why a parameter set is refused, or None when it is acceptable."""
+    if params["mode"] not in MODES:
+        return f"mode {params['mode']!r} is not one of {MODES}"
+    for law, key in ((PROPORTIONAL, "proportional_gain_n_per_m"), (MINIMUM_VARIANCE, "minimum_variance_gain_n_per_m")):
+        gain = params[key]
+        if not (isinstance(gain, (int, float)) and np.isfinite(gain) and gain >= 0):
+            return f"{key} must be finite and >= 0, got {gain!r}"
+        bound = stability_bound(law, params)
+        if gain >= bound and not params["allow_unstable_gain"]:
+            return f"{key} = {gain:.4g} N/m is above the stability bound {bound:.4g} N/m (set allow_unstable_gain to override)"
+    return None
+
+
+def make_inverse_model(params: dict) -> InverseForceModel:
+    return InverseForceModel(params["force_gain_n"], params["max_current_a"], tuple(params["bias"]))
+
+
+def make_servo(params: dict, inverse_model: InverseForceModel | None = None) -> VisualServo:
+    """The servo these parameters describe (raises ValueError if they are refused)."""
+    problem = check(params)
+    if problem:
+        raise ValueError(problem)
+    gain = params["proportional_gain_n_per_m"] if params["mode"] == PROPORTIONAL else params["minimum_variance_gain_n_per_m"]
+    return VisualServo(params["mode"], gain, inverse_model or make_inverse_model(params), int(params["delay_steps"]))

@@ -1,0 +1,117 @@
+"""Inverse force model and current allocation (paper eqs. 5-10).
+
+Coil pairs (1, 2), (3, 4), (5, 6) lie on the actuation axes x_a, y_a, z_a. With
+common parts c = (c_x, c_y, c_z) and differences dI, I_1 = (c_x + dI_x)/2,
+I_2 = (c_x - dI_x)/2, and so on (normalised currents). Linearised about the
+centre (eq. 7):
+
+    F_hat(p_hat, dI) ~= J_dI dI + J_p p_hat
+    J_dI = 2 diag(2c_x - c_y - c_z, -c_x + 2c_y - c_z, -c_x - c_y + 2c_z)   (eq. 6)
+    J_p  = diag(J_dI)^2 / 2                                                  (eq. 8)
+    dI   = J_dI^-1 (F_hat_d - J_p p_hat)                                     (eq. 9)
+
+Our choice of bias: c = (1, 1, -1). It gives J_dI = diag(4, 4, -8) (the ratio
+s, s, -2s of physics.md), leaves |dI| <= 1 of headroom on every axis, and so
+a force capacity of 4 k_Ihat along x_a and y_a and 8 k_Ihat along z_a at the
+centre (2.1 pN and 4.2 pN at k_Ihat = 0.53 pN). Among biases with this ratio
+it maximises the smallest capacity. Desired forces beyond capacity are scaled
+down along their own direction to the largest feasible one and flagged, so
+|I_hat_j| <= 1 always holds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .actuator_geometry import POLE_DISTANCE_M, to_actuation, to_measurement
+
+DEFAULT_BIAS = (1.0, 1.0, -1.0)
+"""Common parts (c_x, c_y, c_z) of the normalised pair currents; our choice, see module doc."""
+
+
+def force_jacobian_currents(bias: np.ndarray) -> np.ndarray:
+    """Diagonal of J_dI (eq. 6) for bias c (3,)."""
+    c = np.asarray(bias, dtype=float)
+    return 2.0 * (3.0 * c - c.sum())
+
+
+def force_jacobian_position(bias: np.ndarray) -> np.ndarray:
+    """Diagonal of J_p (eq. 8) for bias c (3,): the anti-spring of the open loop."""
+    return force_jacobian_currents(bias) ** 2 / 2.0
+
+
+@dataclass(frozen=True)
+class Allocation:
+    """Result of one inverse-model call (arrays broadcast over leading axes)."""
+
+    currents_a: np.ndarray  # (..., 6) coil currents, amperes
+    i_hat: np.ndarray  # (..., 6) normalised currents, |i_hat| <= 1
+    applied_force_n: np.ndarray  # (..., 3) desired force after scaling, newtons, measurement frame
+    scale: np.ndarray  # (...,) factor in [0, 1] applied to the desired force
+    saturated: np.ndarray  # (...,) bool, the desired force was beyond capacity
+
+
+class InverseForceModel:
+    """Currents for a desired force at a position, eq. (10): I = Inverse(F_d, p)."""
+
+    def __init__(
+        self,
+        force_gain_n: float = 0.53e-12,
+        max_current_a: float = 1.2,
+        bias: tuple[float, float, float] = DEFAULT_BIAS,
+        pole_distance_m: float = POLE_DISTANCE_M,
+    ) -> None:
+        if not (np.isfinite(force_gain_n) and force_gain_n > 0):
+            raise ValueError(f"force_gain_n must be positive, got {force_gain_n!r}")
+        if not (np.isfinite(max_current_a) and max_current_a > 0):
+            raise ValueError(f"max_current_a must be positive, got {max_current_a!r}")
+        c = np.asarray(bias, dtype=float)
+        if c.shape != (3,) or np.any(np.abs(c) >= 2.0):
+            raise ValueError(f"bias must be three values with |c| < 2 (room for dI), got {bias!r}")
+        j_di = force_jacobian_currents(c)
+        if np.any(np.abs(j_di) < 1e-6):
+            raise ValueError(f"bias {bias!r} makes J_dI singular (2c_i - c_j - c_k = 0 on some axis)")
+        self.force_gain_n = float(force_gain_n)
+        self.max_current_a = float(max_current_a)
+        self.bias = c
+        self.pole_distance_m = float(pole_distance_m)
+        self.j_di = j_di
+        self.j_p = force_jacobian_position(c)
+        self.di_limit = 2.0 - np.abs(c)  # |dI_i| <= 2 - |c_i|  <=>  |I_hat| <= 1
+
+    def capacity_n(self) -> np.ndarray:
+        """Largest force per actuation axis at the centre, newtons (3,)."""
+        return self.force_gain_n * np.abs(self.j_di) * self.di_limit
+
+    def anti_spring_n_per_m(self) -> np.ndarray:
+        """Open-loop stiffness k_Ihat J_p / l per actuation axis (positive: pushes outward), N/m."""
+        return self.force_gain_n * self.j_p / self.pole_distance_m
+
+    def allocate(self, desired_force_n: np.ndarray, position_m: np.ndarray) -> Allocation:
+        """Currents for desired forces (..., 3) at positions (..., 3), both in the measurement frame."""
+        f_hat = to_actuation(desired_force_n) / self.force_gain_n
+        p_hat = to_actuation(position_m) / self.pole_distance_m
+        gain = 1.0 / self.j_di
+        offset = -gain * self.j_p * p_hat  # dI at zero desired force (eq. 9, second term)
+        slope = gain * f_hat  # dI per unit scale of the desired force
+        # largest scale s in [0, 1] with |s slope + offset| <= limit on every axis
+        headroom = self.di_limit - np.sign(slope) * offset
+        with np.errstate(divide="ignore", invalid="ignore"):
+            per_axis = np.where(np.abs(slope) > 0, headroom / np.abs(slope), np.inf)
+        scale = np.clip(np.min(per_axis, axis=-1), 0.0, 1.0)
+        saturated = scale < 1.0
+        d_i = np.clip(scale[..., None] * slope + offset, -self.di_limit, self.di_limit)
+        c = np.broadcast_to(self.bias, d_i.shape)
+        i_hat = np.stack([(c + d_i) / 2.0, (c - d_i) / 2.0], axis=-1).reshape(d_i.shape[:-1] + (6,))
+        i_hat = np.clip(i_hat, -1.0, 1.0)  # rounding guard only; the allocation keeps it within
+        applied = scale[..., None] * np.asarray(desired_force_n, dtype=float)
+        return Allocation(i_hat * self.max_current_a, i_hat, applied, scale, saturated)
+
+    def linear_force_n(self, i_hat: np.ndarray, position_m: np.ndarray) -> np.ndarray:
+        """The linearised model's force (eq. 7), newtons, measurement frame: for checks."""
+        i_hat = np.asarray(i_hat, dtype=float)
+        d_i = i_hat[..., 0::2] - i_hat[..., 1::2]
+        p_hat = to_actuation(position_m) / self.pole_distance_m
+        return to_measurement(self.force_gain_n * (self.j_di * d_i + self.j_p * p_hat))

@@ -1,0 +1,107 @@
+"""Safety layer between the controller and the coil amplifiers.
+
+Invariants (architecture.md): never a current beyond the configured limit,
+never a NaN or an infinity, and a safe state (zero current, or a configured
+hold) when commands stop arriving for longer than a timeout or the tracker
+reports the bead lost. Every rejection is counted and carries a reason.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+N_COILS = 6
+
+
+def clamp_currents(currents_a: np.ndarray, limit_a: float) -> tuple[np.ndarray, np.ndarray]:
+    """Currents (..., 6) clipped to +-limit_a, and a (...,) mask of which were clipped."""
+    currents = np.asarray(currents_a, dtype=float)
+    clipped = np.clip(currents, -limit_a, limit_a)
+    return clipped, np.any(clipped != currents, axis=-1)
+
+
+@dataclass(frozen=True)
+class OutputDecision:
+    """What the amplifiers get now."""
+
+    currents_a: np.ndarray  # (6,) amperes, finite and within the limit
+    clamped: bool
+    safe_state: bool
+    reason: str
+
+
+@dataclass
+class SafetyCounters:
+    accepted: int = 0
+    clamped: int = 0
+    rejected_non_finite: int = 0
+    rejected_shape: int = 0
+    watchdog_trips: int = 0
+    tracking_lost_trips: int = 0
+
+
+@dataclass
+class CoilOutputSafety:
+    """Clamp, reject and watchdog; times in seconds on whatever clock the caller uses."""
+
+    current_limit_a: float = 1.2
+    command_timeout_s: float = 0.05
+    safe_currents_a: tuple = (0.0,) * N_COILS
+    counters: SafetyCounters = field(default_factory=SafetyCounters)
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.current_limit_a) and self.current_limit_a > 0):
+            raise ValueError(f"current_limit_a must be finite and positive, got {self.current_limit_a!r}")
+        if not (np.isfinite(self.command_timeout_s) and self.command_timeout_s > 0):
+            raise ValueError(f"command_timeout_s must be finite and positive, got {self.command_timeout_s!r}")
+        safe = np.asarray(self.safe_currents_a, dtype=float)
+        if safe.shape != (N_COILS,) or not np.all(np.isfinite(safe)) or np.any(np.abs(safe) > self.current_limit_a):
+            raise ValueError(f"safe_currents_a must be {N_COILS} finite currents within the limit, got {self.safe_currents_a!r}")
+        self._safe = safe
+        self._last_command_time: float | None = None
+        self._output = self._safe_decision("no command yet")
+
+    @property
+    def output(self) -> OutputDecision:
+        return self._output
+
+    def _safe_decision(self, reason: str) -> OutputDecision:
+        return OutputDecision(self._safe.copy(), False, True, reason)
+
+    def on_command(self, currents_a, now_s: float) -> tuple[OutputDecision, str | None]:
+        """Apply a command; returns the decision and a rejection reason (None when accepted)."""
+        currents = np.asarray(currents_a, dtype=float)
+        if currents.shape != (N_COILS,):
+            self.counters.rejected_shape += 1
+            return self._output, f"expected {N_COILS} currents, got shape {currents.shape}"
+        if not np.all(np.isfinite(currents)):
+            self.counters.rejected_non_finite += 1
+            return self._output, f"non-finite current in {currents.tolist()}"
+        clipped, clamped_mask = clamp_currents(currents, self.current_limit_a)
+        clamped = bool(clamped_mask)
+        self.counters.accepted += 1
+        self.counters.clamped += int(clamped)
+        self._last_command_time = now_s
+        reason = f"clamped to +-{self.current_limit_a} A" if clamped else ""
+        self._output = OutputDecision(clipped, clamped, False, reason)
+        return self._output, None
+
+    def on_tick(self, now_s: float) -> OutputDecision:
+        """Watchdog: go to the safe state when the newest command is older than the timeout."""
+        if self._output.safe_state:
+            return self._output
+        if self._last_command_time is None or now_s - self._last_command_time > self.command_timeout_s:
+            self.counters.watchdog_trips += 1
+            age = "never" if self._last_command_time is None else f"{now_s - self._last_command_time:.3f} s ago"
+            self._output = self._safe_decision(f"watchdog: last command {age} (timeout {self.command_timeout_s} s)")
+        return self._output
+
+    def on_tracking_lost(self, reason: str) -> OutputDecision:
+        """Go to the safe state at once because the bead position is not usable."""
+        if not self._output.safe_state:
+            self.counters.tracking_lost_trips += 1
+        self._output = self._safe_decision(f"tracking: {reason}")
+        self._last_command_time = None
+        return self._output

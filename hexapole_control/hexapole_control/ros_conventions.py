@@ -1,0 +1,64 @@
+"""How hexapole speaks ROS: topic names, QoS, parameter declaration, conversions.
+
+The only module of hexapole_control besides the nodes that imports rclpy.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from builtin_interfaces.msg import Time as TimeMsg
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy, DurabilityPolicy, qos_profile_sensor_data
+
+TOPIC_BEAD_POSITION = "/hexapole/bead/position"
+TOPIC_SETPOINT = "/hexapole/setpoint"
+TOPIC_COMMAND = "/hexapole/coil_currents/command"
+TOPIC_APPLIED = "/hexapole/coil_currents/applied"
+TOPIC_CONTROLLER_STATUS = "/hexapole/controller/status"
+TOPIC_STAGE_COMMAND = "/hexapole/stage/command"
+TOPIC_TRUE_POSITION = "/hexapole/sim/true_position"
+
+CONTROL_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=20, durability=DurabilityPolicy.VOLATILE)
+"""Loop topics: reliable, so a lock-step run loses nothing; matches `ros2 topic pub` (reliable, volatile)."""
+
+SENSOR_QOS = qos_profile_sensor_data
+"""Images, subscriber side (best effort accepts reliable and best-effort publishers)."""
+
+
+def declare_parameters(node: Node, defaults: dict[str, Any], descriptions: dict[str, str] | None = None) -> dict[str, Any]:
+    """Declare parameters with defaults (tuples become arrays) and return their current values."""
+    descriptions = descriptions or {}
+    values = {}
+    for name, default in defaults.items():
+        value = list(default) if isinstance(default, tuple) else default
+        node.declare_parameter(name, value, ParameterDescriptor(description=descriptions.get(name, "")))
+        got = node.get_parameter(name).value
+        values[name] = tuple(got) if isinstance(default, tuple) else got
+    return values
+
+
+def time_to_msg(seconds: float) -> TimeMsg:
+    """ROS time message for seconds (>= 0), rounded to the nanosecond."""
+    nanoseconds = int(round(seconds * 1e9))
+    return TimeMsg(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+def msg_to_time(stamp: TimeMsg) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def stamp_key(stamp: TimeMsg) -> tuple[int, int]:
+    """Exact identity of a stamp, for matching an answer to the frame it answers."""
+    return (stamp.sec, stamp.nanosec)
+
+
+def point_to_array(point) -> np.ndarray:
+    return np.array([point.x, point.y, point.z], dtype=float)
+
+
+def fill_xyz(target, values) -> None:
+    """Write a 3-vector into a geometry_msgs Point or Vector3."""
+    target.x, target.y, target.z = (float(v) for v in values)

@@ -1,0 +1,51 @@
+"""Send setpoints to /hexapole/setpoint without ros2cli (the API under scripts/send-setpoint)."""
+
+from __future__ import annotations
+
+import time
+
+import rclpy
+from geometry_msgs.msg import PointStamped
+from rclpy.node import Node
+
+from .actuator_geometry import MEASUREMENT_FRAME_ID
+from .ros_conventions import CONTROL_QOS, TOPIC_SETPOINT, fill_xyz
+
+
+class SetpointPublisher:
+    """A publisher of PointStamped setpoints (metres) on an existing node."""
+
+    def __init__(self, node: Node, frame_id: str = MEASUREMENT_FRAME_ID) -> None:
+        self.node, self.frame_id = node, frame_id
+        self.publisher = node.create_publisher(PointStamped, TOPIC_SETPOINT, CONTROL_QOS)
+
+    def wait_for_controller(self, timeout_s: float = 10.0) -> bool:
+        """Wait for discovery of the controller's subscription (never a fixed sleep)."""
+        deadline = time.monotonic() + timeout_s
+        while self.publisher.get_subscription_count() < 1:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.02)
+        return True
+
+    def send(self, point_m) -> None:
+        msg = PointStamped()
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        msg.header.frame_id = self.frame_id
+        fill_xyz(msg.point, point_m)
+        self.publisher.publish(msg)
+
+
+def send_once(point_m, frame_id: str = MEASUREMENT_FRAME_ID, timeout_s: float = 10.0) -> None:
+    """Start a short-lived node, publish one setpoint once the controller is matched, and exit."""
+    rclpy.init()
+    node = Node("hexapole_setpoint_sender")
+    try:
+        sender = SetpointPublisher(node, frame_id)
+        if not sender.wait_for_controller(timeout_s):
+            raise TimeoutError(f"no subscriber on {TOPIC_SETPOINT} after {timeout_s} s: is the controller running (same ROS_DOMAIN_ID)?")
+        sender.send(point_m)
+        time.sleep(0.2)  # let the reliable writer deliver before the participant goes away
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()

@@ -1,0 +1,13 @@
+# Diagnostics of the controller node, one per control tick.
+std_msgs/Header header
+string mode                               # 'proportional', 'minimum_variance' or 'off'
+geometry_msgs/Point setpoint_m            # metres, measurement frame
+geometry_msgs/Vector3 error_m             # setpoint minus measured position, metres
+geometry_msgs/Vector3 desired_force_n     # force asked by the control law, newtons, measurement frame
+geometry_msgs/Vector3 applied_force_n     # force after scaling to the actuator's capacity, newtons
+float64 force_scale                       # 1 when feasible, below 1 when scaled to capacity
+bool saturated                            # the desired force was beyond capacity
+float64 compute_time_s                    # seconds spent in the control callback
+float64 measurement_age_s                 # seconds from the measurement's stamp to this command
+uint64 rejected_setpoints                 # setpoints refused so far (non-finite, outside workspace, wrong frame)
+uint64 rejected_measurements              # measurements refused so far

@@ -1,0 +1,1 @@
+"""Hexapole simulator: bead physics, optics and camera synthesis, piezo stage, simulator node."""

@@ -1,0 +1,64 @@
+"""The offline closed loop: plant, servo and output clamp in a plain Python loop.
+
+This is mode (1) of architecture.md: fast, seeded, batched over independent
+beads. The ROS graph runs the very same objects, one per node, with messages
+in between; for one seed both give the same trajectory sample by sample.
+Per tick k: the plant delivers frame k - d, the servo turns it into currents,
+the clamp of the output node limits them, and the plant holds them until k + 1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from hexapole_control.output_safety import clamp_currents
+from hexapole_control.servo import VisualServo
+
+from .plant import BeadPlant
+
+
+@dataclass(frozen=True)
+class LoopRecord:
+    """Per-tick arrays of a run, shape (ticks, beads, ...), SI units."""
+
+    time_s: np.ndarray  # (N,) tick times
+    measured_m: np.ndarray  # (N, B, 3) position the controller saw at tick k (frame k - d)
+    true_m: np.ndarray  # (N, B, 3) true bead position at tick k
+    setpoint_m: np.ndarray  # (N, B, 3)
+    currents_a: np.ndarray  # (N, B, 6) currents applied from tick k to k + 1
+    applied_force_n: np.ndarray  # (N, B, 3) force the servo asked of the actuator after scaling
+    saturated: np.ndarray  # (N, B) the law asked more than the capacity
+    clamped: np.ndarray  # (N, B) the output clamp limited a current
+
+    def save_npz(self, path, **metadata) -> None:
+        """Write the record and metadata (stored as strings) to an .npz file."""
+        np.savez_compressed(path, **{k: getattr(self, k) for k in self.__dataclass_fields__}, **{f"meta_{k}": str(v) for k, v in metadata.items()})
+
+
+def run_offline_loop(
+    plant: BeadPlant,
+    servo: VisualServo,
+    n_steps: int,
+    current_limit_a: float,
+    setpoint: Callable[[int], np.ndarray] | np.ndarray = np.zeros(3),
+) -> LoopRecord:
+    """Run n_steps control ticks; `setpoint` is an array (3,) / (B, 3) or a function of the tick."""
+    b = plant.batch
+    out = {name: np.zeros((n_steps, b, width)) for name, width in (("measured_m", 3), ("true_m", 3), ("setpoint_m", 3), ("currents_a", 6), ("applied_force_n", 3))}
+    saturated = np.zeros((n_steps, b), dtype=bool)
+    clamped = np.zeros((n_steps, b), dtype=bool)
+    times = np.zeros(n_steps)
+    for k in range(n_steps):
+        target = setpoint(plant.tick) if callable(setpoint) else setpoint
+        measured = plant.measurement.position_m
+        command = servo.update(measured, target)
+        currents, clamped[k] = clamp_currents(command.allocation.currents_a, current_limit_a)
+        times[k] = plant.time_s
+        out["measured_m"][k], out["true_m"][k], out["setpoint_m"][k] = measured, plant.position_m, target
+        out["currents_a"][k], out["applied_force_n"][k] = currents, command.allocation.applied_force_n
+        saturated[k] = command.allocation.saturated
+        plant.step(currents)
+    return LoopRecord(times, saturated=saturated, clamped=clamped, **out)

@@ -1,0 +1,106 @@
+"""Start the simulated node graph as separate processes, one per node, and stop it cleanly.
+
+Launch files are not available with the PyPI ROS stack, so this is the
+launcher. Each node runs as `python -m <module> --ros-args --params-file F`;
+in lock-step every node but the simulator gets use_sim_time. Children die
+with the launcher (Linux parent-death signal), so Ctrl-C or a crash leaves
+no orphans.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+SIMULATOR = "hexapole_simulator"
+CONTROLLER = "hexapole_controller"
+COIL_OUTPUT = "hexapole_coil_output"
+NODE_MODULES = {
+    SIMULATOR: "hexapole_sim.simulator_node",
+    CONTROLLER: "hexapole_control.controller_node",
+    COIL_OUTPUT: "hexapole_control.coil_output_node",
+}
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: receive SIGTERM when the launcher dies (prctl PR_SET_PDEATHSIG)."""
+    ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
+
+
+@dataclass
+class NodeProcess:
+    name: str
+    command: list[str]
+    log_path: Path
+    process: subprocess.Popen | None = None
+
+
+class Graph:
+    """The simulator, controller and coil-output nodes as child processes."""
+
+    def __init__(self, params_file: str | Path, log_dir: str | Path, time_mode: str = "lockstep",
+                 overrides: dict[str, dict[str, str]] | None = None, nodes=tuple(NODE_MODULES)) -> None:
+        self.params_file = Path(params_file).resolve()
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.time_mode = time_mode
+        self.nodes: dict[str, NodeProcess] = {}
+        for name in nodes:
+            extra = {"use_sim_time": "true" if (time_mode == "lockstep" and name != SIMULATOR) else "false"}
+            if name == SIMULATOR:
+                extra["time_mode"] = time_mode
+            extra.update((overrides or {}).get(name, {}))
+            command = [sys.executable, "-m", NODE_MODULES[name], "--ros-args", "--params-file", str(self.params_file)]
+            for key, value in extra.items():
+                command += ["-p", f"{key}:={value}"]
+            self.nodes[name] = NodeProcess(name, command, self.log_dir / f"{name}.log")
+
+    def start(self, name: str | None = None) -> None:
+        """Start every node, or one (again, after it was killed)."""
+        for node in ([self.nodes[name]] if name else self.nodes.values()):
+            log = open(node.log_path, "ab")
+            node.process = subprocess.Popen(node.command, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                            preexec_fn=_die_with_parent, start_new_session=True)
+            log.close()
+
+    def kill(self, name: str, sig: int = signal.SIGKILL) -> None:
+        """Send a signal to one node's process group (SIGKILL: a crash, as fault injection)."""
+        process = self.nodes[name].process
+        if process is not None and process.poll() is None:
+            os.killpg(process.pid, sig)
+            process.wait(timeout=10)
+
+    def running(self) -> dict[str, bool]:
+        return {n: (p.process is not None and p.process.poll() is None) for n, p in self.nodes.items()}
+
+    def stop(self, timeout_s: float = 5.0) -> dict[str, int | None]:
+        """SIGINT to all, then SIGTERM, then SIGKILL for any still alive; returns exit codes."""
+        for sig, wait in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+            alive = [p.process for p in self.nodes.values() if p.process is not None and p.process.poll() is None]
+            if not alive:
+                break
+            for process in alive:
+                try:
+                    os.killpg(process.pid, sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + wait
+            for process in alive:
+                try:
+                    process.wait(timeout=max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+        return {n: (p.process.returncode if p.process else None) for n, p in self.nodes.items()}
+
+    def __enter__(self) -> "Graph":
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

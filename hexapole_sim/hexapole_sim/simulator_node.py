@@ -1,0 +1,185 @@
+"""Simulator node: the bead, the amplifiers and (until the camera exists) the tracker.
+
+Publishes /hexapole/bead/position (exposure-averaged position plus noise, the
+measurement backend), /hexapole/sim/true_position and, in lock-step, /clock;
+subscribes /hexapole/coil_currents/applied and /hexapole/stage/command.
+
+Lock-step: tick k publishes /clock = start + k t_s and frame k - d, waits (up
+to answer_timeout_s of wall time) for the applied current that answers that
+frame, then advances the plant one sample. Real time: a wall-clock timer at
+t_s advances the plant with the newest applied current and publishes the
+next frame; an answer that has not arrived by then is a missed deadline.
+Either way, applied currents older than input_timeout_s count as zero, as an
+amplifier with no input would give.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PointStamped
+from hexapole_msgs.msg import BeadPosition, CoilCurrents
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+
+from hexapole_control.ros_conventions import (
+    CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_STAGE_COMMAND, TOPIC_TRUE_POSITION,
+    declare_parameters, fill_xyz, msg_to_time, point_to_array, stamp_key, time_to_msg,
+)
+
+from .simulator_parameters import DEFAULTS, DESCRIPTIONS, LOCKSTEP, REALTIME, make_plant
+
+STAGE_RANGE_M = 10e-6  # the piezo stage moves +-10 um (20 um range)
+
+
+class SimulatorNode(Node):
+    def __init__(self) -> None:
+        super().__init__("hexapole_simulator")
+        self.params = p = declare_parameters(self, DEFAULTS, DESCRIPTIONS)
+        if p["time_mode"] not in (LOCKSTEP, REALTIME):
+            raise ValueError(f"time_mode {p['time_mode']!r}: use {LOCKSTEP!r} or {REALTIME!r}")
+        if p["time_mode"] == LOCKSTEP and self.get_parameter("use_sim_time").value:
+            raise ValueError("in lock-step the simulator owns /clock: do not set use_sim_time on it")
+        self.plant = make_plant(p)
+        self.ts = p["sample_time_s"]
+        self.missed_deadlines = 0
+        self._lock = threading.Condition()
+        self._applied = np.zeros(6)
+        self._applied_time_s = -np.inf  # simulated time when the newest applied current arrived
+        self._answered: set[tuple[int, int]] = set()
+        self._stopping = threading.Event()
+        self.position_pub = self.create_publisher(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
+        self.truth_pub = self.create_publisher(PointStamped, TOPIC_TRUE_POSITION, CONTROL_QOS)
+        self.create_subscription(CoilCurrents, TOPIC_APPLIED, self._on_applied, CONTROL_QOS)
+        self.create_subscription(PointStamped, TOPIC_STAGE_COMMAND, self._on_stage, CONTROL_QOS)
+        if p["time_mode"] == LOCKSTEP:
+            self.clock_pub = self.create_publisher(Clock, "/clock", CONTROL_QOS)
+            self._thread = threading.Thread(target=self._lockstep_loop, name="lockstep", daemon=True)
+            self._thread.start()
+        else:
+            self._wall_start = time.time()
+            self._tick_stamps = {}
+            self._pending_key = None
+            self.create_timer(self.ts, self._realtime_tick)
+        self.get_logger().info(f"{p['time_mode']} simulation, seed {p['seed']}, t_s = {self.ts} s, delay {p['measurement_delay_steps']} frames")
+
+    # --- inputs -------------------------------------------------------------
+    def _sim_time(self) -> float:
+        if self.params["time_mode"] == LOCKSTEP:
+            return self.params["start_time_s"] + self.plant.tick * self.ts
+        return time.time()
+
+    def _on_applied(self, msg: CoilCurrents) -> None:
+        currents = np.asarray(msg.currents_a, dtype=float)
+        if currents.shape != (6,) or not np.all(np.isfinite(currents)):
+            self.get_logger().error(f"non-finite or malformed applied current ignored: {list(msg.currents_a)}")
+            return
+        with self._lock:
+            self._applied, self._applied_time_s = currents, self._sim_time()
+            self._answered.add(stamp_key(msg.measurement_stamp))
+            self._lock.notify_all()
+
+    def _on_stage(self, msg: PointStamped) -> None:
+        offset = point_to_array(msg.point)
+        if not np.all(np.isfinite(offset)) or np.any(np.abs(offset) > STAGE_RANGE_M):
+            self.get_logger().warning(f"stage command {offset.tolist()} m refused (finite, within +-{STAGE_RANGE_M} m)")
+            return
+        self.plant.stage_offset_m = offset
+
+    def _currents_for_next_step(self) -> np.ndarray:
+        with self._lock:
+            fresh = self._sim_time() - self._applied_time_s <= self.params["input_timeout_s"] + 1e-12
+            return self._applied.copy() if fresh else np.zeros(6)
+
+    # --- outputs ------------------------------------------------------------
+    def _publish_frame(self, frame_stamp, now_stamp) -> None:
+        m = self.plant.measurement
+        msg = BeadPosition()
+        msg.header.stamp, msg.header.frame_id = frame_stamp, self.params["frame_id"]
+        fill_xyz(msg.position, m.position_m[0])
+        fill_xyz(msg.position_std_m, self.params["measurement_noise_m"])
+        msg.status = BeadPosition.STATUS_TRACKING
+        msg.frame_index = max(m.frame_index, 0)
+        truth = PointStamped()
+        truth.header.stamp, truth.header.frame_id = now_stamp, self.params["frame_id"]
+        fill_xyz(truth.point, self.plant.position_m[0])
+        self.truth_pub.publish(truth)
+        self.position_pub.publish(msg)
+
+    def _done(self) -> bool:
+        return self.params["max_ticks"] > 0 and self.plant.tick >= self.params["max_ticks"]
+
+    # --- lock-step ----------------------------------------------------------
+    def _wait_for_graph(self) -> bool:
+        deadline = time.monotonic() + self.params["graph_wait_s"]
+        while not self._stopping.is_set() and time.monotonic() < deadline:
+            wanted = self.params["min_position_subscribers"]
+            if (self.count_subscribers(TOPIC_BEAD_POSITION) >= wanted and self.count_publishers(TOPIC_COMMAND) >= 1
+                    and self.count_subscribers(TOPIC_COMMAND) >= 1 and self.count_publishers(TOPIC_APPLIED) >= 1
+                    and self.position_pub.get_subscription_count() >= wanted and self.clock_pub.get_subscription_count() >= 1):
+                time.sleep(0.5)  # the others see each other as we see them, give or take discovery
+                return True
+            time.sleep(0.05)
+        return False
+
+    def _lockstep_loop(self) -> None:
+        if not self._wait_for_graph():
+            if not self._stopping.is_set():
+                self.get_logger().error("controller and output node did not appear; lock-step not started")
+            return
+        start = self.params["start_time_s"]
+        while not self._stopping.is_set() and rclpy.ok() and not self._done():
+            now = start + self.plant.tick * self.ts
+            self.clock_pub.publish(Clock(clock=time_to_msg(now)))
+            frame_stamp = time_to_msg(start + self.plant.measurement.frame_index * self.ts)
+            key = stamp_key(frame_stamp)
+            self._publish_frame(frame_stamp, time_to_msg(now))
+            with self._lock:
+                answered = self._lock.wait_for(lambda: key in self._answered or self._stopping.is_set(), self.params["answer_timeout_s"])
+                self._answered.discard(key)
+            if not answered and not self._stopping.is_set():
+                self.missed_deadlines += 1
+                self.get_logger().warning(f"missed deadline at t = {now:.3f} s ({self.missed_deadlines} so far)", throttle_duration_sec=1.0)
+            self.plant.step(self._currents_for_next_step())
+        if self._done():
+            self.clock_pub.publish(Clock(clock=time_to_msg(start + self.plant.tick * self.ts)))
+            self.get_logger().info(f"max_ticks reached: {self.plant.tick} ticks, {self.missed_deadlines} missed deadlines")
+
+    # --- real time ----------------------------------------------------------
+    def _realtime_tick(self) -> None:
+        if self._done():
+            return
+        now = time.time()
+        if self.plant.tick > 0:
+            with self._lock:
+                if self._pending_key not in self._answered:
+                    self.missed_deadlines += 1
+                self._answered.clear()
+            self.plant.step(self._currents_for_next_step())
+        self._tick_stamps[self.plant.tick] = now
+        n = self.plant.measurement.frame_index
+        frame_stamp = time_to_msg(self._tick_stamps.pop(n, now - (self.plant.tick - n) * self.ts) if n >= 0 else now + n * self.ts)
+        for old in [t for t in self._tick_stamps if t < n]:
+            del self._tick_stamps[old]
+        self._pending_key = stamp_key(frame_stamp)
+        self._publish_frame(frame_stamp, time_to_msg(now))
+
+    def stop(self) -> None:
+        self._stopping.set()
+        with self._lock:
+            self._lock.notify_all()
+        thread = getattr(self, "_thread", None)
+        if thread is not None:
+            thread.join(timeout=2.0)
+
+
+def main(args=None) -> None:
+    from hexapole_control.node_runner import run_node
+    run_node(SimulatorNode, args)
+
+
+if __name__ == "__main__":
+    main()

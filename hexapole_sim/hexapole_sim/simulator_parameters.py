@@ -1,0 +1,76 @@
+"""Parameters of the simulator and the plant they build (pure, no rclpy)."""
+
+from __future__ import annotations
+
+from hexapole_control.actuator_geometry import MEASUREMENT_FRAME_ID
+from hexapole_control.bead import BeadProperties
+
+from .actuator_truth import ActuatorTruth
+from .plant import BeadPlant, PlantConfig
+
+LOCKSTEP, REALTIME = "lockstep", "realtime"
+
+DEFAULTS = {
+    "time_mode": LOCKSTEP,
+    "seed": 0,
+    "sample_time_s": 0.005,
+    "substeps": 2,
+    "exposure_time_s": 0.005,
+    "measurement_delay_steps": 2,
+    "measurement_noise_m": (3e-9, 3e-9, 8e-9),
+    "buoyancy": True,
+    "bead_radius_m": 1.4e-6,
+    "bead_density_kg_m3": 1400.0,
+    "viscosity_pa_s": 1.0e-3,
+    "temperature_k": 293.0,
+    "force_gain_n": 0.53e-12,
+    "reference_current_a": 1.2,
+    "saturation_knee_a": 1.5,
+    "saturation_width_a": 0.5,
+    "initial_position_m": (0.0, 0.0, 0.0),
+    "start_time_s": 1.0,
+    "answer_timeout_s": 0.2,
+    "input_timeout_s": 0.05,
+    "max_ticks": 0,
+    "graph_wait_s": 60.0,
+    "min_position_subscribers": 2,
+    "frame_id": MEASUREMENT_FRAME_ID,
+}
+DESCRIPTIONS = {
+    "time_mode": "'lockstep' (this node owns /clock, one sample per answered frame) or 'realtime' (wall clock)",
+    "seed": "random seed of the Brownian motion and measurement noise",
+    "sample_time_s": "camera frame period t_s, s",
+    "substeps": "integration substeps per sample (even)",
+    "exposure_time_s": "exposure per frame, centred half a tick out of phase with control, s (0 = point sample)",
+    "measurement_delay_steps": "frames between exposure centre and control tick (2: exposure, transfer, processing)",
+    "measurement_noise_m": "std of the Gaussian measurement noise per axis (x, y, z), m",
+    "buoyancy": "apply the bead's buoyant weight along -z",
+    "bead_radius_m": "bead radius, m",
+    "bead_density_kg_m3": "bead density, kg/m^3",
+    "viscosity_pa_s": "fluid viscosity, Pa s",
+    "temperature_k": "temperature, K",
+    "force_gain_n": "true force gain k_Ihat at reference_current_a, N",
+    "reference_current_a": "current at which force_gain_n holds, A",
+    "saturation_knee_a": "pole flux is linear in current up to this, A",
+    "saturation_width_a": "how much more flux the poles give beyond the knee, A-equivalent",
+    "initial_position_m": "bead position at start, m",
+    "start_time_s": "simulated time of tick 0 (lock-step), s",
+    "answer_timeout_s": "lock-step: wall time to wait for the applied current before a missed deadline, s",
+    "input_timeout_s": "applied currents older than this (simulated time) count as zero, s",
+    "max_ticks": "stop after this many ticks (0: run until shut down)",
+    "graph_wait_s": "lock-step: wall time to wait for the controller and output node to appear, s",
+    "min_position_subscribers": "lock-step starts once this many subscribers see the bead position (controller, output node, plus any recorder)",
+    "frame_id": "frame of the published positions",
+}
+
+
+def make_plant(params: dict, batch: int = 1) -> BeadPlant:
+    """The plant these parameters describe (ValueError for refused values)."""
+    config = PlantConfig(
+        sample_time_s=params["sample_time_s"], substeps=int(params["substeps"]), exposure_time_s=params["exposure_time_s"],
+        measurement_delay_steps=int(params["measurement_delay_steps"]), measurement_noise_m=tuple(params["measurement_noise_m"]),
+        buoyancy=bool(params["buoyancy"]),
+    )
+    bead = BeadProperties(params["bead_radius_m"], params["bead_density_kg_m3"], params["viscosity_pa_s"], params["temperature_k"])
+    actuator = ActuatorTruth(params["force_gain_n"], params["reference_current_a"], params["saturation_knee_a"], params["saturation_width_a"])
+    return BeadPlant(config, bead, actuator, batch=batch, seed=int(params["seed"]), initial_position_m=tuple(params["initial_position_m"]))

@@ -1,0 +1,1 @@
+"""Hexapole tracker: 3-D bead tracking from camera images (centroid, radial profile, z model)."""
