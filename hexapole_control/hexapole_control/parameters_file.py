@@ -29,3 +29,14 @@ def node_parameters(path: str | Path | None, node_name: str, defaults: dict[str,
                 raise ValueError(f"{path}: unknown parameter {name!r} for {node_name}")
             values[name] = tuple(value) if isinstance(defaults[name], tuple) else value
     return values
+
+
+def write_with_overrides(base: str | Path, overrides: dict[str, dict[str, Any]], path: str | Path) -> Path:
+    """Copy a params YAML to `path` with per-node values replaced or added: {node: {name: value}}."""
+    document = yaml.safe_load(Path(base).read_text()) or {}
+    for node, values in overrides.items():
+        section = document.setdefault(node, {}) or {}
+        document[node] = section
+        section.setdefault("ros__parameters", {}).update(values)
+    Path(path).write_text(yaml.safe_dump(document, sort_keys=False))
+    return Path(path)

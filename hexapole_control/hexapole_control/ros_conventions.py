@@ -21,8 +21,9 @@ TOPIC_CONTROLLER_STATUS = "/hexapole/controller/status"
 TOPIC_STAGE_COMMAND = "/hexapole/stage/command"
 TOPIC_TRUE_POSITION = "/hexapole/sim/true_position"
 
-CONTROL_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=20, durability=DurabilityPolicy.VOLATILE)
-"""Loop topics: reliable, so a lock-step run loses nothing; matches `ros2 topic pub` (reliable, volatile)."""
+CONTROL_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000, durability=DurabilityPolicy.VOLATILE)
+"""Loop topics: reliable, matches `ros2 topic pub` (reliable, volatile). The depth (5 s at 200 Hz) lets a
+slow reader such as a recorder fall behind without losing samples; the loop's own readers never lag."""
 
 SENSOR_QOS = qos_profile_sensor_data
 """Images, subscriber side (best effort accepts reliable and best-effort publishers)."""

@@ -49,3 +49,32 @@ def send_once(point_m, frame_id: str = MEASUREMENT_FRAME_ID, timeout_s: float = 
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+def main(argv=None) -> int:
+    """`scripts/send-setpoint X Y Z`: one setpoint, metres by default."""
+    import argparse
+
+    parser = argparse.ArgumentParser(description="Send one setpoint to /hexapole/setpoint (what `ros2 topic pub` would do).")
+    parser.add_argument("x", type=float)
+    parser.add_argument("y", type=float)
+    parser.add_argument("z", type=float)
+    parser.add_argument("--unit", choices=("m", "um", "nm"), default="m", help="unit of x, y, z (default m)")
+    parser.add_argument("--frame-id", default=MEASUREMENT_FRAME_ID)
+    parser.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the controller")
+    args = parser.parse_args(argv)
+    scale = {"m": 1.0, "um": 1e-6, "nm": 1e-9}[args.unit]
+    point = [args.x * scale, args.y * scale, args.z * scale]
+    try:
+        send_once(point, args.frame_id, args.timeout)
+    except TimeoutError as error:
+        print(f"send-setpoint: {error}")
+        return 1
+    print(f"sent setpoint {point} m in {args.frame_id}")
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())

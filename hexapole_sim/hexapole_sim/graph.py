@@ -104,3 +104,35 @@ class Graph:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+def main(argv=None) -> int:
+    """`scripts/run-graph`: start the graph, wait for Ctrl-C, stop it."""
+    import argparse
+
+    parser = argparse.ArgumentParser(description="Start the hexapole simulated graph (simulator, controller, coil output), one process per node.")
+    parser.add_argument("--params", default=str(Path(__file__).resolve().parents[2] / "config" / "graph.yaml"), help="ROS 2 params YAML (default: config/graph.yaml)")
+    parser.add_argument("--time-mode", choices=("lockstep", "realtime"), default="realtime", help="realtime: 200 Hz wall clock (default); lockstep: /clock from the simulator")
+    parser.add_argument("--log-dir", default="log/graph", help="one log file per node (default: log/graph)")
+    args = parser.parse_args(argv)
+    graph = Graph(args.params, args.log_dir, time_mode=args.time_mode)
+    stop = {"now": False}
+    signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
+    graph.start()
+    print(f"graph running ({args.time_mode}); logs in {args.log_dir}; Ctrl-C stops it", flush=True)
+    try:
+        while not stop["now"]:
+            dead = [name for name, alive in graph.running().items() if not alive]
+            if dead:
+                print(f"node(s) exited: {', '.join(dead)} (see {args.log_dir}); stopping the graph", flush=True)
+                break
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    codes = graph.stop()
+    print("stopped: " + ", ".join(f"{n} exit {c}" for n, c in codes.items()), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

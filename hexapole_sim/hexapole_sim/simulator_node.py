@@ -119,6 +119,7 @@ class SimulatorNode(Node):
             wanted = self.params["min_position_subscribers"]
             if (self.count_subscribers(TOPIC_BEAD_POSITION) >= wanted and self.count_publishers(TOPIC_COMMAND) >= 1
                     and self.count_subscribers(TOPIC_COMMAND) >= 1 and self.count_publishers(TOPIC_APPLIED) >= 1
+                    and self.count_subscribers(TOPIC_APPLIED) >= self.params["min_applied_subscribers"]
                     and self.position_pub.get_subscription_count() >= wanted and self.clock_pub.get_subscription_count() >= 1):
                 time.sleep(0.5)  # the others see each other as we see them, give or take discovery
                 return True
@@ -153,7 +154,7 @@ class SimulatorNode(Node):
         if self._done():
             return
         now = time.time()
-        if self.plant.tick > 0:
+        if self._pending_key is not None:  # not the first tick: a frame is out, advance the plant
             with self._lock:
                 if self._pending_key not in self._answered:
                     self.missed_deadlines += 1

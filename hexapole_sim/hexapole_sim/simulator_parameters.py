@@ -34,6 +34,7 @@ DEFAULTS = {
     "max_ticks": 0,
     "graph_wait_s": 60.0,
     "min_position_subscribers": 2,
+    "min_applied_subscribers": 1,
     "frame_id": MEASUREMENT_FRAME_ID,
 }
 DESCRIPTIONS = {
@@ -60,6 +61,7 @@ DESCRIPTIONS = {
     "max_ticks": "stop after this many ticks (0: run until shut down)",
     "graph_wait_s": "lock-step: wall time to wait for the controller and output node to appear, s",
     "min_position_subscribers": "lock-step starts once this many subscribers see the bead position (controller, output node, plus any recorder)",
+    "min_applied_subscribers": "lock-step also waits for this many subscribers of the applied currents (this node, plus any recorder)",
     "frame_id": "frame of the published positions",
 }
 

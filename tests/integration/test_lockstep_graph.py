@@ -12,7 +12,7 @@ from hexapole_msgs.msg import BeadPosition, CoilCurrents, ControllerStatus
 from hexapole_control import controller_parameters
 from hexapole_control.parameters_file import node_parameters
 from hexapole_control.ros_conventions import (
-    CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CONTROLLER_STATUS, TOPIC_TRUE_POSITION, msg_to_time, point_to_array,
+    CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CONTROLLER_STATUS, TOPIC_TRUE_POSITION, msg_to_time, point_to_array, stamp_key,
 )
 from hexapole_control.setpoint_publisher import SetpointPublisher
 from hexapole_sim import simulator_parameters
@@ -24,24 +24,25 @@ TS = 0.005
 
 def test_lockstep_graph_equals_offline_loop(probe, params_file, tmp_path):
     ticks = 400
-    path = params_file({SIMULATOR: {"seed": 1234, "max_ticks": ticks, "min_position_subscribers": 3}})
+    path = params_file({SIMULATOR: {"seed": 1234, "max_ticks": ticks, "min_position_subscribers": 3, "min_applied_subscribers": 2}})
     positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
     applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
     with Graph(path, tmp_path / "logs"):
         probe.wait_for(lambda: len(positions) >= ticks, 120, f"{ticks} bead positions")
         time.sleep(0.2)
     graph_measured = np.array([point_to_array(m.position) for m in positions[:ticks]])
-    graph_currents = np.array([list(m.currents_a) for m in applied if msg_to_time(m.measurement_stamp) > 0][:ticks - 1])
+    answers = {stamp_key(m.measurement_stamp): list(m.currents_a) for m in applied}
+    graph_currents = np.array([answers[stamp_key(m.header.stamp)] for m in positions[:ticks]])  # KeyError: a frame unanswered
 
     plant = simulator_parameters.make_plant(node_parameters(path, SIMULATOR, simulator_parameters.DEFAULTS))
     ctrl = node_parameters(path, CONTROLLER, controller_parameters.DEFAULTS)
     record = run_offline_loop(plant, controller_parameters.make_servo(ctrl), ticks, current_limit_a=1.2)
     np.testing.assert_array_equal(graph_measured, record.measured_m[:, 0])
-    np.testing.assert_array_equal(graph_currents, record.currents_a[: ticks - 1, 0])
+    np.testing.assert_array_equal(graph_currents, record.currents_a[:, 0])
 
 
 def test_graph_traps_moves_and_fails_safe(probe, params_file, tmp_path):
-    path = params_file({SIMULATOR: {"seed": 7, "min_position_subscribers": 3}})
+    path = params_file({SIMULATOR: {"seed": 7, "min_position_subscribers": 3, "min_applied_subscribers": 2}})
     positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
     truth = probe.collect(PointStamped, TOPIC_TRUE_POSITION, CONTROL_QOS)
     applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)

@@ -1,0 +1,50 @@
+"""Print the theory numbers of docs/theory.md: `python -m hexapole_control.theory_report`."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from .actuator_geometry import ROTATION_ACTUATION_TO_MEASUREMENT
+from .bead import BeadProperties
+from .closed_loop_theory import LoopModel, loop_statistics, measurement_frame_statistics
+from .inverse_force_model import InverseForceModel
+from .stability import MINIMUM_VARIANCE, PROPORTIONAL, stability_bound_n_per_m
+
+FIG8_GAINS_N_PER_M = (0.32e-6, 0.64e-6, 0.96e-6, 1.28e-6, 1.44e-6, 1.68e-6, 1.92e-6, 2.16e-6)
+NOISE_M = (3e-9, 3e-9, 8e-9)
+
+
+def report(bead: BeadProperties = BeadProperties(), inverse: InverseForceModel = InverseForceModel()) -> str:
+    g, d = bead.drag_n_s_per_m, bead.diffusion_m2_per_s
+
+    def point(law, gain):
+        return loop_statistics(LoopModel(law, gain, g, d, exposure_time_s=0.0)).measured_std_m
+
+    def simulated(law, gain):
+        cov, cov_true = measurement_frame_statistics(LoopModel(law, gain, g, d), inverse.anti_spring_n_per_m(), NOISE_M, ROTATION_ACTUATION_TO_MEASUREMENT)
+        return np.sqrt(np.diag(cov)), np.sqrt(np.diag(cov_true))
+
+    lines = ["| K_p (uN/m) | point-sampled theory (nm) | simulator, measured x_m, y_m, z_m (nm) | simulator, true x_m (nm) |", "| --- | --- | --- | --- |"]
+    for k in FIG8_GAINS_N_PER_M:
+        measured, true = simulated(PROPORTIONAL, k)
+        lines.append(f"| {k * 1e6:.2f} | {point(PROPORTIONAL, k) * 1e9:.1f} | {', '.join(f'{v * 1e9:.1f}' for v in measured)} | {true[0] * 1e9:.1f} |")
+    lines.append("")
+    for law, low, high in ((PROPORTIONAL, 0.8e-6, 3.0e-6), (MINIMUM_VARIANCE, 1.0e-6, 3.2e-6)):
+        best_point = minimize_scalar(lambda k: point(law, k * 1e-6), bounds=(low * 1e6, high * 1e6), method="bounded")
+        best_sim = minimize_scalar(lambda k: simulated(law, k * 1e-6)[0][0], bounds=(low * 1e6, high * 1e6), method="bounded")
+        lines.append(f"- {law} optimum: point-sampled {best_point.x:.3f} uN/m ({best_point.fun * 1e9:.1f} nm); "
+                     f"simulator, x_m {best_sim.x:.3f} uN/m ({best_sim.fun * 1e9:.1f} nm)")
+    mv = g / (3 * 0.005)
+    measured, true = simulated(MINIMUM_VARIANCE, mv)
+    lines.append(f"- minimum variance at gamma/(3 t_s) = {mv * 1e6:.3f} uN/m: point-sampled {point(MINIMUM_VARIANCE, mv) * 1e9:.1f} nm; "
+                 f"simulator measured {', '.join(f'{v * 1e9:.1f}' for v in measured)} nm, true {', '.join(f'{v * 1e9:.1f}' for v in true)} nm")
+    for law in (PROPORTIONAL, MINIMUM_VARIANCE):
+        lines.append(f"- {law} stability bound: point-sampled {stability_bound_n_per_m(law, 2, 0.005, g) * 1e6:.3f} uN/m; "
+                     f"with exposure averaging {stability_bound_n_per_m(law, 2, 0.005, g, 0.005) * 1e6:.3f} uN/m")
+    lines.append(f"- buoyant weight {bead.buoyant_weight_n * 1e12:.4f} pN; steady z offset under the optimal minimum-variance gain {-bead.buoyant_weight_n / mv * 1e9:.1f} nm")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(report())

@@ -1,0 +1,204 @@
+"""The main job on the simulator: trap the bead, move it, and show the result.
+
+Starts the graph in lock-step (simulator, controller, coil output as separate
+processes on real DDS), holds the bead at the origin, sends a sequence of
+setpoints through /hexapole/setpoint, and writes to the output folder:
+trajectory.png (measured, true and set positions), summary.md (per hold: the
+mean error and Brownian std against the exact theory, the settling time, the
+loop's frames per second) and run.npz (the raw data).
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PointStamped
+from hexapole_msgs.msg import BeadPosition, CoilCurrents, ControllerStatus
+
+from hexapole_control import controller_parameters
+from hexapole_control.actuator_geometry import ROTATION_ACTUATION_TO_MEASUREMENT
+from hexapole_control.closed_loop_theory import LoopModel, measurement_frame_statistics
+from hexapole_control.parameters_file import node_parameters, write_with_overrides
+from hexapole_control.ros_conventions import (
+    CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CONTROLLER_STATUS, TOPIC_TRUE_POSITION, msg_to_time, point_to_array,
+)
+from hexapole_control.setpoint_publisher import SetpointPublisher
+
+from . import simulator_parameters
+from .graph import CONTROLLER, SIMULATOR, Graph
+from .topic_collector import TopicCollector
+
+REPO = Path(__file__).resolve().parents[2]
+SCHEDULE_UM = [  # (seconds after the start, setpoint in micrometres, measurement frame)
+    (0.0, (0.0, 0.0, 0.0)),
+    (2.0, (5.0, 0.0, 0.0)),
+    (4.0, (5.0, 5.0, 0.0)),
+    (6.0, (5.0, 5.0, 3.0)),
+    (8.0, (0.0, 0.0, 0.0)),
+]
+DURATION_S = 10.0
+
+
+def theory_std_m(params_sim: dict, params_ctrl: dict) -> np.ndarray:
+    """Exact stationary std per measurement axis for these parameters (closed_loop_theory)."""
+    plant = simulator_parameters.make_plant(params_sim)
+    servo = controller_parameters.make_servo(params_ctrl)
+    gain = float(servo.controller.gain_n_per_m)
+    model = LoopModel(servo.mode, gain, plant.drag, plant.bead.diffusion_m2_per_s, params_sim["sample_time_s"],
+                      int(params_sim["measurement_delay_steps"]), params_sim["exposure_time_s"])
+    cov, _ = measurement_frame_statistics(model, servo.inverse_model.anti_spring_n_per_m(), params_sim["measurement_noise_m"], ROTATION_ACTUATION_TO_MEASUREMENT)
+    return np.sqrt(np.diag(cov))
+
+
+def run(args) -> Path:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    ticks = int(round(DURATION_S / 0.005))
+    work = Path(tempfile.mkdtemp(prefix="hexapole-run-sim-"))
+    params = write_with_overrides(args.params, {
+        SIMULATOR: {"seed": args.seed, "max_ticks": ticks, "min_position_subscribers": 3},
+        CONTROLLER: {"mode": args.mode},
+    }, work / "graph.yaml")
+    p_sim = node_parameters(params, SIMULATOR, simulator_parameters.DEFAULTS)
+    p_ctrl = node_parameters(params, CONTROLLER, controller_parameters.DEFAULTS)
+    start_s = p_sim["start_time_s"]
+
+    rclpy.init()
+    collector = TopicCollector("hexapole_run_sim")
+    positions = collector.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
+    truth = collector.collect(PointStamped, TOPIC_TRUE_POSITION, CONTROL_QOS)
+    status = collector.collect(ControllerStatus, TOPIC_CONTROLLER_STATUS, CONTROL_QOS)
+    applied = collector.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
+    sender = SetpointPublisher(collector.node)
+    graph = Graph(params, out / "logs")
+    print(f"starting the graph (lock-step, {args.mode}, seed {args.seed}); logs in {out / 'logs'}", flush=True)
+    graph.start()
+    try:
+        if not sender.wait_for_controller(60):
+            raise RuntimeError("the controller did not appear; see the logs")
+        collector.wait_for(lambda: len(positions) > 0, 120, "the first frame")
+        wall_start = time.monotonic()
+        pending = list(SCHEDULE_UM[1:])
+        seen, last_new = 0, time.monotonic()
+        delay_s = p_sim["measurement_delay_steps"] * p_sim["sample_time_s"]
+        while len(positions) < ticks:  # the simulator waits for this subscription, so no frame is missed
+            now = msg_to_time(positions[-1].header.stamp) + delay_s - start_s
+            while pending and now >= pending[0][0]:
+                at, point = pending.pop(0)
+                sender.send(np.array(point) * 1e-6)
+                print(f"  t = {now:5.2f} s  setpoint -> {point} um", flush=True)
+            if len(positions) != seen:
+                seen, last_new = len(positions), time.monotonic()
+            elif time.monotonic() - last_new > 10.0:
+                raise RuntimeError(f"no new frame for 10 s after {seen} of {ticks}; see the logs in {out / 'logs'}")
+            time.sleep(0.005)
+        wall = time.monotonic() - wall_start
+        time.sleep(0.3)
+    finally:
+        graph.stop()
+        collector.close()
+        rclpy.try_shutdown()
+
+    t_status = np.array([msg_to_time(s.header.stamp) for s in status]) - start_s
+    measured = np.array([point_to_array(s.setpoint_m) - point_to_array(s.error_m) for s in status])
+    setpoint = np.array([point_to_array(s.setpoint_m) for s in status])
+    saturated = np.array([s.saturated for s in status])
+    t_true = np.array([msg_to_time(m.header.stamp) for m in truth]) - start_s
+    true = np.array([point_to_array(m.point) for m in truth])
+    currents = np.array([list(m.currents_a) for m in applied])
+    log = (out / "logs" / f"{SIMULATOR}.log").read_text(errors="replace")
+    missed = re.findall(r"(\d+) missed deadlines", log)
+    np.savez_compressed(out / "run.npz", time_s=t_status, measured_m=measured, setpoint_m=setpoint, saturated=saturated,
+                        true_time_s=t_true, true_m=true, currents_a=currents, params=str(params.read_text()))
+    expected = theory_std_m(p_sim, p_ctrl)
+    write_plot(out / "trajectory.png", t_status, measured, setpoint, t_true, true)
+    servo = controller_parameters.make_servo(p_ctrl)
+    plant = simulator_parameters.make_plant(p_sim)
+    offset_z = -plant.bead.buoyant_weight_n / float(servo.controller.static_stiffness_n_per_m) if p_sim["buoyancy"] else 0.0
+    summary = summarise(t_status, measured, setpoint, saturated, expected, currents, ticks / wall, missed[-1] if missed else "?", args, p_sim, offset_z)
+    (out / "summary.md").write_text(summary)
+    print(summary)
+    return out
+
+
+def summarise(t, measured, setpoint, saturated, expected_std, currents, fps, missed, args, p_sim, offset_z_m) -> str:
+    lines = [
+        f"# Simulated run: trap and move ({args.mode}, seed {args.seed})", "",
+        f"Lock-step graph, {len(t)} control ticks of 5 ms in {len(t) / fps:.1f} s wall: {fps:.0f} frames/s "
+        f"({fps / 200:.1f}x real time), missed deadlines: {missed}.",
+        f"Coil currents: {len(currents)} applied, max |I| = {np.abs(currents).max():.3f} A, all finite: {bool(np.all(np.isfinite(currents)))}.",
+        f"Exact theory of the Brownian std (closed_loop_theory.py): x {expected_std[0] * 1e9:.1f}, y {expected_std[1] * 1e9:.1f}, z {expected_std[2] * 1e9:.1f} nm.",
+        "", "Each hold is summarised over its last second (200 frames).", "",
+        "| hold from (s) | setpoint (um) | settle time (ms) | mean error x, y, z (nm) | std x, y, z (nm) | saturated ticks |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    bounds = [s for s, _ in SCHEDULE_UM] + [DURATION_S]
+    for (start, point), end in zip(SCHEDULE_UM, bounds[1:]):
+        hold = (t >= start) & (t < end)
+        tail = hold & (t >= end - 1.0)
+        error = measured[tail] - setpoint[tail]
+        radius = 3 * np.linalg.norm(expected_std)
+        inside = np.flatnonzero(np.linalg.norm(measured[hold] - np.array(point) * 1e-6, axis=1) < radius)
+        settle = f"{(t[hold][inside[0]] - start) * 1e3:.0f}" if inside.size else "never"
+        lines.append(
+            f"| {start:.0f} | {point} | {settle} | {', '.join(f'{v * 1e9:+.0f}' for v in error.mean(axis=0))} | "
+            f"{', '.join(f'{v * 1e9:.0f}' for v in error.std(axis=0))} | {int(saturated[hold].sum())} |"
+        )
+    lines += ["", f"Buoyant weight {'on' if p_sim['buoyancy'] else 'off'}: predicted steady z offset {offset_z_m * 1e9:+.1f} nm "
+              "(weight / static stiffness of the law); the mean z errors above scatter around it by about "
+              f"{expected_std[2] * 1e9 / np.sqrt(200) * 3:.0f} nm (3 sigma of a correlated 200-frame mean is larger still).",
+              "Settle time: first frame within 3 sigma (3-D) of the new setpoint; large moves are force-limited "
+              "(2.1 pN capacity, the law's desired force is scaled down along its direction).",
+              "", "![trajectory](trajectory.png)", ""]
+    return "\n".join(lines)
+
+
+def write_plot(path: Path, t, measured, setpoint, t_true, true) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True, gridspec_kw={"height_ratios": [1, 1, 1, 1.3]})
+    for axis, name in enumerate("xyz"):
+        ax = axes[axis]
+        ax.plot(t, measured[:, axis] * 1e6, lw=0.6, color="tab:blue", label="measured (frame k-2)")
+        ax.plot(t_true, true[:, axis] * 1e6, lw=0.6, color="tab:orange", alpha=0.7, label="true")
+        ax.plot(t, setpoint[:, axis] * 1e6, lw=1.2, ls="--", color="k", label="setpoint")
+        ax.set_ylabel(f"{name}_m (um)")
+        ax.grid(alpha=0.3)
+    error = measured - setpoint
+    for axis, name in enumerate("xyz"):
+        axes[3].plot(t, error[:, axis] * 1e9, lw=0.5, label=f"{name}_m")
+    axes[3].set_ylim(-400, 400)
+    axes[3].set_ylabel("measured - setpoint (nm)")
+    axes[3].legend(loc="upper left", fontsize=8, ncol=3)
+    axes[3].grid(alpha=0.3)
+    axes[0].legend(loc="upper left", fontsize=8, ncol=3)
+    axes[0].set_title("Simulated bead in the lock-step ROS graph")
+    axes[-1].set_xlabel("simulated time (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--mode", choices=("minimum_variance", "proportional"), default="minimum_variance")
+    parser.add_argument("--params", default=str(REPO / "config" / "graph.yaml"))
+    parser.add_argument("--out", default=str(REPO / "results" / "run-sim"))
+    out = run(parser.parse_args(argv))
+    print(f"wrote {out / 'trajectory.png'}, {out / 'summary.md'}, {out / 'run.npz'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,44 @@
+"""The node graph in real time (200 Hz wall-clock timer): the bead is trapped and frames are answered."""
+
+from __future__ import annotations
+
+import numpy as np
+from hexapole_msgs.msg import BeadPosition, CoilCurrents
+
+from hexapole_control.ros_conventions import CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, point_to_array, stamp_key
+from hexapole_sim.graph import SIMULATOR, Graph
+
+FRAMES = 600  # 3 s at 200 Hz
+SETTLE = 200  # frames after the loop closes: before the controller is up the bead diffuses freely
+SIGMA = 63e-9  # the minimum-variance spread per axis (exact theory 62-66 nm), as in test_lockstep_graph.py
+
+
+def test_realtime_graph_traps_and_answers_frames(probe, params_file, tmp_path):
+    path = params_file({SIMULATOR: {"seed": 11}})
+    positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
+    applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
+
+    def loop_closed() -> bool:  # an applied current answers a frame the probe has seen
+        seen = {stamp_key(m.header.stamp) for m in positions[-50:]}
+        return any(stamp_key(m.measurement_stamp) in seen for m in applied[-50:])
+
+    with Graph(path, tmp_path / "logs", time_mode="realtime"):
+        probe.wait_for(loop_closed, 120, "the real-time loop to close")
+        start = len(positions) + SETTLE
+        # 20 frames (0.1 s) beyond the window, so that the answers to its last frames have arrived
+        probe.wait_for(lambda: len(positions) >= start + FRAMES + 20, 120, f"{FRAMES} frames after settling")
+        window = list(positions[start:start + FRAMES])
+        answered_stamps = {stamp_key(m.measurement_stamp) for m in list(applied)}
+
+    measured = np.array([point_to_array(m.position) for m in window])
+    assert np.all(np.abs(measured[:, :2].mean(axis=0)) < 3 * SIGMA)  # lateral: trapped at the origin
+    assert np.all(measured.std(axis=0) < 150e-9)  # per axis; some missed deadlines widen it a little
+    assert np.all(measured.std(axis=0) > SIGMA / 2)  # and the bead moves: a plant that never steps gives 0
+
+    currents = np.array([list(m.currents_a) for m in applied])
+    assert np.all(np.isfinite(currents)) and np.abs(currents).max() <= 1.2
+
+    # A frame is answered when an applied current carries its stamp as measurement_stamp. The machine is
+    # shared and noisy (other jobs, Python GC, DDS): real time cannot promise every frame, so 90 % is asked.
+    answered = sum(stamp_key(m.header.stamp) in answered_stamps for m in window)
+    assert answered / FRAMES >= 0.9, f"{answered} of {FRAMES} frames answered"
