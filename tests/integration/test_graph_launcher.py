@@ -1,0 +1,64 @@
+"""The launcher (scripts/run-graph): one process per node, clean Ctrl-C, no orphans even if it is killed."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import psutil
+import pytest
+
+from hexapole_sim.graph import NODE_MODULES
+
+REPO_CONFIG = "config/graph.yaml"
+
+
+def node_children(launcher: psutil.Process) -> list[psutil.Process]:
+    found = []
+    for child in launcher.children(recursive=True):
+        try:
+            if any(module in " ".join(child.cmdline()) for module in NODE_MODULES.values()):
+                found.append(child)
+        except psutil.NoSuchProcess:
+            pass
+    return found
+
+
+def start_launcher(tmp_path) -> tuple[subprocess.Popen, list[psutil.Process]]:
+    launcher = subprocess.Popen([sys.executable, "-m", "hexapole_sim.graph", "--time-mode", "realtime", "--log-dir", str(tmp_path / "logs"), "--params", REPO_CONFIG],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    parent = psutil.Process(launcher.pid)
+    deadline = time.monotonic() + 60
+    children: list[psutil.Process] = []
+    while time.monotonic() < deadline:
+        children = node_children(parent)
+        if len(children) >= len(NODE_MODULES):
+            break
+        time.sleep(0.1)
+    assert len(children) >= len(NODE_MODULES), "the launcher did not start its three nodes"
+    return launcher, children
+
+
+def wait_gone(processes: list[psutil.Process], timeout_s: float) -> list[psutil.Process]:
+    _, alive = psutil.wait_procs(processes, timeout=timeout_s)
+    return alive
+
+
+def test_ctrl_c_stops_every_node(tmp_path):
+    launcher, children = start_launcher(tmp_path)
+    time.sleep(2.0)  # let the nodes finish starting, as a user would before pressing Ctrl-C
+    launcher.send_signal(signal.SIGINT)
+    output, _ = launcher.communicate(timeout=30)
+    assert launcher.returncode == 0, output
+    assert "stopped:" in output
+    assert wait_gone(children, 5) == []
+
+
+def test_nodes_die_with_a_killed_launcher(tmp_path):
+    launcher, children = start_launcher(tmp_path)
+    os.kill(launcher.pid, signal.SIGKILL)
+    launcher.wait(timeout=10)
+    assert wait_gone(children, 15) == [], "orphaned node processes"
