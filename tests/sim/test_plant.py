@@ -73,3 +73,15 @@ def test_refuses_bad_configuration():
         PlantConfig(exposure_time_s=0.003)
     with pytest.raises(ValueError):
         BeadPlant().step([np.nan] * 6)
+
+
+def test_stage_offset_moves_the_measurement_not_the_bead():
+    config = PlantConfig(measurement_noise_m=(0, 0, 0), buoyancy=False)
+    still, moved = BeadPlant(config, seed=9), BeadPlant(config, seed=9)
+    moved.stage_offset_m = np.array([0.0, 0.0, 2e-6])
+    for _ in range(4):
+        still.step(np.zeros(6))
+        moved.step(np.zeros(6))
+    assert np.array_equal(still.position_m, moved.position_m)
+    # frames exposed after the stage moved (frame 0 onward) carry the offset; delivered with the 2-frame delay
+    assert np.allclose(moved.measurement.position_m - still.measurement.position_m, [0.0, 0.0, 2e-6], atol=1e-18)
