@@ -23,6 +23,11 @@ import numpy as np
 from .stability import MINIMUM_VARIANCE, PROPORTIONAL, stability_bound_n_per_m
 
 
+def _gain_against(gain: np.ndarray, error: np.ndarray) -> np.ndarray:
+    """A scalar gain as it is; a gain per bead (B,) against errors (B, 3) gets a trailing axis."""
+    return gain[..., None] if gain.ndim and np.ndim(error) > gain.ndim else gain
+
+
 class ProportionalController:
     """F = K_p e (eq. 12); gain in N/m."""
 
@@ -34,7 +39,7 @@ class ProportionalController:
 
     def desired_force(self, error_m: np.ndarray) -> np.ndarray:
         """Force (N) asked for the position error e = x_d - x_m (m)."""
-        return self.gain_n_per_m[..., None] * error_m if self.gain_n_per_m.ndim else self.gain_n_per_m * error_m
+        return _gain_against(self.gain_n_per_m, error_m) * np.asarray(error_m, dtype=float)
 
     def commit(self, applied_force_n: np.ndarray) -> None:
         """Record the force actually applied (the P law keeps no history)."""
@@ -66,8 +71,7 @@ class MinimumVarianceController:
         return drag_n_s_per_m / ((delay_steps + 1) * sample_time_s)
 
     def desired_force(self, error_m: np.ndarray) -> np.ndarray:
-        gain = self.gain_n_per_m[..., None] if self.gain_n_per_m.ndim else self.gain_n_per_m
-        force = gain * (self.delay_steps + 1) * np.asarray(error_m, dtype=float)
+        force = _gain_against(self.gain_n_per_m, error_m) * (self.delay_steps + 1) * np.asarray(error_m, dtype=float)
         for past in self._history:
             force = force - past
         return force

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 
 import numpy as np
 import rclpy
@@ -60,8 +61,7 @@ class SimulatorNode(Node):
             self._thread = threading.Thread(target=self._lockstep_loop, name="lockstep", daemon=True)
             self._thread.start()
         else:
-            self._wall_start = time.time()
-            self._tick_stamps = {}
+            self._tick_times = deque(maxlen=int(p["measurement_delay_steps"]) + 1)  # wall times of the last d + 1 ticks
             self._pending_key = None
             self.create_timer(self.ts, self._realtime_tick)
         self.get_logger().info(f"{p['time_mode']} simulation, seed {p['seed']}, t_s = {self.ts} s, delay {p['measurement_delay_steps']} frames")
@@ -156,15 +156,16 @@ class SimulatorNode(Node):
         now = time.time()
         if self._pending_key is not None:  # not the first tick: a frame is out, advance the plant
             with self._lock:
-                if self._pending_key not in self._answered:
-                    self.missed_deadlines += 1
+                missed = self._pending_key not in self._answered
                 self._answered.clear()
+            if missed:
+                self.missed_deadlines += 1
+                self.get_logger().warning(f"missed deadline ({self.missed_deadlines} so far)", throttle_duration_sec=1.0)
             self.plant.step(self._currents_for_next_step())
-        self._tick_stamps[self.plant.tick] = now
-        n = self.plant.measurement.frame_index
-        frame_stamp = time_to_msg(self._tick_stamps.pop(n, now - (self.plant.tick - n) * self.ts) if n >= 0 else now + n * self.ts)
-        for old in [t for t in self._tick_stamps if t < n]:
-            del self._tick_stamps[old]
+        # frame k - d was exposed around tick k - d: its wall time, or extrapolated before d ticks have passed
+        self._tick_times.append(now)
+        full = len(self._tick_times) == self._tick_times.maxlen
+        frame_stamp = time_to_msg(self._tick_times[0] if full else now - self.params["measurement_delay_steps"] * self.ts)
         self._pending_key = stamp_key(frame_stamp)
         self._publish_frame(frame_stamp, time_to_msg(now))
 

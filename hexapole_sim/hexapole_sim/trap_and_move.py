@@ -46,10 +46,8 @@ SCHEDULE_UM = [  # (seconds after the start, setpoint in micrometres, measuremen
 DURATION_S = 10.0
 
 
-def theory_std_m(params_sim: dict, params_ctrl: dict) -> np.ndarray:
-    """Exact stationary std per measurement axis for these parameters (closed_loop_theory)."""
-    plant = simulator_parameters.make_plant(params_sim)
-    servo = controller_parameters.make_servo(params_ctrl)
+def theory_std_m(plant, servo, params_sim: dict) -> np.ndarray:
+    """Exact stationary std per measurement axis for this plant and servo (closed_loop_theory)."""
     gain = float(servo.controller.gain_n_per_m)
     model = LoopModel(servo.mode, gain, plant.drag, plant.bead.diffusion_m2_per_s, params_sim["sample_time_s"],
                       int(params_sim["measurement_delay_steps"]), params_sim["exposure_time_s"])
@@ -106,10 +104,17 @@ def run(args) -> Path:
         collector.close()
         rclpy.try_shutdown()
 
-    t_status = np.array([msg_to_time(s.header.stamp) for s in status]) - start_s
-    measured = np.array([point_to_array(s.setpoint_m) - point_to_array(s.error_m) for s in status])
-    setpoint = np.array([point_to_array(s.setpoint_m) for s in status])
-    saturated = np.array([s.saturated for s in status])
+    # measured positions from the bead-position topic (the simulator waits for this subscription, so it is
+    # complete); the setpoint in force at each control tick from the controller's status, a step function
+    t_status = np.array([msg_to_time(m.header.stamp) for m in positions]) + delay_s - start_s
+    measured = np.array([point_to_array(m.position) for m in positions])
+    status_t = np.array([msg_to_time(s.header.stamp) for s in status]) - start_s
+    status_setpoints = np.array([point_to_array(s.setpoint_m) for s in status]).reshape(-1, 3)
+    index = np.searchsorted(status_t, t_status, side="right") - 1
+    initial = np.asarray(p_ctrl["initial_setpoint_m"], dtype=float)
+    setpoint = np.where((index >= 0)[:, None], status_setpoints[np.clip(index, 0, None)] if len(status) else initial, initial)
+    status_saturated = np.array([s.saturated for s in status], dtype=bool)
+    saturated = (index >= 0) & (status_saturated[np.clip(index, 0, None)] if len(status) else False)
     t_true = np.array([msg_to_time(m.header.stamp) for m in truth]) - start_s
     true = np.array([point_to_array(m.point) for m in truth])
     currents = np.array([list(m.currents_a) for m in applied])
@@ -117,10 +122,10 @@ def run(args) -> Path:
     missed = re.findall(r"(\d+) missed deadlines", log)
     np.savez_compressed(out / "run.npz", time_s=t_status, measured_m=measured, setpoint_m=setpoint, saturated=saturated,
                         true_time_s=t_true, true_m=true, currents_a=currents, params=str(params.read_text()))
-    expected = theory_std_m(p_sim, p_ctrl)
-    write_plot(out / "trajectory.png", t_status, measured, setpoint, t_true, true)
-    servo = controller_parameters.make_servo(p_ctrl)
     plant = simulator_parameters.make_plant(p_sim)
+    servo = controller_parameters.make_servo(p_ctrl)
+    expected = theory_std_m(plant, servo, p_sim)
+    write_plot(out / "trajectory.png", t_status, measured, setpoint, t_true, true)
     offset_z = -plant.bead.buoyant_weight_n / float(servo.controller.static_stiffness_n_per_m) if p_sim["buoyancy"] else 0.0
     summary = summarise(t_status, measured, setpoint, saturated, expected, currents, ticks / wall, missed[-1] if missed else "?", args, p_sim, offset_z)
     (out / "summary.md").write_text(summary)
@@ -141,20 +146,23 @@ def summarise(t, measured, setpoint, saturated, expected_std, currents, fps, mis
     ]
     bounds = [s for s, _ in SCHEDULE_UM] + [DURATION_S]
     for (start, point), end in zip(SCHEDULE_UM, bounds[1:]):
-        hold = (t >= start) & (t < end)
-        tail = hold & (t >= end - 1.0)
+        target = np.array(point) * 1e-6
+        hold = (t >= start) & (t < end + 0.5) & np.all(np.isclose(setpoint, target, rtol=0, atol=1e-12), axis=1)
+        tail = hold & (t >= end - 1.0) & (t < end)
         error = measured[tail] - setpoint[tail]
         radius = 3 * np.linalg.norm(expected_std)
-        inside = np.flatnonzero(np.linalg.norm(measured[hold] - np.array(point) * 1e-6, axis=1) < radius)
-        settle = f"{(t[hold][inside[0]] - start) * 1e3:.0f}" if inside.size else "never"
+        taken = t[hold][0] if hold.any() else np.nan  # the tick at which the controller took this setpoint
+        inside = np.flatnonzero(np.linalg.norm(measured[hold] - target, axis=1) < radius)
+        settle = f"{(t[hold][inside[0]] - taken) * 1e3:.0f}" if inside.size else "never"
         lines.append(
             f"| {start:.0f} | {point} | {settle} | {', '.join(f'{v * 1e9:+.0f}' for v in error.mean(axis=0))} | "
             f"{', '.join(f'{v * 1e9:.0f}' for v in error.std(axis=0))} | {int(saturated[hold].sum())} |"
         )
     lines += ["", f"Buoyant weight {'on' if p_sim['buoyancy'] else 'off'}: predicted steady z offset {offset_z_m * 1e9:+.1f} nm "
-              "(weight / static stiffness of the law); the mean z errors above scatter around it by about "
-              f"{expected_std[2] * 1e9 / np.sqrt(200) * 3:.0f} nm (3 sigma of a correlated 200-frame mean is larger still).",
-              "Settle time: first frame within 3 sigma (3-D) of the new setpoint; large moves are force-limited "
+              "(weight / static stiffness of the law); the 1-s mean z errors above scatter around it with the "
+              "Brownian spread of a 200-frame mean.",
+              "Settle time: from the tick at which the controller took the setpoint to the first measured frame within "
+              "3 sigma (3-D) of it (the measurement lags the bead by 2 frames, 10 ms); large moves are force-limited "
               "(2.1 pN capacity, the law's desired force is scaled down along its direction).",
               "", "![trajectory](trajectory.png)", ""]
     return "\n".join(lines)
