@@ -30,6 +30,7 @@ from hexapole_control.ros_conventions import (
     CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CONTROLLER_STATUS, TOPIC_TRUE_POSITION, msg_to_time, point_to_array,
 )
 from hexapole_control.setpoint_publisher import SetpointPublisher
+from hexapole_control.trajectory import Trajectory, speed_limit_m_per_s, through_waypoints
 
 from . import simulator_parameters
 from .graph import CONTROLLER, SIMULATOR, Graph
@@ -44,6 +45,19 @@ SCHEDULE_UM = [  # (seconds after the start, setpoint in micrometres, measuremen
     (8.0, (0.0, 0.0, 0.0)),
 ]
 DURATION_S = 10.0
+
+
+def schedule_trajectory(servo_capacity_n: float, drag_n_s_per_m: float) -> Trajectory:
+    """SCHEDULE_UM as shaped moves: straight lines at half the force capacity's speed, starting at each hold time."""
+    pieces_t, pieces_p = [], []
+    speed = speed_limit_m_per_s(servo_capacity_n, drag_n_s_per_m)
+    previous = np.zeros(3)
+    for (start, point), (end, _) in zip(SCHEDULE_UM, SCHEDULE_UM[1:] + [(DURATION_S, None)]):
+        piece = through_waypoints([np.array(point) * 1e-6], end - start, speed, start_m=previous)
+        pieces_t.append(start + piece.time_s)
+        pieces_p.append(piece.point_m)
+        previous = np.array(point) * 1e-6
+    return Trajectory(np.concatenate(pieces_t), np.concatenate(pieces_p))
 
 
 def theory_std_m(plant, servo, params_sim: dict) -> np.ndarray:
@@ -61,7 +75,7 @@ def run(args) -> Path:
     ticks = int(round(DURATION_S / 0.005))
     work = Path(tempfile.mkdtemp(prefix="hexapole-run-sim-"))
     params = write_with_overrides(args.params, {
-        SIMULATOR: {"seed": args.seed, "max_ticks": ticks, "min_position_subscribers": 3},
+        SIMULATOR: {"seed": args.seed, "max_ticks": ticks, "min_position_subscribers": 3, "min_applied_subscribers": 2},
         CONTROLLER: {"mode": args.mode},
     }, work / "graph.yaml")
     p_sim = node_parameters(params, SIMULATOR, simulator_parameters.DEFAULTS)
@@ -83,20 +97,24 @@ def run(args) -> Path:
             raise RuntimeError("the controller did not appear; see the logs")
         collector.wait_for(lambda: len(positions) > 0, 120, "the first frame")
         wall_start = time.monotonic()
-        pending = list(SCHEDULE_UM[1:])
+        trajectory = schedule_trajectory(servo_capacity_n=controller_parameters.make_inverse_model(p_ctrl).capacity_n().min(),
+                                         drag_n_s_per_m=simulator_parameters.make_plant(p_sim).drag)
+        sent = None
         seen, last_new = 0, time.monotonic()
         delay_s = p_sim["measurement_delay_steps"] * p_sim["sample_time_s"]
         while len(positions) < ticks:  # the simulator waits for this subscription, so no frame is missed
             now = msg_to_time(positions[-1].header.stamp) + delay_s - start_s
-            while pending and now >= pending[0][0]:
-                at, point = pending.pop(0)
-                sender.send(np.array(point) * 1e-6)
-                print(f"  t = {now:5.2f} s  setpoint -> {point} um", flush=True)
+            target = trajectory.at(now)
+            if sent is None or not np.array_equal(target, sent):
+                sender.send(target)
+                if any(np.allclose(target, np.array(p) * 1e-6) for _, p in SCHEDULE_UM):
+                    print(f"  t = {now:5.2f} s  setpoint reached {np.round(target * 1e6, 3).tolist()} um", flush=True)
+                sent = target
             if len(positions) != seen:
                 seen, last_new = len(positions), time.monotonic()
             elif time.monotonic() - last_new > 10.0:
                 raise RuntimeError(f"no new frame for 10 s after {seen} of {ticks}; see the logs in {out / 'logs'}")
-            time.sleep(0.005)
+            time.sleep(0.001)
         wall = time.monotonic() - wall_start
         time.sleep(0.3)
     finally:
@@ -148,6 +166,7 @@ def summarise(t, measured, setpoint, saturated, expected_std, currents, fps, mis
     for (start, point), end in zip(SCHEDULE_UM, bounds[1:]):
         target = np.array(point) * 1e-6
         hold = (t >= start) & (t < end + 0.5) & np.all(np.isclose(setpoint, target, rtol=0, atol=1e-12), axis=1)
+        # the controller's setpoint reaches the target after the shaped move (the ramp is not counted as settling)
         tail = hold & (t >= end - 1.0) & (t < end)
         error = measured[tail] - setpoint[tail]
         radius = 3 * np.linalg.norm(expected_std)
@@ -162,8 +181,10 @@ def summarise(t, measured, setpoint, saturated, expected_std, currents, fps, mis
               "(weight / static stiffness of the law); the 1-s mean z errors above scatter around it with the "
               "Brownian spread of a 200-frame mean.",
               "Settle time: from the tick at which the controller took the setpoint to the first measured frame within "
-              "3 sigma (3-D) of it (the measurement lags the bead by 2 frames, 10 ms); large moves are force-limited "
-              "(2.1 pN capacity, the law's desired force is scaled down along its direction).",
+              "3 sigma (3-D) of it (the measurement lags the bead by 2 frames, 10 ms). Moves are shaped: the setpoint "
+              "ramps at half the force capacity's speed (about 40 um/s). The few saturated ticks come from setpoint "
+              "samples this script skipped: it polls the simulated time while the lock-step loop runs faster than real "
+              "time, and a doubled step asks twice the ramp force.",
               "", "![trajectory](trajectory.png)", ""]
     return "\n".join(lines)
 

@@ -1,0 +1,115 @@
+"""`scripts/send-trajectory`: play a setpoint trajectory into /hexapole/setpoint.
+
+Subcommands: point, csv, steps, raster, cube (trajectory.py builds them). The
+setpoints follow the node's clock, so with --use-sim-time they follow the
+simulator's /clock in lock-step. A setpoint is published whenever it changes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+import rclpy
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from .bead import BeadProperties
+from .inverse_force_model import InverseForceModel
+from .setpoint_publisher import SetpointPublisher
+from .trajectory import Trajectory, cube_outline, raster_grid, read_csv, speed_limit_m_per_s, steps_along, through_waypoints
+
+AXES = {"x": 0, "y": 1, "z": 2}
+
+
+def build(args) -> Trajectory:
+    """The trajectory a command line asks for."""
+    if args.shape == "point":
+        waypoints, dwell = np.array([[args.x, args.y, args.z]]) * args.scale, 0.0
+    elif args.shape == "csv":
+        waypoints, dwell = read_csv(args.file)
+    elif args.shape == "steps":
+        waypoints, dwell = steps_along(AXES[args.axis], args.step, args.count, np.array(args.start)), args.dwell
+    elif args.shape == "raster":
+        waypoints, dwell = raster_grid(tuple(args.counts), tuple(args.steps)), args.dwell
+    else:
+        waypoints, dwell = cube_outline(args.edge), 0.0
+    speed = args.speed if args.speed else speed_limit_m_per_s(InverseForceModel().capacity_n().min(), BeadProperties().drag_n_s_per_m)
+    start = waypoints[0] if args.shape == "cube" else np.array(args.start)
+    return through_waypoints(waypoints, dwell, speed, args.sample_time, start_m=start)
+
+
+def play(trajectory: Trajectory, use_sim_time: bool, timeout_s: float = 10.0) -> None:
+    rclpy.init()
+    node = Node("hexapole_trajectory", parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
+    sender = SetpointPublisher(node)
+    try:
+        if not sender.wait_for_controller(timeout_s):
+            raise TimeoutError(f"no controller on /hexapole/setpoint after {timeout_s} s")
+        state = {"start": None, "last": None}
+
+        def tick() -> None:
+            now = node.get_clock().now().nanoseconds * 1e-9
+            if state["start"] is None:
+                state["start"] = now
+            point = trajectory.at(now - state["start"])
+            if state["last"] is None or not np.array_equal(point, state["last"]):
+                sender.send(point)
+                state["last"] = point
+            if now - state["start"] > trajectory.duration_s:
+                raise SystemExit(0)
+
+        node.create_timer(float(trajectory.time_s[1] - trajectory.time_s[0]) if len(trajectory.time_s) > 1 else 0.005, tick)
+        try:
+            rclpy.spin(node)
+        except SystemExit:
+            pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--speed", type=float, default=None, help="largest setpoint speed, m/s (default: half the force capacity over the drag, ~40 um/s)")
+    common.add_argument("--sample-time", type=float, default=0.005, help="setpoint sampling, s")
+    common.add_argument("--start", type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=("X", "Y", "Z"), help="where the bead is now, m")
+    common.add_argument("--use-sim-time", action="store_true", help="follow /clock (lock-step graph)")
+    common.add_argument("--dry-run", action="store_true", help="print the trajectory's waypoints and duration, publish nothing")
+    shapes = parser.add_subparsers(dest="shape", required=True)
+    point = shapes.add_parser("point", parents=[common], help="one point, reached at the speed limit")
+    for axis in "xyz":
+        point.add_argument(axis, type=float)
+    point.add_argument("--unit", choices=("m", "um", "nm"), default="m")
+    shapes.add_parser("csv", parents=[common], help="a CSV with columns x_m,y_m,z_m,dwell_s").add_argument("file")
+    steps = shapes.add_parser("steps", parents=[common], help="equal steps along one axis (Fig. 12)")
+    steps.add_argument("--axis", choices=tuple(AXES), default="x")
+    steps.add_argument("--step", type=float, default=100e-9, help="m")
+    steps.add_argument("--count", type=int, default=5)
+    steps.add_argument("--dwell", type=float, default=2.0, help="s per step")
+    raster = shapes.add_parser("raster", parents=[common], help="a serpentine grid (Fig. 11)")
+    raster.add_argument("--counts", type=int, nargs=3, default=(5, 5, 3))
+    raster.add_argument("--steps", type=float, nargs=3, default=(20e-6, 20e-6, 5e-6), help="m")
+    raster.add_argument("--dwell", type=float, default=10.0, help="s per point")
+    cube = shapes.add_parser("cube", parents=[common], help="the outline of a cube (Fig. 13)")
+    cube.add_argument("--edge", type=float, default=10e-6, help="m")
+    args = parser.parse_args(argv)
+    args.scale = {"m": 1.0, "um": 1e-6, "nm": 1e-9}[getattr(args, "unit", "m")]
+    if args.shape == "cube" and args.speed is None:
+        args.speed = 5e-6  # the paper's 5 um/s
+    try:
+        trajectory = build(args)
+        if args.dry_run:
+            print(f"{len(trajectory.time_s)} setpoints over {trajectory.duration_s:.2f} s; ends at {trajectory.point_m[-1].tolist()} m")
+            return 0
+        play(trajectory, args.use_sim_time)
+    except (ValueError, TimeoutError, OSError) as error:
+        print(f"send-trajectory: {error}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
