@@ -21,6 +21,7 @@ from .ros_conventions import (
     CONTROL_QOS, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_SETPOINT,
     declare_parameters, fill_xyz, msg_to_time, point_to_array,
 )
+from .ros_diagnostics import NodeDiagnostics
 from .setpoint_gate import SetpointGate
 from .stability import PROPORTIONAL
 
@@ -39,6 +40,10 @@ class ControllerNode(Node):
         self.status_pub = self.create_publisher(ControllerStatus, TOPIC_CONTROLLER_STATUS, CONTROL_QOS)
         self.create_subscription(BeadPosition, TOPIC_BEAD_POSITION, self._on_position, CONTROL_QOS)
         self.create_subscription(PointStamped, TOPIC_SETPOINT, self._on_setpoint, CONTROL_QOS)
+        self.diagnostics = NodeDiagnostics(self, lambda: {
+            "mode": self.servo.mode, "rejected_setpoints": self.gate.rejected, "rejected_measurements": self.rejected_measurements,
+            "setpoint_m": self.gate.setpoint_m.tolist(),
+        })
         self.get_logger().info(f"mode {self.servo.mode}, P stability bound {cp.stability_bound(PROPORTIONAL, self.params) * 1e6:.3f} uN/m")
 
     def _on_set_parameters(self, changes) -> SetParametersResult:
@@ -69,6 +74,7 @@ class ControllerNode(Node):
             self.get_logger().warning(f"measurement refused (status {msg.status}, frame {msg.header.frame_id!r}); {self.rejected_measurements} so far", throttle_duration_sec=1.0)
             return
         command = self.servo.update(measured, self.gate.setpoint_m)
+        self.diagnostics.tick()
         now = self.get_clock().now().to_msg()
         out = CoilCurrents()
         out.header.stamp, out.header.frame_id = now, msg.header.frame_id

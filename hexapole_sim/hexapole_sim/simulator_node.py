@@ -31,6 +31,8 @@ from hexapole_control.ros_conventions import (
     declare_parameters, fill_xyz, msg_to_time, point_to_array, stamp_key, time_to_msg,
 )
 
+from hexapole_control.ros_diagnostics import WARN, OK, NodeDiagnostics
+
 from .simulator_parameters import DEFAULTS, DESCRIPTIONS, LOCKSTEP, REALTIME, make_plant
 
 STAGE_RANGE_M = 10e-6  # the piezo stage moves +-10 um (20 um range)
@@ -64,6 +66,10 @@ class SimulatorNode(Node):
             self._tick_times = deque(maxlen=int(p["measurement_delay_steps"]) + 1)  # wall times of the last d + 1 ticks
             self._pending_key = None
             self.create_timer(self.ts, self._realtime_tick)
+        self.diagnostics = NodeDiagnostics(
+            self, lambda: {"time_mode": p["time_mode"], "tick": self.plant.tick, "missed_deadlines": self.missed_deadlines},
+            lambda: (WARN, f"{self.missed_deadlines} missed deadlines") if self.missed_deadlines else (OK, "running"),
+        )
         self.get_logger().info(f"{p['time_mode']} simulation, seed {p['seed']}, t_s = {self.ts} s, delay {p['measurement_delay_steps']} frames")
 
     # --- inputs -------------------------------------------------------------
@@ -96,6 +102,7 @@ class SimulatorNode(Node):
 
     # --- outputs ------------------------------------------------------------
     def _publish_frame(self, frame_stamp, now_stamp) -> None:
+        self.diagnostics.tick()
         m = self.plant.measurement
         msg = BeadPosition()
         msg.header.stamp, msg.header.frame_id = frame_stamp, self.params["frame_id"]

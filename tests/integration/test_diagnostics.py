@@ -1,0 +1,25 @@
+"""Every loop node reports its rate and counters on /diagnostics."""
+
+from __future__ import annotations
+
+from diagnostic_msgs.msg import DiagnosticArray
+
+from hexapole_control.ros_diagnostics import TOPIC_DIAGNOSTICS
+from hexapole_sim.graph import CONTROLLER, SIMULATOR, Graph
+
+
+def test_nodes_publish_diagnostics(probe, params_file, tmp_path):
+    path = params_file({SIMULATOR: {"seed": 2}})
+    arrays = probe.collect(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
+
+    def latest(name):
+        found = [s for a in list(arrays) for s in a.status if s.name == name]
+        return {kv.key: kv.value for kv in found[-1].values} if found else None
+
+    with Graph(path, tmp_path / "logs"):
+        # two reports each, so that the second rate covers a full period of a running loop
+        probe.wait_for(lambda: sum(s.name == SIMULATOR for a in list(arrays) for s in a.status) >= 3, 60, "simulator diagnostics")
+        probe.wait_for(lambda: sum(s.name == CONTROLLER for a in list(arrays) for s in a.status) >= 3, 60, "controller diagnostics")
+    sim, ctrl = latest(SIMULATOR), latest(CONTROLLER)
+    assert float(sim["loop_rate_hz"]) > 50 and int(sim["missed_deadlines"]) == 0 and sim["time_mode"] == "lockstep"
+    assert float(ctrl["loop_rate_hz"]) > 50 and ctrl["mode"] == "minimum_variance" and int(ctrl["rejected_setpoints"]) == 0
