@@ -67,7 +67,8 @@ class SimulatorNode(Node):
             self._pending_key = None
             self.create_timer(self.ts, self._realtime_tick)
         self.diagnostics = NodeDiagnostics(
-            self, lambda: {"time_mode": p["time_mode"], "tick": self.plant.tick, "missed_deadlines": self.missed_deadlines},
+            self, lambda: {"time_mode": p["time_mode"], "tick": self.plant.tick, "missed_deadlines": self.missed_deadlines,
+                           "coil_input": "fresh" if self._inputs_fresh() else "stale: zero current"},
             lambda: (WARN, f"{self.missed_deadlines} missed deadlines") if self.missed_deadlines else (OK, "running"),
         )
         self.get_logger().info(f"{p['time_mode']} simulation, seed {p['seed']}, t_s = {self.ts} s, delay {p['measurement_delay_steps']} frames")
@@ -95,10 +96,12 @@ class SimulatorNode(Node):
             return
         self.plant.stage_offset_m = offset
 
+    def _inputs_fresh(self) -> bool:
+        return self._sim_time() - self._applied_time_s <= self.params["input_timeout_s"] + 1e-12
+
     def _currents_for_next_step(self) -> np.ndarray:
         with self._lock:
-            fresh = self._sim_time() - self._applied_time_s <= self.params["input_timeout_s"] + 1e-12
-            return self._applied.copy() if fresh else np.zeros(6)
+            return self._applied.copy() if self._inputs_fresh() else np.zeros(6)
 
     # --- outputs ------------------------------------------------------------
     def _publish_frame(self, frame_stamp, now_stamp) -> None:
