@@ -1,0 +1,175 @@
+"""One-frame 3-D bead tracker (paper Sec. III): frame checks, symmetric lateral
+centre, radius vector, z match against the calibrated model, and a status.
+
+Status: TRACKING (x, y, z finite), OUT_OF_RANGE (the z match sits on the edge
+of the calibrated range: x, y finite, z NaN) or LOST (everything NaN, with a
+reason: wrong encoding or size, saturated, too dark, no bead, the image is not
+one symmetric bead (a second bead, debris), no convergence, or a radius vector
+that the model does not explain). Positions are metres relative to the ROI
+centre, x along columns and y along rows (hexapole_sim.camera's convention);
+the node maps them into the measurement frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+from .centroid import SymmetricFit, refine_symmetric, thresholded_centroid
+from .radial_profile import RadialProfiler
+from .z_model import ZModel
+
+
+class TrackStatus(Enum):
+    TRACKING = 0
+    LOST = 1
+    OUT_OF_RANGE = 2
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Camera description and thresholds; the defaults match hexapole_sim.camera.CameraConfig."""
+
+    roi_px: tuple = (128, 128)
+    pixel_size_m: float = 100e-9
+    bit_depth: int = 16
+    gain_e_per_adu: float = 0.5
+    offset_adu: float = 100.0
+    read_noise_e: float = 1.6
+    saturation_adu: float = 60100.0  # full well 30000 e- at 0.5 e-/ADU plus the offset
+    bin_width_px: float = 0.25
+    min_background_e: float = 300.0  # darker than this: LOST
+    max_saturated_fraction: float = 0.0  # any clipped pixel makes the frame unusable
+    detection_sigma: float = 6.0  # bead pixels of the 4x4-binned image differ from the background by this many stds
+    min_bead_bins: int = 4
+    start_sigma: float = 5.0  # threshold of the starting centroid, full-resolution stds
+    edge_margin_px: float = 8.0  # the centre must be this far inside the ROI
+    max_lateral_chi2: float = 2.0  # symmetric-model misfit per pixel (1 for one clean bead)
+    max_z_chi2: float = 12.0  # radius-vector misfit per bin: <= 7 in range (docs/tracking.md), >= 25 for false matches beyond it
+    max_iterations: int = 8
+
+    def __post_init__(self) -> None:
+        if self.bit_depth not in (8, 16):
+            raise ValueError(f"bit_depth must be 8 or 16, got {self.bit_depth!r}")
+        for name in ("pixel_size_m", "gain_e_per_adu", "bin_width_px", "saturation_adu"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"TrackerConfig.{name} must be finite and positive, got {value!r}")
+        if int(self.roi_px[0]) < 32 or int(self.roi_px[1]) < 32:
+            raise ValueError(f"roi_px must be at least 32 x 32, got {self.roi_px!r}")
+
+    @property
+    def dtype(self) -> type:
+        return np.uint16 if self.bit_depth == 16 else np.uint8
+
+    @property
+    def encoding(self) -> str:
+        return "mono16" if self.bit_depth == 16 else "mono8"
+
+    @property
+    def extra_variance_e2(self) -> float:
+        """Read noise plus quantisation variance, e^2."""
+        return self.read_noise_e**2 + self.gain_e_per_adu**2 / 12.0
+
+
+@dataclass(frozen=True)
+class TrackResult:
+    status: TrackStatus
+    x_m: float = float("nan")
+    y_m: float = float("nan")
+    z_m: float = float("nan")
+    lateral_chi2: float = float("nan")  # fit residuals (reduced chi^2)
+    z_chi2: float = float("nan")
+    brightness: float = float("nan")  # illumination relative to the calibration
+    centre_rc: tuple = (float("nan"), float("nan"))  # pixels
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class LateralResult:
+    fit: SymmetricFit
+    x_m: float
+    y_m: float
+
+
+def lost(reason: str, **values) -> TrackResult:
+    return TrackResult(TrackStatus.LOST, reason=reason, **values)
+
+
+class Tracker:
+    """Tracks one bead per frame; holds only precomputed geometry (no state between frames)."""
+
+    def __init__(self, config: TrackerConfig = TrackerConfig(), z_model: ZModel | None = None) -> None:
+        self.config = config
+        self.profiler = RadialProfiler(config.roi_px, config.bin_width_px)
+        if z_model is not None:
+            problems = []
+            if z_model.roi_px != (int(config.roi_px[0]), int(config.roi_px[1])):
+                problems.append(f"roi {z_model.roi_px} != {tuple(config.roi_px)}")
+            if abs(z_model.bin_width_px - config.bin_width_px) > 1e-12:
+                problems.append(f"bin width {z_model.bin_width_px} != {config.bin_width_px}")
+            if abs(z_model.pixel_size_m / config.pixel_size_m - 1) > 1e-9:
+                problems.append(f"pixel size {z_model.pixel_size_m} != {config.pixel_size_m}")
+            if z_model.valid.shape != (self.profiler.n_bins,):
+                problems.append(f"{z_model.valid.size} bins != {self.profiler.n_bins}")
+            if problems:
+                raise ValueError("z model does not match the tracker: " + "; ".join(problems))
+        self.z_model = z_model
+        rows, cols = (int(v) for v in config.roi_px)
+        self._binned_shape = (rows // 4, 4, cols // 4, 4)
+
+    def lateral(self, frame) -> LateralResult | TrackResult:
+        """Checks and the lateral centre; a TrackResult (LOST) when the frame is unusable."""
+        c = self.config
+        if not isinstance(frame, np.ndarray) or frame.dtype != c.dtype:
+            return lost(f"wrong encoding: expected {c.encoding} ({np.dtype(c.dtype).name})")
+        if frame.shape != (int(c.roi_px[0]), int(c.roi_px[1])):
+            return lost(f"wrong size {getattr(frame, 'shape', None)}, expected {tuple(c.roi_px)}")
+        if np.count_nonzero(frame >= min(c.saturation_adu, 2**c.bit_depth - 1)) > c.max_saturated_fraction * frame.size:
+            return lost("saturated pixels")
+        image = (frame.astype(float) - c.offset_adu) * c.gain_e_per_adu
+        rows, cols = frame.shape
+        binned = image[: self._binned_shape[0] * 4, : self._binned_shape[2] * 4].reshape(self._binned_shape).mean(axis=(1, 3))
+        background = float(np.median(binned))
+        if not background >= c.min_background_e:
+            return lost(f"too dark (background {background:.0f} e-)")
+        pixel_std = np.sqrt(background + c.extra_variance_e2)
+        significant = np.count_nonzero(np.abs(binned - background) > c.detection_sigma * pixel_std / 4)
+        if significant < c.min_bead_bins:
+            return lost("no bead")
+        start = thresholded_centroid(image - background, c.start_sigma * pixel_std)
+        if start is None:
+            return lost("no bead")
+        fit = refine_symmetric(image.ravel(), self.profiler, start, c.extra_variance_e2, c.max_iterations)
+        row, col = fit.centre_rc
+        m = c.edge_margin_px
+        values = dict(lateral_chi2=fit.chi2, centre_rc=fit.centre_rc)
+        if not fit.converged or not (np.isfinite(row) and np.isfinite(col)):
+            return lost("lateral fit did not converge", **values)
+        if not (m <= row <= rows - 1 - m and m <= col <= cols - 1 - m):
+            return lost("bead at the edge of the ROI", **values)
+        if not fit.chi2 <= c.max_lateral_chi2:
+            return lost(f"not one symmetric bead (lateral chi2 {fit.chi2:.2f})", **values)
+        x = (col - (cols - 1) / 2) * c.pixel_size_m
+        y = (row - (rows - 1) / 2) * c.pixel_size_m
+        return LateralResult(fit, x, y)
+
+    def track(self, frame) -> TrackResult:
+        """x, y, z and status of the bead in one frame."""
+        lateral = self.lateral(frame)
+        if isinstance(lateral, TrackResult):
+            return lateral
+        if self.z_model is None:
+            raise RuntimeError("Tracker.track needs a z model (Tracker.lateral works without)")
+        fit = lateral.fit
+        match = self.z_model.match(fit.profile, fit.counts, self.config.extra_variance_e2)
+        values = dict(lateral_chi2=fit.chi2, z_chi2=match.chi2, brightness=match.scale, centre_rc=fit.centre_rc)
+        if not match.in_range:
+            return TrackResult(TrackStatus.OUT_OF_RANGE, lateral.x_m, lateral.y_m, reason="outside the calibrated z range", **values)
+        if not match.chi2 <= self.config.max_z_chi2:
+            return lost(f"radius vector does not match the z model (chi2 {match.chi2:.2f})", **values)
+        if not np.all(np.isfinite([lateral.x_m, lateral.y_m, match.z_m])):
+            return lost("non-finite result", **values)
+        return TrackResult(TrackStatus.TRACKING, lateral.x_m, lateral.y_m, match.z_m, **values)
