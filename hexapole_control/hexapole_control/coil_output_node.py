@@ -2,9 +2,12 @@
 
 Subscribes /hexapole/coil_currents/command and /hexapole/bead/position (for
 tracking status); publishes /hexapole/coil_currents/applied, which in the
-simulator backend is what the simulated amplifiers drive. The safety rules
-(limit clamp, NaN/infinity rejection, watchdog, safe state on LOST) are in
-output_safety.py.
+simulator backend is what the simulated amplifiers drive; the 'dry_run' and
+'nidaqmx' backends (amplifier_backends.py) get each output first and the topic
+then says what they applied. The safety rules (limit clamp, NaN/infinity
+rejection, watchdog, safe state on LOST) are in output_safety.py. A refused
+command is answered with the held output, its reason starting
+"command refused (N so far): ...", N counting every refused command.
 """
 
 from __future__ import annotations
@@ -13,23 +16,36 @@ import rclpy
 from hexapole_msgs.msg import BeadPosition, CoilCurrents
 from rclpy.node import Node
 
+from .amplifier_backends import BACKENDS, make_backend
 from .output_safety import CoilOutputSafety, OutputDecision
 from .ros_conventions import CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, declare_parameters, msg_to_time
 
-BACKENDS = ("sim",)
 DEFAULTS = {
     "backend": "sim",
     "current_limit_a": 1.2,
     "command_timeout_s": 0.05,
     "watchdog_period_s": 0.005,
     "safe_currents_a": (0.0,) * 6,
+    "device": "Dev1",
+    "channels": "ao0:5",
+    "amperes_per_volt": (0.5,) * 6,
+    "offset_v": (0.0,) * 6,
+    "daq_range_v": 10.0,
+    "amplifier_rating_a": 1.2,
 }
 DESCRIPTIONS = {
-    "backend": "where currents go: 'sim' (publish for the simulated amplifiers)",
+    "backend": f"where currents go, one of {BACKENDS}: 'sim' publishes them for the simulated amplifiers, "
+               "'dry_run' logs the volts it would write, 'nidaqmx' writes them to the DAQ",
     "current_limit_a": "no coil current beyond +-this, A",
     "command_timeout_s": "safe state when the newest command is older than this, s (ROS clock)",
     "watchdog_period_s": "how often the watchdog looks, s (ROS clock)",
     "safe_currents_a": "currents of the safe state, A (zero by default)",
+    "device": "nidaqmx: the DAQ device name, e.g. 'Dev1'",
+    "channels": "nidaqmx: six analogue outputs of the device, coil j on the j-th, e.g. 'ao0:5'",
+    "amperes_per_volt": "dry_run, nidaqmx: current per input volt of each coil's amplifier, A/V",
+    "offset_v": "dry_run, nidaqmx: DAQ volts at zero current per channel, V",
+    "daq_range_v": "dry_run, nidaqmx: the DAQ outputs within +-this, V",
+    "amplifier_rating_a": "dry_run, nidaqmx: the amplifiers' rated current; current_limit_a must not exceed it, A",
 }
 
 
@@ -37,37 +53,42 @@ class CoilOutputNode(Node):
     def __init__(self) -> None:
         super().__init__("hexapole_coil_output")
         p = declare_parameters(self, DEFAULTS, DESCRIPTIONS)
-        if p["backend"] not in BACKENDS:
-            raise ValueError(f"backend {p['backend']!r} is not available; known: {BACKENDS}")
         self.safety = CoilOutputSafety(p["current_limit_a"], p["command_timeout_s"], tuple(p["safe_currents_a"]))
         self.applied_pub = self.create_publisher(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
         self.create_subscription(CoilCurrents, TOPIC_COMMAND, self._on_command, CONTROL_QOS)
         self.create_subscription(BeadPosition, TOPIC_BEAD_POSITION, self._on_position, CONTROL_QOS)
         self.create_timer(p["watchdog_period_s"], self._on_watchdog)
+        self.backend = make_backend(p, lambda text: self.get_logger().info(text, throttle_duration_sec=1.0))
         self._publish(self.safety.output, None)
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _publish(self, decision: OutputDecision, answered: CoilCurrents | None) -> None:
+    def _publish(self, decision: OutputDecision, answered: CoilCurrents | None, refusal: str = "") -> None:
+        if self.backend is not None:
+            self.backend.apply(decision.currents_a)
         msg = CoilCurrents()
         msg.header.stamp = self.get_clock().now().to_msg()
         if answered is not None:
             msg.header.frame_id, msg.measurement_stamp = answered.header.frame_id, answered.measurement_stamp
         msg.currents_a = decision.currents_a.tolist()
-        msg.clamped, msg.safe_state, msg.reason = decision.clamped, decision.safe_state, decision.reason
+        msg.clamped, msg.safe_state = decision.clamped, decision.safe_state
+        msg.reason = "; ".join(filter(None, (refusal, decision.reason)))
         self.applied_pub.publish(msg)
 
     def _on_command(self, msg: CoilCurrents) -> None:
         was_safe = self.safety.output.safe_state
         decision, rejected = self.safety.on_command(list(msg.currents_a), self._now())
+        refusal = ""
         if rejected:
-            self.get_logger().warning(f"command refused: {rejected} (counters {self.safety.counters})", throttle_duration_sec=1.0)
+            counters = self.safety.counters
+            refusal = f"command refused ({counters.rejected_non_finite + counters.rejected_shape} so far): {rejected}"
+            self.get_logger().warning(f"{refusal} (counters {counters})", throttle_duration_sec=1.0)
         elif decision.clamped:
             self.get_logger().warning(f"command {decision.reason}", throttle_duration_sec=1.0)
         if was_safe and not decision.safe_state:
             self.get_logger().info("commands arriving: leaving the safe state")
-        self._publish(decision, msg)
+        self._publish(decision, msg, refusal)
 
     def _on_watchdog(self) -> None:
         was_safe = self.safety.output.safe_state
@@ -81,6 +102,12 @@ class CoilOutputNode(Node):
             decision = self.safety.on_tracking_lost(f"bead position status {msg.status} at t = {msg_to_time(msg.header.stamp):.3f} s")
             self.get_logger().warning(f"SAFE STATE: {decision.reason}")
             self._publish(decision, None)
+
+    def stop(self) -> None:
+        """Called by node_runner on shutdown: the backend leaves the coils at zero current."""
+        if self.backend is not None:
+            self.backend.close()
+            self.backend = None
 
 
 def main(args=None) -> None:

@@ -91,22 +91,27 @@ class InverseForceModel:
 
     def allocate(self, desired_force_n: np.ndarray, position_m: np.ndarray) -> Allocation:
         """Currents for desired forces (..., 3) at positions (..., 3), both in the measurement frame."""
-        f_hat = to_actuation(desired_force_n) / self.force_gain_n
+        force = np.asarray(desired_force_n, dtype=float)
+        # direction and length separately, so that no finite force overflows: F = t u with max |u_i| = 1
+        length = np.max(np.abs(force), axis=-1)
+        direction = force / np.where(length > 0, length, 1.0)[..., None]
         p_hat = to_actuation(position_m) / self.pole_distance_m
         gain = 1.0 / self.j_di
         offset = -gain * self.j_p * p_hat  # dI at zero desired force (eq. 9, second term)
-        slope = gain * f_hat  # dI per unit scale of the desired force
-        # largest scale s in [0, 1] with |s slope + offset| <= limit on every axis
+        slope = gain * to_actuation(direction) / self.force_gain_n  # dI per newton along the direction
+        # largest length t with |t slope + offset| <= limit on every axis
         headroom = self.di_limit - np.sign(slope) * offset
         with np.errstate(divide="ignore", invalid="ignore"):
             per_axis = np.where(np.abs(slope) > 0, headroom / np.abs(slope), np.inf)
-        scale = np.clip(np.min(per_axis, axis=-1), 0.0, 1.0)
-        saturated = scale < 1.0
-        d_i = np.clip(scale[..., None] * slope + offset, -self.di_limit, self.di_limit)
+        feasible = np.clip(np.min(per_axis, axis=-1), 0.0, None)
+        applied_length = np.minimum(length, feasible)
+        scale = np.where(length > 0, applied_length / np.where(length > 0, length, 1.0), 1.0)
+        saturated = applied_length < length
+        d_i = np.clip(applied_length[..., None] * slope + offset, -self.di_limit, self.di_limit)
         c = np.broadcast_to(self.bias, d_i.shape)
         i_hat = np.stack([(c + d_i) / 2.0, (c - d_i) / 2.0], axis=-1).reshape(d_i.shape[:-1] + (6,))
         i_hat = np.clip(i_hat, -1.0, 1.0)  # rounding guard only; the allocation keeps it within
-        applied = scale[..., None] * np.asarray(desired_force_n, dtype=float)
+        applied = applied_length[..., None] * direction
         return Allocation(i_hat * self.max_current_a, i_hat, applied, scale, saturated)
 
     def linear_force_n(self, i_hat: np.ndarray, position_m: np.ndarray) -> np.ndarray:

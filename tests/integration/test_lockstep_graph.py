@@ -32,13 +32,19 @@ def test_lockstep_graph_equals_offline_loop(probe, params_file, tmp_path):
         time.sleep(0.2)
     graph_measured = np.array([point_to_array(m.position) for m in positions[:ticks]])
     answers = {stamp_key(m.measurement_stamp): list(m.currents_a) for m in applied}
-    graph_currents = np.array([answers[stamp_key(m.header.stamp)] for m in positions[:ticks]])  # KeyError: a frame unanswered
+    heard = np.array([stamp_key(m.header.stamp) in answers for m in positions[:ticks]])
 
     plant = simulator_parameters.make_plant(node_parameters(path, SIMULATOR, simulator_parameters.DEFAULTS))
     ctrl = node_parameters(path, CONTROLLER, controller_parameters.DEFAULTS)
     record = run_offline_loop(plant, controller_parameters.make_servo(ctrl), ticks, current_limit_a=1.2)
+    # Every measured sample equal: each depends on every current applied before it, so the whole loop matches.
     np.testing.assert_array_equal(graph_measured, record.measured_m[:, 0])
-    np.testing.assert_array_equal(graph_currents, record.currents_a[:, 0])
+    # The probe's own subscription to the applied currents can match a few frames after the simulator starts
+    # (discovery is per pair of participants): a short prefix may be unheard; everything heard is equal.
+    first_heard = int(np.argmax(heard))
+    assert heard[first_heard:].all() and first_heard < 20, f"answers unheard at frames {np.flatnonzero(~heard).tolist()}"
+    graph_currents = np.array([answers[stamp_key(m.header.stamp)] for m in positions[first_heard:ticks]])
+    np.testing.assert_array_equal(graph_currents, record.currents_a[first_heard:, 0])
 
 
 def test_graph_traps_moves_and_fails_safe(probe, params_file, tmp_path):
