@@ -17,7 +17,10 @@ from hexapole_msgs.msg import BeadPosition, CoilCurrents
 from rclpy.node import Node
 
 from .amplifier_backends import BACKENDS, make_backend
+from dataclasses import asdict
+
 from .output_safety import CoilOutputSafety, OutputDecision
+from .ros_diagnostics import OK, WARN, NodeDiagnostics
 from .ros_conventions import CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, declare_parameters, msg_to_time
 
 DEFAULTS = {
@@ -59,6 +62,10 @@ class CoilOutputNode(Node):
         self.create_subscription(BeadPosition, TOPIC_BEAD_POSITION, self._on_position, CONTROL_QOS)
         self.create_timer(p["watchdog_period_s"], self._on_watchdog)
         self.backend = make_backend(p, lambda text: self.get_logger().info(text, throttle_duration_sec=1.0))
+        self.diagnostics = NodeDiagnostics(
+            self, lambda: {"backend": p["backend"], "safe_state": self.safety.output.safe_state, **asdict(self.safety.counters)},
+            lambda: (WARN, f"SAFE STATE: {self.safety.output.reason}") if self.safety.output.safe_state else (OK, "applying commands"),
+        )
         self._publish(self.safety.output, None)
 
     def _now(self) -> float:
@@ -77,6 +84,7 @@ class CoilOutputNode(Node):
         self.applied_pub.publish(msg)
 
     def _on_command(self, msg: CoilCurrents) -> None:
+        self.diagnostics.tick()
         was_safe = self.safety.output.safe_state
         decision, rejected = self.safety.on_command(list(msg.currents_a), self._now())
         refusal = ""

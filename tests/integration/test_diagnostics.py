@@ -5,7 +5,7 @@ from __future__ import annotations
 from diagnostic_msgs.msg import DiagnosticArray
 
 from hexapole_control.ros_diagnostics import TOPIC_DIAGNOSTICS
-from hexapole_sim.graph import CONTROLLER, SIMULATOR, Graph
+from hexapole_sim.graph import COIL_OUTPUT, CONTROLLER, SIMULATOR, Graph
 
 
 def test_nodes_publish_diagnostics(probe, params_file, tmp_path):
@@ -20,6 +20,9 @@ def test_nodes_publish_diagnostics(probe, params_file, tmp_path):
         # two reports each, so that the second rate covers a full period of a running loop
         probe.wait_for(lambda: sum(s.name == SIMULATOR for a in list(arrays) for s in a.status) >= 3, 60, "simulator diagnostics")
         probe.wait_for(lambda: sum(s.name == CONTROLLER for a in list(arrays) for s in a.status) >= 3, 60, "controller diagnostics")
-    sim, ctrl = latest(SIMULATOR), latest(CONTROLLER)
+        probe.wait_for(lambda: sum(s.name == COIL_OUTPUT for a in list(arrays) for s in a.status) >= 3, 60, "output diagnostics")
+    sim, ctrl, out = latest(SIMULATOR), latest(CONTROLLER), latest(COIL_OUTPUT)
+    assert float(out["loop_rate_hz"]) > 50 and out["safe_state"] == "False" and int(out["rejected_non_finite"]) == 0
+    assert int(out["accepted"]) > 100 and out["backend"] == "sim"
     assert float(sim["loop_rate_hz"]) > 50 and int(sim["missed_deadlines"]) == 0 and sim["time_mode"] == "lockstep"
     assert float(ctrl["loop_rate_hz"]) > 50 and ctrl["mode"] == "minimum_variance" and int(ctrl["rejected_setpoints"]) == 0
