@@ -4,6 +4,11 @@ Invariants (architecture.md): never a current beyond the configured limit,
 never a NaN or an infinity, and a safe state (zero current, or a configured
 hold) when commands stop arriving for longer than a timeout or the tracker
 reports the bead lost. Every rejection is counted and carries a reason.
+
+Amplifiers that must not see a current step can be given ramp_time_s > 0:
+the output then moves linearly into the safe state (from the last output) and
+out of it (towards the newest command) over that time. Every intermediate
+value lies between two values already within the limit.
 """
 
 from __future__ import annotations
@@ -49,6 +54,7 @@ class CoilOutputSafety:
     current_limit_a: float = 1.2
     command_timeout_s: float = 0.05
     safe_currents_a: tuple = (0.0,) * N_COILS
+    ramp_time_s: float = 0.0
     counters: SafetyCounters = field(default_factory=SafetyCounters)
 
     def __post_init__(self) -> None:
@@ -59,9 +65,35 @@ class CoilOutputSafety:
         safe = np.asarray(self.safe_currents_a, dtype=float)
         if safe.shape != (N_COILS,) or not np.all(np.isfinite(safe)) or np.any(np.abs(safe) > self.current_limit_a):
             raise ValueError(f"safe_currents_a must be {N_COILS} finite currents within the limit, got {self.safe_currents_a!r}")
+        if not (np.isfinite(self.ramp_time_s) and self.ramp_time_s >= 0):
+            raise ValueError(f"ramp_time_s must be finite and >= 0, got {self.ramp_time_s!r}")
         self._safe = safe
         self._last_command_time: float | None = None
+        self._command = safe.copy()  # the newest accepted (clamped) command
+        self._ramp: tuple[str, np.ndarray, float] | None = None  # ('to_safe' | 'from_safe', start currents, start time)
         self._output = self._safe_decision("no command yet")
+
+    @property
+    def ramping(self) -> bool:
+        return self._ramp is not None
+
+    def _ramped(self, target: np.ndarray, now_s: float) -> np.ndarray:
+        """Currents on the way from the ramp's start to target at now_s; ends the ramp when there."""
+        _, start, t0 = self._ramp
+        fraction = min(1.0, max(0.0, (now_s - t0) / self.ramp_time_s))
+        if fraction >= 1.0:
+            self._ramp = None
+        return start + fraction * (target - start)
+
+    def _enter_safe(self, reason: str, now_s: float | None) -> OutputDecision:
+        if self.ramp_time_s > 0 and now_s is not None:
+            self._ramp = ("to_safe", self._output.currents_a.copy(), now_s)
+            currents = self._ramped(self._safe, now_s)
+            self._output = OutputDecision(currents, False, True, reason + f" (ramping to the safe currents over {self.ramp_time_s} s)")
+        else:
+            self._ramp = None
+            self._output = self._safe_decision(reason)
+        return self._output
 
     @property
     def output(self) -> OutputDecision:
@@ -84,24 +116,36 @@ class CoilOutputSafety:
         self.counters.accepted += 1
         self.counters.clamped += int(clamped)
         self._last_command_time = now_s
+        self._command = clipped
         reason = f"clamped to +-{self.current_limit_a} A" if clamped else ""
-        self._output = OutputDecision(clipped, clamped, False, reason)
+        if self.ramp_time_s > 0 and (self._output.safe_state or (self._ramp and self._ramp[0] == "to_safe")):
+            self._ramp = ("from_safe", self._output.currents_a.copy(), now_s)
+        if self._ramp is not None and self._ramp[0] == "from_safe":
+            out = self._ramped(clipped, now_s)
+            reason = "; ".join(filter(None, (reason, "ramping out of the safe state" if self._ramp else "")))
+            self._output = OutputDecision(out, clamped, False, reason)
+        else:
+            self._output = OutputDecision(clipped, clamped, False, reason)
         return self._output, None
 
     def on_tick(self, now_s: float) -> OutputDecision:
-        """Watchdog: go to the safe state when the newest command is older than the timeout."""
+        """Watchdog: go to the safe state when the newest command is older than the timeout; advance ramps."""
+        if self._ramp is not None:
+            kind = self._ramp[0]
+            target = self._safe if kind == "to_safe" else self._command
+            self._output = OutputDecision(self._ramped(target, now_s), self._output.clamped, kind == "to_safe", self._output.reason)
         if self._output.safe_state:
             return self._output
         if self._last_command_time is None or now_s - self._last_command_time > self.command_timeout_s:
             self.counters.watchdog_trips += 1
             age = "never" if self._last_command_time is None else f"{now_s - self._last_command_time:.3f} s ago"
-            self._output = self._safe_decision(f"watchdog: last command {age} (timeout {self.command_timeout_s} s)")
+            return self._enter_safe(f"watchdog: last command {age} (timeout {self.command_timeout_s} s)", now_s)
         return self._output
 
-    def on_tracking_lost(self, reason: str) -> OutputDecision:
-        """Go to the safe state at once because the bead position is not usable."""
-        if not self._output.safe_state:
-            self.counters.tracking_lost_trips += 1
-        self._output = self._safe_decision(f"tracking: {reason}")
+    def on_tracking_lost(self, reason: str, now_s: float | None = None) -> OutputDecision:
+        """Go to the safe state at once (ramping from now_s if configured): the bead position is not usable."""
         self._last_command_time = None
-        return self._output
+        if self._output.safe_state:
+            return self._output
+        self.counters.tracking_lost_trips += 1
+        return self._enter_safe(f"tracking: {reason}", now_s)

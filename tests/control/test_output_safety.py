@@ -29,3 +29,22 @@ def test_refuses_unsafe_configuration():
         CoilOutputSafety(current_limit_a=float("nan"))
     with pytest.raises(ValueError):
         CoilOutputSafety(current_limit_a=1.0, safe_currents_a=(2.0,) * 6)
+
+
+def test_ramps_into_and_out_of_the_safe_state():
+    safety = CoilOutputSafety(current_limit_a=1.0, command_timeout_s=0.05, ramp_time_s=0.1)
+    command = np.array([0.8, -0.8, 0.4, -0.4, 1.0, -1.0])
+    first, _ = safety.on_command(command, now_s=0.0)
+    assert np.allclose(first.currents_a, 0.0) and safety.ramping  # leaving the safe state starts at the safe currents
+    halfway, _ = safety.on_command(command, now_s=0.05)
+    assert np.allclose(halfway.currents_a, 0.5 * command) and not halfway.safe_state
+    there, _ = safety.on_command(command, now_s=0.1)
+    assert np.allclose(there.currents_a, command) and not safety.ramping
+    tripped = safety.on_tick(0.16)  # 60 ms without a command: watchdog
+    assert tripped.safe_state and "ramping" in tripped.reason and np.allclose(tripped.currents_a, command)
+    assert np.allclose(safety.on_tick(0.21).currents_a, 0.5 * command)
+    done = safety.on_tick(0.27)
+    assert done.safe_state and np.allclose(done.currents_a, 0.0) and not safety.ramping
+    for t in np.linspace(0.3, 0.5, 21):  # a lost bead during a ramp out: back towards zero, never beyond the limit
+        decision = safety.on_tracking_lost("LOST", now_s=t) if t > 0.4 else safety.on_command(command * 3, now_s=t)[0]
+        assert np.all(np.abs(decision.currents_a) <= 1.0) and np.all(np.isfinite(decision.currents_a))
