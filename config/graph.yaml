@@ -28,3 +28,7 @@ hexapole_coil_output:
   ros__parameters:
     current_limit_a: 1.2
     command_timeout_s: 0.05
+
+# The tracker node (hexapole_tracker) runs only with the camera backend (scripts/run-graph --camera Z_MODEL,
+# Graph(with_tracker=True)), which sets the simulator's measurement_backend to 'camera'. Its z_model_file
+# comes from --camera: a hexapole_tracker section here setting it would take precedence over -p.

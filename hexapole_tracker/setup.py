@@ -18,6 +18,8 @@ setup(
     description='Hexapole tracker: 3-D bead tracking from camera images (centroid, radial profile, z model).',
     license='Apache-2.0',
     entry_points={
-        'console_scripts': [],  # none yet
+        'console_scripts': [
+            'tracker = hexapole_tracker.tracker_node:main',
+        ],
     },
 )

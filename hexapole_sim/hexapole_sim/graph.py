@@ -26,6 +26,11 @@ NODE_MODULES = {
     CONTROLLER: "hexapole_control.controller_node",
     COIL_OUTPUT: "hexapole_control.coil_output_node",
 }
+"""The default graph (the simulator's position backend)."""
+TRACKER = "hexapole_tracker"
+TRACKER_MODULE = "hexapole_tracker.tracker_node"
+"""Added by Graph(with_tracker=True), which also switches the simulator to its camera backend."""
+NODE_ENV = {TRACKER: {"OPENBLAS_NUM_THREADS": "1"}}  # BLAS threads double the tracker core's CPU time
 
 
 def _die_with_parent() -> None:
@@ -39,33 +44,44 @@ class NodeProcess:
     command: list[str]
     log_path: Path
     process: subprocess.Popen | None = None
+    env: dict | None = None  # added to the launcher's environment
 
 
 class Graph:
-    """The simulator, controller and coil-output nodes as child processes."""
+    """The simulator, controller and coil-output nodes (and with_tracker: the tracker) as child processes.
+
+    with_tracker: the simulator publishes camera images (measurement_backend
+    'camera') and the tracker node turns them into bead positions; the z model
+    comes from the tracker's z_model_file parameter (params file or overrides).
+    """
 
     def __init__(self, params_file: str | Path, log_dir: str | Path, time_mode: str = "lockstep",
-                 overrides: dict[str, dict[str, str]] | None = None, nodes=tuple(NODE_MODULES)) -> None:
+                 overrides: dict[str, dict[str, str]] | None = None, nodes=tuple(NODE_MODULES), with_tracker: bool = False) -> None:
         self.params_file = Path(params_file).resolve()
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.time_mode = time_mode
         self.nodes: dict[str, NodeProcess] = {}
+        modules = dict(NODE_MODULES, **({TRACKER: TRACKER_MODULE} if with_tracker else {}))
+        nodes = tuple(nodes) + ((TRACKER,) if with_tracker and TRACKER not in nodes else ())
         for name in nodes:
             extra = {"use_sim_time": "true" if (time_mode == "lockstep" and name != SIMULATOR) else "false"}
             if name == SIMULATOR:
                 extra["time_mode"] = time_mode
+                if with_tracker:
+                    extra["measurement_backend"] = "camera"
             extra.update((overrides or {}).get(name, {}))
-            command = [sys.executable, "-m", NODE_MODULES[name], "--ros-args", "--params-file", str(self.params_file)]
+            command = [sys.executable, "-m", modules[name], "--ros-args", "--params-file", str(self.params_file)]
             for key, value in extra.items():
                 command += ["-p", f"{key}:={value}"]
-            self.nodes[name] = NodeProcess(name, command, self.log_dir / f"{name}.log")
+            self.nodes[name] = NodeProcess(name, command, self.log_dir / f"{name}.log", env=NODE_ENV.get(name, {}))
 
     def start(self, name: str | None = None) -> None:
         """Start every node, or one (again, after it was killed)."""
         for node in ([self.nodes[name]] if name else self.nodes.values()):
             log = open(node.log_path, "ab")
-            node.process = subprocess.Popen(node.command, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            env = dict(os.environ, **node.env) if node.env else None
+            node.process = subprocess.Popen(node.command, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
                                             preexec_fn=_die_with_parent, start_new_session=True)
             log.close()
 
@@ -114,8 +130,10 @@ def main(argv=None) -> int:
     parser.add_argument("--params", default=str(Path(__file__).resolve().parents[2] / "config" / "graph.yaml"), help="ROS 2 params YAML (default: config/graph.yaml)")
     parser.add_argument("--time-mode", choices=("lockstep", "realtime"), default="realtime", help="realtime: 200 Hz wall clock (default); lockstep: /clock from the simulator")
     parser.add_argument("--log-dir", default="log/graph", help="one log file per node (default: log/graph)")
+    parser.add_argument("--camera", metavar="Z_MODEL", help="camera backend and tracker node, with this z model (scripts/calibrate-z)")
     args = parser.parse_args(argv)
-    graph = Graph(args.params, args.log_dir, time_mode=args.time_mode)
+    overrides = {TRACKER: {"z_model_file": str(Path(args.camera).resolve())}} if args.camera else None
+    graph = Graph(args.params, args.log_dir, time_mode=args.time_mode, overrides=overrides, with_tracker=bool(args.camera))
     stop = {"now": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
     graph.start()

@@ -71,6 +71,7 @@ class Measurement:
     position_m: np.ndarray  # (B, 3), measurement frame, exposure average plus noise plus stage offset
     frame_index: int  # index n of the frame; its exposure is centred on tick n
     exposure_centre_s: float  # n t_s
+    substep_means_m: np.ndarray | None = None  # (S, B, 3): the exposure's substep mean positions plus stage offset (no noise)
 
 
 class BeadPlant:
@@ -103,6 +104,10 @@ class BeadPlant:
         d = config.measurement_delay_steps
         self._frames = deque([self.position_m.copy() for _ in range(d)], maxlen=d)  # frames k-d .. k-1
         self._partial = self.position_m * (config.exposure_time_s / 2.0)  # frame k's first half, integral of x dt
+        # Motion blur for the camera backend: the substep means of each frame's exposure (its average is the frame).
+        start = [self.position_m.copy()] * (2 * half if half else 1)
+        self._frame_means = deque([np.array(start) for _ in range(d)], maxlen=d)
+        self._partial_means = [self.position_m.copy()] * half
         self._measurement = self._deliver()
 
     @property
@@ -117,7 +122,7 @@ class BeadPlant:
     def _deliver(self) -> Measurement:
         noise = self.rng.standard_normal((self.batch, 3)) * self._noise_std
         n = self.tick - self.config.measurement_delay_steps
-        return Measurement(self._frames[0] + noise, n, n * self.config.sample_time_s)
+        return Measurement(self._frames[0] + noise, n, n * self.config.sample_time_s, self._frame_means[0])
 
     def force_n(self, position_m: np.ndarray, currents_a: np.ndarray) -> np.ndarray:
         """Total deterministic force on the beads (magnetic plus buoyant weight), newtons."""
@@ -131,6 +136,7 @@ class BeadPlant:
         dt, exposure = self.config.substep_s, self.config.exposure_time_s
         x = self.position_m
         this_frame, next_frame = self._partial, np.zeros_like(x)
+        this_means, next_means = list(self._partial_means), []
         point_sample = x.copy()
         for s in range(self.config.substeps):
             drift = self.force_n(x, currents) * (dt / self.drag)
@@ -140,12 +146,15 @@ class BeadPlant:
                 mean = x + drift / 2.0 + increment / 2.0 + draws[1] * self._bridge_std
                 if self._in_this_frame[s]:
                     this_frame = this_frame + mean * dt
+                    this_means.append(mean)
                 else:
                     next_frame = next_frame + mean * dt
+                    next_means.append(mean)
             x = x + drift + increment
         frame = this_frame / exposure if exposure > 0 else point_sample
         self._frames.append(frame + self.stage_offset_m)
-        self._partial = next_frame
+        self._frame_means.append(np.array(this_means if exposure > 0 else [point_sample]) + self.stage_offset_m)
+        self._partial, self._partial_means = next_frame, next_means
         self.position_m = x
         self.tick += 1
         self._measurement = self._deliver()

@@ -1,8 +1,14 @@
-"""Simulator node: the bead, the amplifiers and (until the camera exists) the tracker.
+"""Simulator node: the bead, the amplifiers and the camera (or, by default, an ideal tracker).
 
-Publishes /hexapole/bead/position (exposure-averaged position plus noise, the
-measurement backend), /hexapole/sim/true_position and, in lock-step, /clock;
-subscribes /hexapole/coil_currents/applied and /hexapole/stage/command.
+Publishes /hexapole/sim/true_position, in lock-step /clock, and the
+measurement of frame k - d, by `measurement_backend`:
+  - 'position' (default): /hexapole/bead/position, the exposure-averaged
+    position plus Gaussian noise (an ideal tracker);
+  - 'camera': /hexapole/camera/image_raw (sensor_msgs/Image, mono16) and
+    /hexapole/camera/camera_info, rendered by hexapole_sim.image_backend from
+    the exposure's substep positions; the tracker node turns them into
+    /hexapole/bead/position with the image's stamp.
+Subscribes /hexapole/coil_currents/applied and /hexapole/stage/command.
 
 Lock-step: tick k publishes /clock = start + k t_s and frame k - d, waits (up
 to answer_timeout_s of wall time) for the applied current that answers that
@@ -24,7 +30,9 @@ import rclpy
 from geometry_msgs.msg import PointStamped
 from hexapole_msgs.msg import BeadPosition, CoilCurrents
 from rclpy.node import Node
+from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import CameraInfo, Image
 
 from hexapole_control.ros_conventions import (
     CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_STAGE_COMMAND, TOPIC_TRUE_POSITION,
@@ -33,9 +41,39 @@ from hexapole_control.ros_conventions import (
 
 from hexapole_control.ros_diagnostics import WARN, OK, NodeDiagnostics
 
-from .simulator_parameters import DEFAULTS, DESCRIPTIONS, LOCKSTEP, REALTIME, make_plant
+from .simulator_parameters import (
+    CAMERA_BACKEND, DEFAULTS, DESCRIPTIONS, LOCKSTEP, POSITION_BACKEND, REALTIME, make_camera_backend, make_plant,
+)
 
 STAGE_RANGE_M = 10e-6  # the piezo stage moves +-10 um (20 um range)
+TOPIC_IMAGE = "/hexapole/camera/image_raw"
+TOPIC_CAMERA_INFO = "/hexapole/camera/camera_info"
+IMAGE_QOS = QoSProfile(reliability=CONTROL_QOS.reliability, history=CONTROL_QOS.history, depth=10, durability=CONTROL_QOS.durability)
+"""Images: reliable (a best-effort subscriber such as the tracker's SENSOR_QOS matches too), a short queue."""
+
+
+def image_message(frame: np.ndarray, encoding: str, stamp, frame_id: str) -> Image:
+    msg = Image()
+    msg.header.stamp, msg.header.frame_id = stamp, frame_id
+    msg.height, msg.width = (int(v) for v in frame.shape)
+    msg.encoding, msg.is_bigendian = encoding, 0
+    msg.step = int(frame.shape[1] * frame.itemsize)
+    msg.data = frame.astype(frame.dtype.newbyteorder("<"), copy=False).tobytes()
+    return msg
+
+
+def camera_info_message(config, stamp, frame_id: str) -> CameraInfo:
+    """Orthographic microscope camera: u = cx + x / pixel, so K holds fx = fy = 1 / pixel_size_m (pixels per metre)."""
+    msg = CameraInfo()
+    msg.header.stamp, msg.header.frame_id = stamp, frame_id
+    rows, cols = (int(v) for v in config.roi_px)
+    msg.height, msg.width = rows, cols
+    f, cx, cy = 1.0 / config.pixel_size_m, (cols - 1) / 2, (rows - 1) / 2
+    msg.distortion_model, msg.d = "plumb_bob", [0.0] * 5
+    msg.k = [f, 0.0, cx, 0.0, f, cy, 0.0, 0.0, 1.0]
+    msg.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    msg.p = [f, 0.0, cx, 0.0, 0.0, f, cy, 0.0, 0.0, 0.0, 1.0, 0.0]
+    return msg
 
 
 class SimulatorNode(Node):
@@ -46,7 +84,13 @@ class SimulatorNode(Node):
             raise ValueError(f"time_mode {p['time_mode']!r}: use {LOCKSTEP!r} or {REALTIME!r}")
         if p["time_mode"] == LOCKSTEP and self.get_parameter("use_sim_time").value:
             raise ValueError("in lock-step the simulator owns /clock: do not set use_sim_time on it")
+        if p["measurement_backend"] not in (POSITION_BACKEND, CAMERA_BACKEND):
+            raise ValueError(f"measurement_backend {p['measurement_backend']!r}: use {POSITION_BACKEND!r} or {CAMERA_BACKEND!r}")
         self.plant = make_plant(p)
+        self.camera = make_camera_backend(p) if p["measurement_backend"] == CAMERA_BACKEND else None
+        if self.camera is not None and p["time_mode"] == REALTIME:
+            self.get_logger().warning("camera backend in real time: rendering takes 15-30 ms per frame, more than t_s; "
+                                      "expect missed deadlines (use time_mode lockstep, docs/tracking.md)")
         self.ts = p["sample_time_s"]
         self.missed_deadlines = 0
         self._lock = threading.Condition()
@@ -54,7 +98,11 @@ class SimulatorNode(Node):
         self._applied_time_s = -np.inf  # simulated time when the newest applied current arrived
         self._answered: set[tuple[int, int]] = set()
         self._stopping = threading.Event()
-        self.position_pub = self.create_publisher(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
+        if self.camera is None:
+            self.position_pub = self.create_publisher(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
+        else:
+            self.image_pub = self.create_publisher(Image, TOPIC_IMAGE, IMAGE_QOS)
+            self.info_pub = self.create_publisher(CameraInfo, TOPIC_CAMERA_INFO, IMAGE_QOS)
         self.truth_pub = self.create_publisher(PointStamped, TOPIC_TRUE_POSITION, CONTROL_QOS)
         self.create_subscription(CoilCurrents, TOPIC_APPLIED, self._on_applied, CONTROL_QOS)
         self.create_subscription(PointStamped, TOPIC_STAGE_COMMAND, self._on_stage, CONTROL_QOS)
@@ -71,7 +119,8 @@ class SimulatorNode(Node):
                            "coil_input": "fresh" if self._inputs_fresh() else "stale: zero current"},
             lambda: (WARN, f"{self.missed_deadlines} missed deadlines") if self.missed_deadlines else (OK, "running"),
         )
-        self.get_logger().info(f"{p['time_mode']} simulation, seed {p['seed']}, t_s = {self.ts} s, delay {p['measurement_delay_steps']} frames")
+        self.get_logger().info(f"{p['time_mode']} simulation, seed {p['seed']}, t_s = {self.ts} s, delay {p['measurement_delay_steps']} frames, "
+                               f"{p['measurement_backend']} backend")
 
     # --- inputs -------------------------------------------------------------
     def _sim_time(self) -> float:
@@ -107,15 +156,22 @@ class SimulatorNode(Node):
     def _publish_frame(self, frame_stamp, now_stamp) -> None:
         self.diagnostics.tick()
         m = self.plant.measurement
+        truth = PointStamped()
+        truth.header.stamp, truth.header.frame_id = now_stamp, self.params["frame_id"]
+        fill_xyz(truth.point, self.plant.position_m[0])
+        if self.camera is not None:
+            frame = self.camera.frame(m.substep_means_m[:, 0], m.exposure_centre_s)
+            camera_frame = self.params["camera_frame_id"]
+            self.truth_pub.publish(truth)
+            self.info_pub.publish(camera_info_message(self.camera.config, frame_stamp, camera_frame))
+            self.image_pub.publish(image_message(frame, self.camera.config.encoding, frame_stamp, camera_frame))
+            return
         msg = BeadPosition()
         msg.header.stamp, msg.header.frame_id = frame_stamp, self.params["frame_id"]
         fill_xyz(msg.position, m.position_m[0])
         fill_xyz(msg.position_std_m, self.params["measurement_noise_m"])
         msg.status = BeadPosition.STATUS_TRACKING
         msg.frame_index = max(m.frame_index, 0)
-        truth = PointStamped()
-        truth.header.stamp, truth.header.frame_id = now_stamp, self.params["frame_id"]
-        fill_xyz(truth.point, self.plant.position_m[0])
         self.truth_pub.publish(truth)
         self.position_pub.publish(msg)
 
@@ -127,10 +183,15 @@ class SimulatorNode(Node):
         deadline = time.monotonic() + self.params["graph_wait_s"]
         while not self._stopping.is_set() and time.monotonic() < deadline:
             wanted = self.params["min_position_subscribers"]
+            if self.camera is None:
+                measurement = self.position_pub.get_subscription_count() >= wanted
+            else:  # the tracker publishes the positions: wait for it and for the images' readers
+                measurement = (self.count_publishers(TOPIC_BEAD_POSITION) >= 1
+                               and self.image_pub.get_subscription_count() >= self.params["min_image_subscribers"])
             if (self.count_subscribers(TOPIC_BEAD_POSITION) >= wanted and self.count_publishers(TOPIC_COMMAND) >= 1
                     and self.count_subscribers(TOPIC_COMMAND) >= 1 and self.count_publishers(TOPIC_APPLIED) >= 1
                     and self.count_subscribers(TOPIC_APPLIED) >= self.params["min_applied_subscribers"]
-                    and self.position_pub.get_subscription_count() >= wanted and self.clock_pub.get_subscription_count() >= 1):
+                    and measurement and self.clock_pub.get_subscription_count() >= 1):
                 time.sleep(0.5)  # the others see each other as we see them, give or take discovery
                 return True
             time.sleep(0.05)
@@ -147,7 +208,12 @@ class SimulatorNode(Node):
             self.clock_pub.publish(Clock(clock=time_to_msg(now)))
             frame_stamp = time_to_msg(start + self.plant.measurement.frame_index * self.ts)
             key = stamp_key(frame_stamp)
-            self._publish_frame(frame_stamp, time_to_msg(now))
+            try:
+                self._publish_frame(frame_stamp, time_to_msg(now))
+            except Exception:  # shut down while publishing (the camera backend renders for tens of ms): stop quietly
+                if self._stopping.is_set() or not rclpy.ok():
+                    return
+                raise
             with self._lock:
                 answered = self._lock.wait_for(lambda: key in self._answered or self._stopping.is_set(), self.params["answer_timeout_s"])
                 self._answered.discard(key)

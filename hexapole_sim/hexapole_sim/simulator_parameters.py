@@ -9,6 +9,7 @@ from .actuator_truth import ActuatorTruth
 from .plant import BeadPlant, PlantConfig
 
 LOCKSTEP, REALTIME = "lockstep", "realtime"
+POSITION_BACKEND, CAMERA_BACKEND = "position", "camera"
 
 DEFAULTS = {
     "time_mode": LOCKSTEP,
@@ -36,6 +37,12 @@ DEFAULTS = {
     "min_position_subscribers": 2,
     "min_applied_subscribers": 1,
     "frame_id": MEASUREMENT_FRAME_ID,
+    "measurement_backend": POSITION_BACKEND,
+    "min_image_subscribers": 1,
+    "camera_frame_id": "hexapole_camera",
+    "camera_roi_px": (128, 128),
+    "camera_pixel_size_m": 100e-9,
+    "camera_background_e": 7000.0,
 }
 DESCRIPTIONS = {
     "time_mode": "'lockstep' (this node owns /clock, one sample per answered frame) or 'realtime' (wall clock)",
@@ -63,7 +70,25 @@ DESCRIPTIONS = {
     "min_position_subscribers": "lock-step starts once this many subscribers see the bead position (controller, output node, plus any recorder)",
     "min_applied_subscribers": "lock-step also waits for this many subscribers of the applied currents (this node, plus any recorder)",
     "frame_id": "frame of the published positions",
+    "measurement_backend": "'position' (exposure average plus Gaussian noise as BeadPosition) or 'camera' (sensor_msgs/Image for the tracker)",
+    "min_image_subscribers": "camera backend, lock-step: also wait for this many image subscribers (the tracker, plus any recorder)",
+    "camera_frame_id": "camera backend: frame_id of the images and camera info",
+    "camera_roi_px": "camera backend: ROI rows, columns (centred on the image of the workspace origin)",
+    "camera_pixel_size_m": "camera backend: pixel size at the sample, m",
+    "camera_background_e": "camera backend: photoelectrons per pixel per frame away from the bead",
 }
+
+
+def make_camera_backend(params: dict):
+    """The camera backend these parameters describe (its noise has its own stream of the seed)."""
+    from .camera import CameraConfig
+    from .image_backend import CameraBackend
+
+    rows, cols = (int(v) for v in params["camera_roi_px"])
+    config = CameraConfig(roi_px=(rows, cols), pixel_size_m=float(params["camera_pixel_size_m"]),
+                          background_e=float(params["camera_background_e"]), frame_rate_hz=1.0 / params["sample_time_s"],
+                          exposure_time_s=params["exposure_time_s"] if params["exposure_time_s"] > 0 else params["sample_time_s"])
+    return CameraBackend(seed=int(params["seed"]), config=config)
 
 
 def make_plant(params: dict, batch: int = 1) -> BeadPlant:

@@ -14,6 +14,7 @@ its boundary is reported as out of range, never as a z.
 from __future__ import annotations
 
 from dataclasses import dataclass
+import json
 from pathlib import Path
 
 import numpy as np
@@ -117,10 +118,12 @@ class ZModel:
         in_range = bool(lo + edge < z < hi - edge and np.isfinite(z) and np.isfinite(scale) and scale > 0)
         return ZMatch(z if in_range else float("nan"), scale, chi2, in_range)
 
-    def save(self, path) -> None:
-        """Write the model as .npz (format version, knots, profiles, bins, geometry)."""
+    def save(self, path, metadata: dict | None = None) -> None:
+        """Write the model as .npz (format version, knots, profiles, bins, geometry, optional JSON metadata)."""
+        extra = {"metadata_json": np.array(json.dumps(metadata, sort_keys=True, default=str))} if metadata else {}
         np.savez(
             Path(path),
+            **extra,
             format_version=FORMAT_VERSION,
             z_m=self.z_m,
             profiles_e=self.profiles_e,
@@ -152,3 +155,9 @@ class ZModel:
                        float(fields["pixel_size_m"]), (int(roi[0]), int(roi[1])))
         except ValueError as exc:
             raise ValueError(f"z model {path}: {exc}") from exc
+
+
+def read_metadata(path) -> dict:
+    """The metadata saved with a z model ({} when there is none)."""
+    with np.load(Path(path), allow_pickle=False) as data:
+        return json.loads(str(data["metadata_json"])) if "metadata_json" in data.files else {}

@@ -1,0 +1,54 @@
+"""The camera measurement backend (pure, no rclpy): the frame the simulated camera
+takes of the plant's exposure.
+
+Geometry: the ROI is centred on the image of the workspace origin, the focal
+plane passes through it, and image axes are aligned with the measurement frame
+(x along columns, y along rows, hexapole_sim.camera's convention): a bead at
+measurement-frame position p (bead + stage offset, as the plant's substep means
+already are) is imaged at p relative to the ROI centre and focus. The tracker
+node maps its result back with the same identity (IMAGE_TO_MEASUREMENT).
+
+Motion blur: the expected image is the average of the images at the exposure's
+substep mean positions (Measurement.substep_means_m). Noise: the camera's own
+Generator, seeded from the simulator seed through a separate SeedSequence
+stream, so the plant's draws (and the position backend's trajectory) are the
+same with either backend.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .camera import BeadCamera, CameraConfig, IlluminationDrift
+from .optics import BeadOptics
+
+CAMERA_STREAM = 1
+"""SeedSequence spawn key of the camera noise (the plant uses the seed directly)."""
+
+IMAGE_TO_MEASUREMENT = np.eye(3)
+"""Rotation from the camera/tracker axes (x columns, y rows, z up from focus) to the measurement frame."""
+
+
+def camera_rng(seed: int) -> np.random.Generator:
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(int(seed), spawn_key=(CAMERA_STREAM,))))
+
+
+class CameraBackend:
+    """Renders the plant's delivered frame as a camera image (uint16/uint8 ADU, [row, col])."""
+
+    def __init__(self, seed: int = 0, config: CameraConfig = CameraConfig(), optics: BeadOptics | None = None,
+                 focus_m=(0.0, 0.0, 0.0), drift: IlluminationDrift = IlluminationDrift()) -> None:
+        self.camera = BeadCamera(optics, config)
+        self.config = config
+        self.focus_m = np.asarray(focus_m, dtype=float)
+        self.drift = drift
+        self.rng = camera_rng(seed)
+
+    def expected_image_e(self, substep_means_m, time_s: float = 0.0) -> np.ndarray:
+        """mu (e-) of one bead's exposure: substep_means_m (S, 3) in the measurement frame."""
+        positions = (np.atleast_2d(np.asarray(substep_means_m, dtype=float)) - self.focus_m) @ IMAGE_TO_MEASUREMENT
+        return self.camera.expected_image_e(positions, self.drift.scale(time_s))
+
+    def frame(self, substep_means_m, time_s: float = 0.0) -> np.ndarray:
+        """One noisy frame of the exposure."""
+        return self.camera.sample_frame(self.expected_image_e(substep_means_m, time_s), self.rng)

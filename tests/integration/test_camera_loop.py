@@ -1,0 +1,75 @@
+"""The closed loop through images: simulator camera backend -> tracker node -> controller, in lock-step.
+
+The z model is calibrated in the test on the simulated camera (a small
+calibration: +-3 um, few frames per step). Checks: the bead stays trapped
+under minimum-variance control (the exact statistical match through images
+is a later step), every applied current is finite and within the limit, the
+tracker's positions follow the true bead, and every frame is answered.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import PointStamped
+from hexapole_msgs.msg import BeadPosition, CoilCurrents
+
+from hexapole_control.ros_conventions import CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_TRUE_POSITION, point_to_array, stamp_key
+from hexapole_sim.camera import BeadCamera
+from hexapole_sim.graph import SIMULATOR, TRACKER, Graph
+from hexapole_tracker.z_calibration_run import calibrate_offline, stage_steps_m
+
+SIGMA = 63e-9  # minimum-variance spread per axis with the position backend (exact theory 62-66 nm)
+FRAMES = 500
+
+
+@pytest.fixture(scope="session")
+def z_model_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("z_model") / "z_model.npz"
+    model = calibrate_offline(BeadCamera(), stage_steps_m(3e-6), frames_per_step=6, positions=2, seed=11)
+    model.save(path, {"source": "tests/integration/test_camera_loop.py"})
+    return path
+
+
+def test_camera_loop_traps_the_bead(probe, params_file, tmp_path, z_model_file):
+    path = params_file({SIMULATOR: {"seed": 5, "min_position_subscribers": 3, "min_applied_subscribers": 2},
+                        TRACKER: {"z_model_file": str(z_model_file), "min_position_subscribers": 3}})
+    positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
+    applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
+    truth = probe.collect(PointStamped, TOPIC_TRUE_POSITION, CONTROL_QOS)
+    with Graph(path, tmp_path / "logs", with_tracker=True) as graph:
+        probe.wait_for(lambda: len(positions) >= 20, 60, "the first tracked frames")
+        started, first = time.monotonic(), len(positions)
+        probe.wait_for(lambda: len(positions) >= FRAMES, 60, f"{FRAMES} tracked frames")
+        rate = (len(positions) - first) / (time.monotonic() - started)
+        time.sleep(0.3)
+        assert all(graph.running().values()), graph.running()
+    print(f"\nlock-step through images: {rate:.1f} frames/s")
+
+    statuses = np.array([m.status for m in positions[:FRAMES]])
+    assert np.all(statuses == BeadPosition.STATUS_TRACKING), np.unique(statuses, return_counts=True)
+    measured = np.array([point_to_array(m.position) for m in positions[:FRAMES]])
+    assert np.all(np.isfinite(measured))
+    held = measured[100:]
+    mean, std = held.mean(axis=0), held.std(axis=0)
+    print(f"mean {mean * 1e9} nm, std {std * 1e9} nm")
+    assert np.all(np.abs(mean[:2]) < 3 * SIGMA)
+    assert abs(mean[2] + 26e-9) < 3 * SIGMA  # the buoyancy offset
+    assert np.all((40e-9 < std) & (std < 120e-9))
+
+    # the tracked exposure averages follow the true bead: about 11 nm rms (exposure averaging), far below the spread
+    true_at = {stamp_key(m.header.stamp): point_to_array(m.point) for m in truth}
+    pairs = [(point_to_array(m.position), true_at[stamp_key(m.header.stamp)]) for m in positions[100:FRAMES]
+             if stamp_key(m.header.stamp) in true_at]
+    assert len(pairs) > 300
+    difference = np.array([a - b for a, b in pairs])
+    rms = np.sqrt((difference**2).mean(axis=0))
+    print(f"tracked - true rms {rms * 1e9} nm")
+    assert np.all(rms < 30e-9)
+
+    answered = {stamp_key(m.measurement_stamp) for m in applied}
+    assert all(stamp_key(m.header.stamp) in answered for m in positions[:FRAMES])  # lock-step matching through the tracker
+    currents = np.array([list(m.currents_a) for m in applied])
+    assert currents.size and np.all(np.isfinite(currents)) and np.abs(currents).max() <= 1.2

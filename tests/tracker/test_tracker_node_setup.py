@@ -1,0 +1,45 @@
+"""The tracker node's start-up checks and image conversion (no node started)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from builtin_interfaces.msg import Time
+
+from hexapole_sim.simulator_node import image_message
+from hexapole_tracker.tracker_node import DEFAULTS, image_to_array, load_tracker
+from hexapole_tracker.z_model import read_metadata
+
+
+@pytest.fixture(scope="module")
+def model_file(z_model, tmp_path_factory):
+    path = tmp_path_factory.mktemp("zm") / "z.npz"
+    z_model.save(path, {"pixel_size_m": 100e-9, "note": "test"})
+    return path
+
+
+def test_load_tracker_refuses_missing_corrupt_and_mismatched_models(model_file, tmp_path):
+    assert load_tracker(dict(DEFAULTS, z_model_file=str(model_file))).z_model is not None
+    assert read_metadata(model_file)["note"] == "test"
+    with pytest.raises(ValueError, match="not set"):
+        load_tracker(dict(DEFAULTS))
+    with pytest.raises(ValueError, match="does not exist"):
+        load_tracker(dict(DEFAULTS, z_model_file=str(tmp_path / "none.npz")))
+    corrupt = tmp_path / "corrupt.npz"
+    corrupt.write_bytes(model_file.read_bytes()[:200])
+    with pytest.raises(ValueError, match="cannot read"):
+        load_tracker(dict(DEFAULTS, z_model_file=str(corrupt)))
+    with pytest.raises(ValueError, match="pixel size"):
+        load_tracker(dict(DEFAULTS, z_model_file=str(model_file), pixel_size_m=108e-9))
+
+
+def test_image_round_trip_and_malformed_images(camera, tracker):
+    frame = camera.sample_frame(camera.expected_image_e([20e-9, -30e-9, 1e-6]), np.random.default_rng(1))
+    msg = image_message(frame, "mono16", Time(sec=1, nanosec=5_000_000), "hexapole_camera")
+    back = image_to_array(msg, "mono16")
+    np.testing.assert_array_equal(back, frame)
+    result = tracker.track(back)
+    assert result.status.name == "TRACKING" and abs(result.z_m - 1e-6) < 20e-9
+    assert image_to_array(msg, "mono8") is None
+    msg.step = 10
+    assert image_to_array(msg, "mono16") is None
