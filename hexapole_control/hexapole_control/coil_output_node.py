@@ -30,6 +30,7 @@ DEFAULTS = {
     "watchdog_period_s": 0.005,
     "safe_currents_a": (0.0,) * 6,
     "ramp_time_s": 0.0,
+    "tracking_lost_timeout_s": 0.0,
     "device": "Dev1",
     "channels": "ao0:5",
     "amperes_per_volt": (0.5,) * 6,
@@ -45,6 +46,7 @@ DESCRIPTIONS = {
     "watchdog_period_s": "how often the watchdog looks, s (ROS clock)",
     "safe_currents_a": "currents of the safe state, A (zero by default)",
     "ramp_time_s": "ramp into and out of the safe state over this time instead of a step, s (0: step)",
+    "tracking_lost_timeout_s": "safe state when the bead is LOST or OUT_OF_RANGE for this long, s (0: at once)",
     "device": "nidaqmx: the DAQ device name, e.g. 'Dev1'",
     "channels": "nidaqmx: six analogue outputs of the device, coil j on the j-th, e.g. 'ao0:5'",
     "amperes_per_volt": "dry_run, nidaqmx: current per input volt of each coil's amplifier, A/V",
@@ -58,7 +60,8 @@ class CoilOutputNode(Node):
     def __init__(self) -> None:
         super().__init__("hexapole_coil_output")
         p = declare_parameters(self, DEFAULTS, DESCRIPTIONS)
-        self.safety = CoilOutputSafety(p["current_limit_a"], p["command_timeout_s"], tuple(p["safe_currents_a"]), p["ramp_time_s"])
+        self.safety = CoilOutputSafety(p["current_limit_a"], p["command_timeout_s"], tuple(p["safe_currents_a"]), p["ramp_time_s"],
+                                       p["tracking_lost_timeout_s"])
         self.applied_pub = self.create_publisher(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
         self.create_subscription(CoilCurrents, TOPIC_COMMAND, self._on_command, CONTROL_QOS)
         self.create_subscription(BeadPosition, TOPIC_BEAD_POSITION, self._on_position, CONTROL_QOS)
@@ -110,8 +113,9 @@ class CoilOutputNode(Node):
             self._publish(decision, None)
 
     def _on_position(self, msg: BeadPosition) -> None:
-        if msg.status != BeadPosition.STATUS_TRACKING and not self.safety.output.safe_state:
-            decision = self.safety.on_tracking_lost(f"bead position status {msg.status} at t = {msg_to_time(msg.header.stamp):.3f} s", self._now())
+        reason = f"bead position status {msg.status} since t = {msg_to_time(msg.header.stamp):.3f} s"
+        decision = self.safety.on_tracking_status(msg.status == BeadPosition.STATUS_TRACKING, reason, self._now())
+        if decision is not None:
             self.get_logger().warning(f"SAFE STATE: {decision.reason}")
             self._publish(decision, None)
 

@@ -55,6 +55,7 @@ class CoilOutputSafety:
     command_timeout_s: float = 0.05
     safe_currents_a: tuple = (0.0,) * N_COILS
     ramp_time_s: float = 0.0
+    tracking_lost_timeout_s: float = 0.0
     counters: SafetyCounters = field(default_factory=SafetyCounters)
 
     def __post_init__(self) -> None:
@@ -67,6 +68,9 @@ class CoilOutputSafety:
             raise ValueError(f"safe_currents_a must be {N_COILS} finite currents within the limit, got {self.safe_currents_a!r}")
         if not (np.isfinite(self.ramp_time_s) and self.ramp_time_s >= 0):
             raise ValueError(f"ramp_time_s must be finite and >= 0, got {self.ramp_time_s!r}")
+        if not (np.isfinite(self.tracking_lost_timeout_s) and self.tracking_lost_timeout_s >= 0):
+            raise ValueError(f"tracking_lost_timeout_s must be finite and >= 0, got {self.tracking_lost_timeout_s!r}")
+        self._lost_since: float | None = None
         self._safe = safe
         self._last_command_time: float | None = None
         self._command = safe.copy()  # the newest accepted (clamped) command
@@ -141,6 +145,21 @@ class CoilOutputSafety:
             age = "never" if self._last_command_time is None else f"{now_s - self._last_command_time:.3f} s ago"
             return self._enter_safe(f"watchdog: last command {age} (timeout {self.command_timeout_s} s)", now_s)
         return self._output
+
+    def on_tracking_status(self, tracking: bool, reason: str, now_s: float) -> OutputDecision | None:
+        """A bead position's status: LOST or OUT_OF_RANGE for tracking_lost_timeout_s (0: at once) means the safe state.
+
+        Returns the new decision when it went to the safe state, else None.
+        """
+        if tracking:
+            self._lost_since = None
+            return None
+        if self._lost_since is None:
+            self._lost_since = now_s
+        if self._output.safe_state or now_s - self._lost_since < self.tracking_lost_timeout_s:
+            return None
+        lasted = now_s - self._lost_since
+        return self.on_tracking_lost(f"{reason} for {lasted:.3f} s" if lasted > 0 else reason, now_s)
 
     def on_tracking_lost(self, reason: str, now_s: float | None = None) -> OutputDecision:
         """Go to the safe state at once (ramping from now_s if configured): the bead position is not usable."""

@@ -48,3 +48,18 @@ def test_ramps_into_and_out_of_the_safe_state():
     for t in np.linspace(0.3, 0.5, 21):  # a lost bead during a ramp out: back towards zero, never beyond the limit
         decision = safety.on_tracking_lost("LOST", now_s=t) if t > 0.4 else safety.on_command(command * 3, now_s=t)[0]
         assert np.all(np.abs(decision.currents_a) <= 1.0) and np.all(np.isfinite(decision.currents_a))
+
+
+def test_safe_state_after_tracking_lost_for_the_configured_time():
+    safety = CoilOutputSafety(current_limit_a=1.0, command_timeout_s=1.0, tracking_lost_timeout_s=0.02)
+    safety.on_command([0.1] * 6, now_s=0.0)
+    assert safety.on_tracking_status(False, "LOST", now_s=0.000) is None
+    assert safety.on_tracking_status(False, "LOST", now_s=0.015) is None
+    assert safety.on_tracking_status(True, "", now_s=0.016) is None  # a good frame resets the clock
+    assert safety.on_tracking_status(False, "LOST", now_s=0.020) is None
+    tripped = safety.on_tracking_status(False, "LOST", now_s=0.041)
+    assert tripped is not None and tripped.safe_state and "0.021 s" in tripped.reason
+    assert safety.counters.tracking_lost_trips == 1
+    immediate = CoilOutputSafety(current_limit_a=1.0)
+    immediate.on_command([0.1] * 6, now_s=0.0)
+    assert immediate.on_tracking_status(False, "OUT_OF_RANGE", now_s=0.0).safe_state
