@@ -17,6 +17,7 @@ class TopicCollector:
     def __init__(self, name: str = "hexapole_collector") -> None:
         self.node = Node(name)
         self.messages: dict[str, list] = {}
+        self.subscriptions: dict[str, object] = {}
         self.receive_times: dict[str, list] = {}
         self._lock = threading.Lock()
         self.executor = SingleThreadedExecutor()
@@ -34,8 +35,12 @@ class TopicCollector:
                 times.append(time.time())
                 store.append(msg)
 
-        self.node.create_subscription(msg_type, topic, keep, qos)
+        self.subscriptions[topic] = self.node.create_subscription(msg_type, topic, keep, qos)
         return store
+
+    def matched_publishers(self, topic: str) -> int:
+        """How many publishers the subscription to `topic` is matched with (discovery done for that pair)."""
+        return self.subscriptions[topic].get_publisher_count()
 
     def wait_for(self, condition, timeout_s: float, what: str) -> None:
         """Poll `condition` until true; AssertionError naming `what` after timeout_s."""

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -24,27 +23,25 @@ TS = 0.005
 
 def test_lockstep_graph_equals_offline_loop(probe, params_file, tmp_path):
     ticks = 400
-    path = params_file({SIMULATOR: {"seed": 1234, "max_ticks": ticks, "min_position_subscribers": 3, "min_applied_subscribers": 2}})
-    positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
+    path = params_file({SIMULATOR: {"seed": 1234, "max_ticks": ticks, "min_position_subscribers": 3}})
     applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
     with Graph(path, tmp_path / "logs"):
+        # The simulator starts once 3 readers see the positions. Subscribing to them only after our subscription
+        # to the applied currents has matched the output node means we cannot miss an answer to discovery.
+        probe.wait_for(lambda: probe.matched_publishers(TOPIC_APPLIED) >= 1, 60, "the output node's applied currents")
+        positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
         probe.wait_for(lambda: len(positions) >= ticks, 120, f"{ticks} bead positions")
-        time.sleep(0.2)
+        last = stamp_key(positions[ticks - 1].header.stamp)
+        probe.wait_for(lambda: any(stamp_key(m.measurement_stamp) == last for m in list(applied)), 30, "the answer to the last frame")
     graph_measured = np.array([point_to_array(m.position) for m in positions[:ticks]])
     answers = {stamp_key(m.measurement_stamp): list(m.currents_a) for m in applied}
-    heard = np.array([stamp_key(m.header.stamp) in answers for m in positions[:ticks]])
+    graph_currents = np.array([answers[stamp_key(m.header.stamp)] for m in positions[:ticks]])  # KeyError: an answer missed
 
     plant = simulator_parameters.make_plant(node_parameters(path, SIMULATOR, simulator_parameters.DEFAULTS))
     ctrl = node_parameters(path, CONTROLLER, controller_parameters.DEFAULTS)
     record = run_offline_loop(plant, controller_parameters.make_servo(ctrl), ticks, current_limit_a=1.2)
-    # Every measured sample equal: each depends on every current applied before it, so the whole loop matches.
     np.testing.assert_array_equal(graph_measured, record.measured_m[:, 0])
-    # The probe's own subscription to the applied currents can match a few frames after the simulator starts
-    # (discovery is per pair of participants): a short prefix may be unheard; everything heard is equal.
-    first_heard = int(np.argmax(heard))
-    assert heard[first_heard:].all() and first_heard < 20, f"answers unheard at frames {np.flatnonzero(~heard).tolist()}"
-    graph_currents = np.array([answers[stamp_key(m.header.stamp)] for m in positions[first_heard:ticks]])
-    np.testing.assert_array_equal(graph_currents, record.currents_a[first_heard:, 0])
+    np.testing.assert_array_equal(graph_currents, record.currents_a[:, 0])
 
 
 def test_graph_traps_moves_and_fails_safe(probe, params_file, tmp_path):
