@@ -20,6 +20,8 @@ TOPIC_APPLIED = "/hexapole/coil_currents/applied"
 TOPIC_CONTROLLER_STATUS = "/hexapole/controller/status"
 TOPIC_STAGE_COMMAND = "/hexapole/stage/command"
 TOPIC_TRUE_POSITION = "/hexapole/sim/true_position"
+TOPIC_IMAGE = "/hexapole/camera/image_raw"
+TOPIC_CAMERA_INFO = "/hexapole/camera/camera_info"
 
 CONTROL_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000, durability=DurabilityPolicy.VOLATILE)
 """Loop topics: reliable, matches `ros2 topic pub` (reliable, volatile). The depth (5 s at 200 Hz) lets a

@@ -35,7 +35,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image
 
 from hexapole_control.ros_conventions import (
-    CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_STAGE_COMMAND, TOPIC_TRUE_POSITION,
+    CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_COMMAND, TOPIC_IMAGE, TOPIC_STAGE_COMMAND, TOPIC_TRUE_POSITION,
     declare_parameters, fill_xyz, msg_to_time, point_to_array, stamp_key, time_to_msg,
 )
 
@@ -46,8 +46,6 @@ from .simulator_parameters import (
 )
 
 STAGE_RANGE_M = 10e-6  # the piezo stage moves +-10 um (20 um range)
-TOPIC_IMAGE = "/hexapole/camera/image_raw"
-TOPIC_CAMERA_INFO = "/hexapole/camera/camera_info"
 IMAGE_QOS = QoSProfile(reliability=CONTROL_QOS.reliability, history=CONTROL_QOS.history, depth=10, durability=CONTROL_QOS.durability)
 """Images: reliable (a best-effort subscriber such as the tracker's SENSOR_QOS matches too), a short queue."""
 

@@ -38,14 +38,13 @@ from sensor_msgs.msg import Image  # noqa: E402
 
 from hexapole_control.actuator_geometry import MEASUREMENT_FRAME_ID  # noqa: E402
 from hexapole_control.ros_conventions import (  # noqa: E402
-    CONTROL_QOS, SENSOR_QOS, TOPIC_BEAD_POSITION, declare_parameters, fill_xyz,
+    CONTROL_QOS, SENSOR_QOS, TOPIC_BEAD_POSITION, TOPIC_IMAGE, declare_parameters, fill_xyz,
 )
 from hexapole_control.ros_diagnostics import OK, WARN, NodeDiagnostics  # noqa: E402
 
 from .tracker import TrackStatus, Tracker, TrackerConfig  # noqa: E402
 from .z_model import ZModel  # noqa: E402
 
-TOPIC_IMAGE = "/hexapole/camera/image_raw"
 IMAGE_TO_MEASUREMENT = np.eye(3)  # the camera's x (columns), y (rows), z (above focus) are the measurement frame's axes
 STATUS = {TrackStatus.TRACKING: BeadPosition.STATUS_TRACKING, TrackStatus.LOST: BeadPosition.STATUS_LOST,
           TrackStatus.OUT_OF_RANGE: BeadPosition.STATUS_OUT_OF_RANGE}

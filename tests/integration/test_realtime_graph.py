@@ -6,15 +6,17 @@ import numpy as np
 from hexapole_msgs.msg import BeadPosition, CoilCurrents
 
 from hexapole_control.ros_conventions import CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, point_to_array, stamp_key
-from hexapole_sim.graph import SIMULATOR, Graph
+from hexapole_sim.graph import CONTROLLER, SIMULATOR, Graph
 
 FRAMES = 600  # 3 s at 200 Hz
 SETTLE = 200  # frames after the loop closes: before the controller is up the bead diffuses freely
-SIGMA = 63e-9  # the minimum-variance spread per axis (exact theory 62-66 nm), as in test_lockstep_graph.py
+SIGMA = 80e-9  # the spread per axis under P at 1 uN/m (exact theory 80 nm, docs/theory.md)
+# The P law, not minimum variance: in real time a missed deadline adds a sample of delay, and the minimum-variance
+# law designed for d = 2 is unstable at d = 3 (pole radius 1.18), while P at 1 uN/m keeps radius 0.84 (docs/graph.md).
 
 
 def test_realtime_graph_traps_and_answers_frames(probe, params_file, tmp_path):
-    path = params_file({SIMULATOR: {"seed": 11}})
+    path = params_file({SIMULATOR: {"seed": 11}, CONTROLLER: {"mode": "proportional", "proportional_gain_n_per_m": 1.0e-6}})
     positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
     applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
 

@@ -1,0 +1,1 @@
+"""rosbag2 (MCAP) bags for hexapole: pure writer/reader cores, recorder and player nodes."""

@@ -1,0 +1,283 @@
+"""Recorder node (`scripts/record`): topics to a rosbag2 MCAP bag, subscribed as their publishers appear.
+
+Every `poll_interval_s` the node looks up the publishers of the wanted topics;
+a topic with a publisher is subscribed raw (CDR bytes, no deserialization)
+with the QoS adapted to the offers (qos.adapted_policies), and each message
+is queued with its receive time: when DDS received it (the rmw's
+received_timestamp, wall clock), or the node clock (/clock) with
+--use-sim-time. A writer thread appends the queue to the bag
+(bag_writer.BagWriter), so disk stalls do not block the DDS callbacks.
+
+SIGINT / SIGTERM: take what DDS has already delivered, write the queue out,
+close the bag (summary, indexes, metadata.yaml), exit 0. A size or disk limit,
+or a failed write, closes the bag the same way and exits 3.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import queue
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
+
+from hexapole_control.ros_conventions import (
+    TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_IMAGE, TOPIC_SETPOINT,
+)
+
+from .bag_writer import BagFull, BagWriter, UnknownType
+from .qos import adapted_policies, incompatible
+from .ros_interop import adapted_profile, message_class, qos_to_bag, split_ros_args, stop_on_signals
+
+EXCLUDED_WITH_ALL = ("/rosout", "/parameter_events")
+EXIT_LIMIT = 3
+DEFAULT_TOPICS = (TOPIC_IMAGE, TOPIC_CAMERA_INFO, TOPIC_BEAD_POSITION, TOPIC_SETPOINT, TOPIC_COMMAND, TOPIC_APPLIED,
+                  TOPIC_CONTROLLER_STATUS, "/clock")
+
+
+@dataclass
+class RecorderOptions:
+    output: Path
+    topics: tuple[str, ...] = ()
+    all_topics: bool = False
+    max_bytes: int | None = None
+    min_free_bytes: int = 64 * 2**20
+    chunk_interval_s: float = 1.0
+    qos_depth: int = 1000
+    poll_interval_s: float = 0.05
+    drain_s: float = 1.0
+    use_sim_time: bool = False
+
+
+@dataclass
+class _Recording:
+    subscription: object
+    connection: object
+    reliability: object
+    durability: object
+    publisher_gids: set
+
+
+class Recorder(Node):
+    """Subscribes the wanted topics as their publishers appear and hands raw messages to a writer thread."""
+
+    def __init__(self, options: RecorderOptions, writer: BagWriter, stop: threading.Event) -> None:
+        overrides = [Parameter("use_sim_time", value=True)] if options.use_sim_time else []  # else --ros-args may set it
+        super().__init__("hexapole_recorder", parameter_overrides=overrides)
+        self.options, self.writer, self.stop = options, writer, stop
+        self.use_sim_time = bool(self.get_parameter("use_sim_time").value)
+        self.queue: queue.SimpleQueue = queue.SimpleQueue()
+        self.received = 0
+        self.dropped = 0  # arrived after a limit stopped the recording
+        self.error = ""
+        self.recordings: dict[str, _Recording] = {}
+        self.skipped: dict[str, str] = {}
+        self._thread = threading.Thread(target=self._write_loop, name="bag-writer", daemon=True)
+        self._thread.start()
+
+    # --- discovery ------------------------------------------------------
+    def discover(self) -> None:
+        if self.options.all_topics:
+            names = [n for n, _ in self.get_topic_names_and_types() if n not in EXCLUDED_WITH_ALL]
+        else:
+            names = list(self.options.topics)
+        new_skipped = {}
+        for topic in names:
+            if topic in self.skipped:
+                continue
+            infos = self.get_publishers_info_by_topic(topic)
+            if topic in self.recordings:
+                self._check_new_publishers(topic, infos)
+                continue
+            if not infos:
+                continue
+            msgtype = infos[0].topic_type
+            if len({i.topic_type for i in infos}) > 1:
+                self.get_logger().warning(f"{topic}: publishers of several types {sorted({i.topic_type for i in infos})}; recording {msgtype}")
+            cls = message_class(msgtype)
+            if cls is None:
+                new_skipped[topic] = msgtype
+                continue
+            offers = [qos_to_bag(i.qos_profile) for i in infos if i.topic_type == msgtype]
+            try:
+                connection = self.writer.add_topic(topic, msgtype, offers)
+            except UnknownType:
+                new_skipped[topic] = msgtype
+                continue
+            except BagFull as error:
+                self._fail(str(error))
+                return
+            published_hash = str(infos[0].topic_type_hash)
+            if published_hash.startswith("RIHS01_") and published_hash != connection.digest:
+                self.get_logger().warning(f"{topic}: the publisher's type hash {published_hash} differs from the "
+                                          f"recorded definition's {connection.digest} (another version of {msgtype}?)")
+            profile = adapted_profile(offers, self.options.qos_depth)
+            reliability, durability = adapted_policies(offers)
+            subscription = self.create_subscription(cls, topic, partial(self._on_message, connection), profile, raw=True)
+            self.recordings[topic] = _Recording(subscription, connection, reliability, durability,
+                                                {bytes(i.endpoint_gid) for i in infos})
+            self.get_logger().info(f"recording {topic} ({msgtype}): {reliability.name.lower()}, {durability.name.lower()}, "
+                                   f"depth {self.options.qos_depth}, for {len(offers)} publisher(s)")
+        if new_skipped:
+            self.skipped.update(new_skipped)
+            self.get_logger().warning("skipping topics of unknown message types (no Python package or no .msg definition): "
+                                      + ", ".join(f"{t} ({m})" for t, m in sorted(new_skipped.items())))
+
+    def _check_new_publishers(self, topic: str, infos) -> None:
+        recording = self.recordings[topic]
+        for info in infos:
+            gid = bytes(info.endpoint_gid)
+            if gid in recording.publisher_gids:
+                continue
+            recording.publisher_gids.add(gid)
+            reasons = incompatible(qos_to_bag(info.qos_profile), recording.reliability, recording.durability)
+            if reasons:
+                self.get_logger().warning(f"{topic}: new publisher {info.node_name} is not recorded: {'; '.join(reasons)}")
+
+    # --- messages ---------------------------------------------------------
+    def _on_message(self, connection, data: bytes, info: dict) -> None:
+        # Wall time: when DDS received the sample (not when Python got to it); sim time: the node's clock.
+        stamp = self.get_clock().now().nanoseconds if self.use_sim_time else (info.get("received_timestamp") or time.time_ns())
+        self.queue.put((connection, stamp, data))
+        self.received += 1
+
+    def _write_loop(self) -> None:
+        while True:
+            try:
+                item = self.queue.get(timeout=0.2)
+            except queue.Empty:
+                if not self.error:
+                    self._guard(self.writer.flush)
+                continue
+            if item is None:
+                return
+            if self.error:
+                self.dropped += 1
+                continue
+            if not self._guard(lambda: self.writer.write(*item)):
+                self.dropped += 1
+
+    def _guard(self, operation) -> bool:
+        try:
+            operation()
+            return True
+        except BagFull as error:
+            self._fail(str(error) or self.writer.stop_reason)
+            return False
+
+    def _fail(self, reason: str) -> None:
+        if not self.error:
+            self.error = reason
+            self.get_logger().error(f"recording stopped: {reason}")
+        self.stop.set()
+
+    def finish(self, executor) -> None:
+        """Take what DDS already holds (until a quiet spin or drain_s), stop subscribing, write the queue out."""
+        deadline = time.monotonic() + self.options.drain_s
+        while not self.error and time.monotonic() < deadline:
+            before = self.received
+            executor.spin_once(timeout_sec=0.05)
+            if self.received == before:
+                break
+        for recording in self.recordings.values():
+            self.destroy_subscription(recording.subscription)
+        self.queue.put(None)
+        self._thread.join()
+
+
+def record(options: RecorderOptions, ros_args: list[str] | None = None) -> int:
+    """Run the recorder until SIGINT/SIGTERM or a limit; returns the exit code."""
+    stop = threading.Event()
+    stop_on_signals(stop)
+    try:
+        writer = BagWriter(options.output, max_bytes=options.max_bytes, min_free_bytes=options.min_free_bytes,
+                           chunk_interval_s=options.chunk_interval_s)
+        writer.set_custom_data("hexapole.recorder", "hexapole_bag.recorder_node")
+        writer.open()
+    except Exception as error:  # noqa: BLE001 - exists already, no space, no permission: say so and stop
+        print(f"record: cannot start {options.output}: {error}", file=sys.stderr)
+        return 2
+    rclpy.init(args=ros_args, signal_handler_options=SignalHandlerOptions.NO)
+    node = Recorder(options, writer, stop)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    print(f"recording to {options.output} ({'all topics' if options.all_topics else ', '.join(options.topics)}); Ctrl-C stops",
+          flush=True)
+    try:
+        next_poll = 0.0
+        while not stop.is_set():
+            if time.monotonic() >= next_poll:
+                node.discover()
+                next_poll = time.monotonic() + options.poll_interval_s
+            executor.spin_once(timeout_sec=options.poll_interval_s)
+        node.finish(executor)
+    finally:
+        summary = writer.close()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    total = sum(summary.counts.values())
+    per_topic = ", ".join(f"{t} {n}" for t, n in summary.counts.items()) or "no topics"
+    print(f"recorded {total} messages ({per_topic}) to {summary.path}, {summary.size_bytes} bytes", flush=True)
+    if node.skipped:
+        print("skipped (unknown types): " + ", ".join(f"{t} ({m})" for t, m in sorted(node.skipped.items())), flush=True)
+    if node.error:
+        state = "closed and readable" if summary.complete else "NOT closed: recover it with scripts/record --recover"
+        print(f"record: error: {node.error}; {node.dropped} messages not recorded after the stop; the bag is {state}",
+              file=sys.stderr, flush=True)
+        return EXIT_LIMIT
+    return 0
+
+
+def parse_size(text: str) -> int:
+    """'500000', '64K', '10M', '2G' (powers of 1024) -> bytes."""
+    factors = {"K": 2**10, "M": 2**20, "G": 2**30}
+    text = text.strip().upper().removesuffix("B")
+    try:
+        return int(float(text[:-1]) * factors[text[-1]]) if text and text[-1] in factors else int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a size: {text!r} (bytes, or with K, M, G)") from None
+
+
+def main(argv=None) -> int:
+    argv, ros_args = split_ros_args(list(sys.argv[1:] if argv is None else argv))
+    parser = argparse.ArgumentParser(
+        prog="scripts/record", formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Record topics into a rosbag2 bag (MCAP storage, metadata version 9) that `ros2 bag` reads.",
+        epilog="Default topics: " + " ".join(DEFAULT_TOPICS) + "\n(each subscribed once it has a publisher, with the "
+               "publisher's reliability and durability).\nCtrl-C closes the bag. docs/bags.md has the details.")
+    parser.add_argument("topics", nargs="*", help="topics to record (default: the list below)")
+    parser.add_argument("-a", "--all", action="store_true", help="record every topic (but /rosout, /parameter_events)")
+    parser.add_argument("-o", "--output", type=Path, help="bag directory to create (default: rosbag2_<date>-<time>)")
+    parser.add_argument("--max-bytes", type=parse_size, help="stop when the .mcap would exceed this size, summary included (e.g. 500M)")
+    parser.add_argument("--min-free-bytes", type=parse_size, default=64 * 2**20,
+                        help="stop while the file system still has this much free (default 64M)")
+    parser.add_argument("--chunk-interval", type=float, default=1.0,
+                        help="close an MCAP chunk at least this often, s: what a killed recorder can lose (default 1)")
+    parser.add_argument("--qos-depth", type=int, default=1000, help="subscription history depth (default 1000)")
+    parser.add_argument("--use-sim-time", action="store_true", help="stamp messages with /clock time instead of wall time")
+    parser.add_argument("--recover", nargs=2, metavar=("BAG", "NEW_BAG"),
+                        help="no recording: rewrite the readable part of a killed or damaged bag as a new complete bag")
+    args = parser.parse_args(argv)
+    if args.recover:
+        from .bag_reader import main as reader_main
+        return reader_main(["recover", *args.recover])
+    output = args.output or Path(f"rosbag2_{datetime.datetime.now():%Y_%m_%d-%H_%M_%S}")
+    options = RecorderOptions(output=output, topics=tuple(args.topics) or DEFAULT_TOPICS, all_topics=args.all,
+                              max_bytes=args.max_bytes, min_free_bytes=args.min_free_bytes,
+                              chunk_interval_s=args.chunk_interval, qos_depth=args.qos_depth, use_sim_time=args.use_sim_time)
+    return record(options, ros_args=[sys.argv[0], *ros_args])
+
+
+if __name__ == "__main__":
+    sys.exit(main())
