@@ -73,3 +73,50 @@ def test_camera_loop_traps_the_bead(probe, params_file, tmp_path, z_model_file):
     assert all(stamp_key(m.header.stamp) in answered for m in positions[:FRAMES])  # lock-step matching through the tracker
     currents = np.array([list(m.currents_a) for m in applied])
     assert currents.size and np.all(np.isfinite(currents)) and np.abs(currents).max() <= 1.2
+
+
+def test_replayed_images_reproduce_the_recorded_positions(probe, params_file, tmp_path, z_model_file):
+    """Issue 5: images recorded from a live camera loop, written to an MCAP bag and replayed by the player into a
+    fresh tracker with the same z model, give the positions the live tracker published, frame by frame."""
+    import subprocess
+    import sys
+
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import Image
+
+    from hexapole_bag.bag_writer import BagWriter
+    from hexapole_control.ros_conventions import TOPIC_IMAGE
+
+    frames = 120
+    path = params_file({SIMULATOR: {"seed": 9, "max_ticks": frames, "min_position_subscribers": 3, "min_image_subscribers": 2},
+                        TRACKER: {"z_model_file": str(z_model_file), "min_position_subscribers": 3}})
+    images = probe.collect(Image, TOPIC_IMAGE, CONTROL_QOS)  # reliable: the simulator waits for this reader too
+    positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
+    with Graph(path, tmp_path / "logs", with_tracker=True):
+        probe.wait_for(lambda: len(images) >= frames and len(positions) >= frames, 120, f"{frames} images and positions")
+    live = {stamp_key(m.header.stamp): m for m in positions}
+    bag = tmp_path / "images"
+    with BagWriter(bag) as writer:
+        connection = writer.add_topic(TOPIC_IMAGE, "sensor_msgs/msg/Image")
+        for image in images[:frames]:
+            writer.write(connection, image.header.stamp.sec * 1_000_000_000 + image.header.stamp.nanosec, serialize_message(image))
+
+    mark = len(positions)
+    tracker = subprocess.Popen([sys.executable, "-m", "hexapole_tracker.tracker_node", "--ros-args", "-p", f"z_model_file:={z_model_file}",
+                                "-p", "min_position_subscribers:=1"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        player = subprocess.run([sys.executable, "-m", "hexapole_bag.player_node", str(bag), "--rate", "0.25", "--wait-for-subscribers", "60"],
+                                capture_output=True, text=True, timeout=120)
+        assert player.returncode == 0, player.stdout + player.stderr
+        probe.wait_for(lambda: len(positions) - mark >= 0.9 * frames, 30, "the replayed frames tracked")
+    finally:
+        tracker.terminate()
+        tracker.communicate(timeout=10)
+    replayed = positions[mark:]
+    # The tracker reads images best effort (sensor-data QoS, depth 5): a fresh tracker warming up drops some at the
+    # 200 Hz of the recording (106 of 120 seen), hence a quarter of the rate here; every frame tracked must match.
+    assert len(replayed) >= 0.9 * frames
+    for message in replayed:
+        original = live[stamp_key(message.header.stamp)]
+        assert message.status == original.status
+        assert point_to_array(message.position).tolist() == point_to_array(original.position).tolist()
