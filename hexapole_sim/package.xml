@@ -16,6 +16,7 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>hexapole_msgs</exec_depend>
   <exec_depend>hexapole_control</exec_depend>
+  <exec_depend>hexapole_tracker</exec_depend>
 
   <export>
     <build_type>ament_python</build_type>

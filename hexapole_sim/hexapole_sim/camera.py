@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hexapole_tracker.image_format import mono_format
+
 from .optics import BeadOptics
 
 
@@ -51,8 +53,7 @@ class CameraConfig:
                 raise ValueError(f"CameraConfig.{name} must be finite and positive, got {value!r}")
         if not (self.read_noise_e >= 0 and self.offset_adu >= 0):
             raise ValueError("read_noise_e and offset_adu must be non-negative")
-        if self.bit_depth not in (8, 16):
-            raise ValueError(f"bit_depth must be 8 or 16, got {self.bit_depth!r}")
+        mono_format(self.bit_depth)  # ValueError unless 8 or 16
         if self.supersampling < 1:
             raise ValueError(f"supersampling must be >= 1, got {self.supersampling!r}")
         if not 0 < self.exposure_time_s <= 1.0 / self.frame_rate_hz:
@@ -64,12 +65,12 @@ class CameraConfig:
 
     @property
     def dtype(self) -> type:
-        return np.uint16 if self.bit_depth == 16 else np.uint8
+        return mono_format(self.bit_depth)[1]
 
     @property
     def encoding(self) -> str:
         """The sensor_msgs/Image encoding of the frames."""
-        return "mono16" if self.bit_depth == 16 else "mono8"
+        return mono_format(self.bit_depth)[0]
 
 
 def defocus_position_m(bead_position_m, stage_offset_m=(0.0, 0.0, 0.0), focus_m=(0.0, 0.0, 0.0)) -> np.ndarray:

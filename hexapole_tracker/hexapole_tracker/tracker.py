@@ -18,6 +18,7 @@ from enum import Enum
 import numpy as np
 
 from .centroid import SymmetricFit, refine_symmetric, thresholded_centroid
+from .image_format import mono_format
 from .radial_profile import RadialProfiler
 from .z_model import ZModel
 
@@ -51,8 +52,7 @@ class TrackerConfig:
     max_iterations: int = 8
 
     def __post_init__(self) -> None:
-        if self.bit_depth not in (8, 16):
-            raise ValueError(f"bit_depth must be 8 or 16, got {self.bit_depth!r}")
+        mono_format(self.bit_depth)  # ValueError unless 8 or 16
         for name in ("pixel_size_m", "gain_e_per_adu", "bin_width_px", "saturation_adu"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
@@ -62,11 +62,11 @@ class TrackerConfig:
 
     @property
     def dtype(self) -> type:
-        return np.uint16 if self.bit_depth == 16 else np.uint8
+        return mono_format(self.bit_depth)[1]
 
     @property
     def encoding(self) -> str:
-        return "mono16" if self.bit_depth == 16 else "mono8"
+        return mono_format(self.bit_depth)[0]
 
     @property
     def extra_variance_e2(self) -> float:
