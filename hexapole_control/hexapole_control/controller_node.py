@@ -21,6 +21,7 @@ from .ros_conventions import (
     CONTROL_QOS, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_SETPOINT,
     declare_parameters, fill_xyz, msg_to_time, point_to_array,
 )
+from .reference_shaper import ReferenceShaper
 from .ros_diagnostics import NodeDiagnostics
 from .setpoint_gate import SetpointGate
 from .stability import PROPORTIONAL
@@ -34,6 +35,7 @@ class ControllerNode(Node):
         self.gate = SetpointGate(tuple(self.params["workspace_half_width_m"]), self.params["frame_id"])
         if self.gate.offer(self.params["initial_setpoint_m"], self.params["frame_id"]) is not None:
             raise ValueError(f"initial_setpoint_m {self.params['initial_setpoint_m']} is outside the workspace")
+        self.shaper = ReferenceShaper(self.params["setpoint_max_speed_m_per_s"], self.params["sample_time_s"], self.gate.setpoint_m)
         self.rejected_measurements = 0
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.command_pub = self.create_publisher(CoilCurrents, TOPIC_COMMAND, CONTROL_QOS)
@@ -58,6 +60,7 @@ class ControllerNode(Node):
             return SetParametersResult(successful=False, reason=problem)
         self.params = proposed
         self.servo = cp.make_servo(proposed, self.inverse_model)
+        self.shaper.set_speed(proposed["setpoint_max_speed_m_per_s"])
         self.get_logger().info(f"now mode {proposed['mode']}, gains P {proposed['proportional_gain_n_per_m']:.4g}, MV {proposed['minimum_variance_gain_n_per_m']:.4g} N/m")
         return SetParametersResult(successful=True)
 
@@ -73,7 +76,8 @@ class ControllerNode(Node):
             self.rejected_measurements += 1
             self.get_logger().warning(f"measurement refused (status {msg.status}, frame {msg.header.frame_id!r}); {self.rejected_measurements} so far", throttle_duration_sec=1.0)
             return
-        command = self.servo.update(measured, self.gate.setpoint_m)
+        reference = self.shaper.step(self.gate.setpoint_m)
+        command = self.servo.update(measured, reference)
         self.diagnostics.tick()
         now = self.get_clock().now().to_msg()
         out = CoilCurrents()
@@ -84,7 +88,7 @@ class ControllerNode(Node):
         status = ControllerStatus()
         status.header.stamp, status.header.frame_id = now, msg.header.frame_id
         status.mode = self.servo.mode
-        fill_xyz(status.setpoint_m, self.gate.setpoint_m)
+        fill_xyz(status.setpoint_m, reference)
         fill_xyz(status.error_m, command.error_m)
         fill_xyz(status.desired_force_n, command.desired_force_n)
         fill_xyz(status.applied_force_n, command.allocation.applied_force_n)

@@ -31,6 +31,7 @@ DEFAULTS = {
     "workspace_half_width_m": DEFAULT_WORKSPACE_HALF_WIDTH_M,
     "frame_id": MEASUREMENT_FRAME_ID,
     "initial_setpoint_m": (0.0, 0.0, 0.0),
+    "setpoint_max_speed_m_per_s": float("inf"),
 }
 DESCRIPTIONS = {
     "mode": "control law: 'proportional', 'minimum_variance' or 'off' (zero current)",
@@ -46,8 +47,9 @@ DESCRIPTIONS = {
     "workspace_half_width_m": "setpoints outside +-these (x, y, z) metres are refused",
     "frame_id": "frame of positions and setpoints",
     "initial_setpoint_m": "setpoint before any is received, metres",
+    "setpoint_max_speed_m_per_s": "the reference follows a new setpoint in a straight line at most this fast, m/s (reference_shaper); .inf: jumps",
 }
-LIVE_PARAMETERS = {"mode", "proportional_gain_n_per_m", "minimum_variance_gain_n_per_m", "allow_unstable_gain"}
+LIVE_PARAMETERS = {"mode", "proportional_gain_n_per_m", "minimum_variance_gain_n_per_m", "allow_unstable_gain", "setpoint_max_speed_m_per_s"}
 
 
 
@@ -68,6 +70,9 @@ def check(params: dict) -> str | None:
         bound = stability_bound(law, params)
         if gain >= bound and not params["allow_unstable_gain"]:
             return f"{key} = {gain:.4g} N/m is above the stability bound {bound:.4g} N/m (set allow_unstable_gain to override)"
+    speed = params["setpoint_max_speed_m_per_s"]
+    if not (isinstance(speed, (int, float)) and speed > 0):
+        return f"setpoint_max_speed_m_per_s must be > 0 (.inf for no shaping), got {speed!r}"
     return None
 
 

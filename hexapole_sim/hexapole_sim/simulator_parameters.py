@@ -26,8 +26,8 @@ DEFAULTS = {
     "temperature_k": 293.0,
     "force_gain_n": 0.53e-12,
     "reference_current_a": 1.2,
-    "saturation_knee_a": 1.5,
-    "saturation_width_a": 0.5,
+    "saturation_knee_a": 4.5,
+    "saturation_slope": 0.3,
     "initial_position_m": (0.0, 0.0, 0.0),
     "start_time_s": 1.0,
     "answer_timeout_s": 0.2,
@@ -59,8 +59,8 @@ DESCRIPTIONS = {
     "temperature_k": "temperature, K",
     "force_gain_n": "true force gain k_Ihat at reference_current_a, N",
     "reference_current_a": "current at which force_gain_n holds, A",
-    "saturation_knee_a": "pole flux is linear in current up to this, A",
-    "saturation_width_a": "how much more flux the poles give beyond the knee, A-equivalent",
+    "saturation_knee_a": "yoke flux is linear up to this summed |coil current|, A (4.5 A: I_max = 1.5 A under the default bias)",
+    "saturation_slope": "differential flux per summed ampere beyond the knee, relative to below it (0..1]",
     "initial_position_m": "bead position at start, m",
     "start_time_s": "simulated time of tick 0 (lock-step), s",
     "answer_timeout_s": "lock-step: wall time to wait for the applied current before a missed deadline, s",
@@ -99,5 +99,5 @@ def make_plant(params: dict, batch: int = 1) -> BeadPlant:
         buoyancy=bool(params["buoyancy"]),
     )
     bead = BeadProperties(params["bead_radius_m"], params["bead_density_kg_m3"], params["viscosity_pa_s"], params["temperature_k"])
-    actuator = ActuatorTruth(params["force_gain_n"], params["reference_current_a"], params["saturation_knee_a"], params["saturation_width_a"])
+    actuator = ActuatorTruth(params["force_gain_n"], params["reference_current_a"], params["saturation_knee_a"], params["saturation_slope"])
     return BeadPlant(config, bead, actuator, batch=batch, seed=int(params["seed"]), initial_position_m=tuple(params["initial_position_m"]))
