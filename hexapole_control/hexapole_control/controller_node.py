@@ -88,6 +88,7 @@ class ControllerNode(Node):
         status = ControllerStatus()
         status.header.stamp, status.header.frame_id = now, msg.header.frame_id
         status.mode = self.servo.mode
+        status.gain_n_per_m = float(np.ravel(self.servo.controller.gain_n_per_m)[0]) if self.servo.controller is not None else 0.0  # same on every axis
         fill_xyz(status.setpoint_m, reference)
         fill_xyz(status.error_m, command.error_m)
         fill_xyz(status.desired_force_n, command.desired_force_n)

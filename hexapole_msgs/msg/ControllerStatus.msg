@@ -1,6 +1,7 @@
 # Diagnostics of the controller node, one per control tick.
 std_msgs/Header header
 string mode                               # 'proportional', 'minimum_variance' or 'off'
+float64 gain_n_per_m                      # gain of the active law this tick, N/m (0 when off)
 geometry_msgs/Point setpoint_m            # metres, measurement frame: the reference the law used this tick (the setpoint after the rate limit, reference_shaper)
 geometry_msgs/Vector3 error_m             # setpoint minus measured position, metres
 geometry_msgs/Vector3 desired_force_n     # force asked by the control law, newtons, measurement frame

@@ -23,8 +23,6 @@ from geometry_msgs.msg import PointStamped
 from hexapole_msgs.msg import BeadPosition, CoilCurrents, ControllerStatus
 
 from hexapole_control import controller_parameters
-from hexapole_control.actuator_geometry import ROTATION_ACTUATION_TO_MEASUREMENT
-from hexapole_control.closed_loop_theory import LoopModel, measurement_frame_statistics
 from hexapole_control.parameters_file import node_parameters, write_with_overrides
 from hexapole_control.ros_conventions import (
     CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CONTROLLER_STATUS, TOPIC_TRUE_POSITION, msg_to_time, point_to_array,
@@ -34,6 +32,7 @@ from hexapole_control.trajectory import Trajectory, speed_limit_m_per_s, through
 
 from . import simulator_parameters
 from .graph import CONTROLLER, SIMULATOR, Graph
+from .loop_theory import expected_loop
 from .topic_collector import TopicCollector
 
 REPO = Path(__file__).resolve().parents[2]
@@ -58,15 +57,6 @@ def schedule_trajectory(servo_capacity_n: float, drag_n_s_per_m: float) -> Traje
         pieces_p.append(piece.point_m)
         previous = np.array(point) * 1e-6
     return Trajectory(np.concatenate(pieces_t), np.concatenate(pieces_p))
-
-
-def theory_std_m(plant, servo, params_sim: dict) -> np.ndarray:
-    """Exact stationary std per measurement axis for this plant and servo (closed_loop_theory)."""
-    gain = float(servo.controller.gain_n_per_m)
-    model = LoopModel(servo.mode, gain, plant.drag, plant.bead.diffusion_m2_per_s, params_sim["sample_time_s"],
-                      int(params_sim["measurement_delay_steps"]), params_sim["exposure_time_s"])
-    cov, _ = measurement_frame_statistics(model, servo.inverse_model.anti_spring_n_per_m(), params_sim["measurement_noise_m"], ROTATION_ACTUATION_TO_MEASUREMENT)
-    return np.sqrt(np.diag(cov))
 
 
 def run(args) -> Path:
@@ -142,7 +132,7 @@ def run(args) -> Path:
                         true_time_s=t_true, true_m=true, currents_a=currents, params=str(params.read_text()))
     plant = simulator_parameters.make_plant(p_sim)
     servo = controller_parameters.make_servo(p_ctrl)
-    expected = theory_std_m(plant, servo, p_sim)
+    expected = expected_loop(p_sim, p_ctrl).measured_std_m
     write_plot(out / "trajectory.png", t_status, measured, setpoint, t_true, true)
     offset_z = -plant.bead.buoyant_weight_n / float(servo.controller.static_stiffness_n_per_m) if p_sim["buoyancy"] else 0.0
     summary = summarise(t_status, measured, setpoint, saturated, expected, currents, ticks / wall, missed[-1] if missed else "?", args, p_sim, offset_z)

@@ -1,0 +1,1 @@
+"""Hexapole experiments: offline analysis of recorded runs (no rclpy in the analysis modules)."""

@@ -1,0 +1,20 @@
+from setuptools import find_packages, setup
+
+package_name = 'hexapole_experiments'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        # ament index marker, so that ROS tools find the package
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='hexapole developers',
+    maintainer_email='dev@hexapole.org',
+    description='Hexapole experiments: offline analysis of recorded runs (PSD of the controlled Brownian motion and force-gain calibration by eq. 15).',
+    license='Apache-2.0',
+)

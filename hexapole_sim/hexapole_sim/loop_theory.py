@@ -1,0 +1,59 @@
+"""The exact theory of the simulated loop for a given simulator and controller: what a run should measure.
+
+Wraps hexapole_control.closed_loop_theory (exposure averaging, the two-step
+delay, measurement noise, the actuator's anti-spring) with the parameters the
+simulator and the controller nodes start with, so every experiment compares
+against the same numbers. No rclpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from hexapole_control import controller_parameters
+from hexapole_control.actuator_geometry import ROTATION_ACTUATION_TO_MEASUREMENT
+from hexapole_control.closed_loop_theory import LoopModel, loop_statistics, measurement_frame_statistics
+from hexapole_control.stability import MINIMUM_VARIANCE, PROPORTIONAL
+
+from . import simulator_parameters
+
+
+@dataclass(frozen=True)
+class LoopExpectation:
+    model: LoopModel  # one axis's law, gain, timing (noise and anti-spring: the axis-mean values)
+    measured_std_m: np.ndarray  # (3,) measurement frame, exact
+    true_std_m: np.ndarray  # (3,)
+
+    def std_standard_error_m(self, n_samples: int) -> float:
+        """Standard error (m) of one axis's sample std over n_samples consecutive frames (axis-mean model)."""
+        return loop_statistics(self.model).std_standard_error(n_samples)
+
+
+def loop_model(p_sim: dict, p_ctrl: dict, law: str | None = None, gain_n_per_m: float | None = None) -> LoopModel:
+    """One axis of the loop these node parameters describe (law and gain default to the controller's)."""
+    law = law or p_ctrl["mode"]
+    if gain_n_per_m is None:
+        gain_n_per_m = p_ctrl["proportional_gain_n_per_m"] if law == PROPORTIONAL else p_ctrl["minimum_variance_gain_n_per_m"]
+    plant = simulator_parameters.make_plant(p_sim)
+    kappa = controller_parameters.make_inverse_model(p_ctrl).anti_spring_n_per_m()
+    return LoopModel(law, float(gain_n_per_m), plant.drag, plant.bead.diffusion_m2_per_s, p_sim["sample_time_s"],
+                     int(p_sim["measurement_delay_steps"]), p_sim["exposure_time_s"],
+                     float(np.mean(p_sim["measurement_noise_m"])), float(np.mean(kappa)))
+
+
+def expected_loop(p_sim: dict, p_ctrl: dict, law: str | None = None, gain_n_per_m: float | None = None) -> LoopExpectation:
+    """Exact stationary std per measurement axis (and the axis-mean model for standard errors)."""
+    model = loop_model(p_sim, p_ctrl, law, gain_n_per_m)
+    kappa = controller_parameters.make_inverse_model(p_ctrl).anti_spring_n_per_m()
+    cov_m, cov_x = measurement_frame_statistics(model, kappa, p_sim["measurement_noise_m"], ROTATION_ACTUATION_TO_MEASUREMENT)
+    return LoopExpectation(model, np.sqrt(np.diag(cov_m)), np.sqrt(np.diag(cov_x)))
+
+
+def defaults() -> tuple[dict, dict]:
+    """The simulator's and the controller's default parameters."""
+    return dict(simulator_parameters.DEFAULTS), dict(controller_parameters.DEFAULTS)
+
+
+__all__ = ["LoopExpectation", "loop_model", "expected_loop", "defaults", "MINIMUM_VARIANCE", "PROPORTIONAL", "replace"]

@@ -1,0 +1,88 @@
+"""The paper reproduction in quick mode, through the real graph: every figure, the key matches, re-analysis from bags.
+
+Runs scripts/reproduce-paper --quick (lock-step, position backend, seed 1)
+once for the module; the tolerances are the experiments' own (5 % or 4
+standard errors from the exact theory for the std, 3 % and 3 SE for k_Ihat,
+100 +- 10 nm and 4 SE for the steps, ...), computed from each run's sample size.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hexapole_bag.bag_writer import BagWriter
+from hexapole_control.ros_conventions import TOPIC_BEAD_POSITION, TOPIC_CONTROLLER_STATUS
+from hexapole_experiments import reproduce
+from hexapole_experiments.run_data import MissingTopics, load_run
+
+FIGURES = ("fig07_p_gain_psd.png", "fig08_p_gain_std.png", "fig09_force_gain_saturation.png", "fig10_mv_gain_std.png",
+           "fig11_raster_scan.png", "fig12_stepping.png", "fig13_cube_outline.png")
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("paper")
+    code = reproduce.main(["--quick", "--out", str(out), "--seed", "1"])
+    return out, code
+
+
+def test_quick_reproduction_writes_every_figure_and_matches(quick_run):
+    out, code = quick_run
+    report = (out / "report.md").read_text()
+    for figure in FIGURES:
+        assert (out / figure).stat().st_size > 10_000, figure
+        assert figure in report
+    assert "**NO**" not in report, report
+    assert code == 0
+    for name in ("p_gain_sweep", "force_gain_saturation", "mv_gain_sweep", "raster_scan", "stepping", "cube_outline"):
+        assert f"| {name} |" in report  # frames and wall time per experiment
+
+
+def test_reanalysis_from_the_saved_bags_gives_the_same_numbers(quick_run, tmp_path):
+    out, _ = quick_run
+    first = [line for line in (out / "report.md").read_text().splitlines() if line.startswith("| ") and "frames/s" not in line]
+    assert reproduce.main(["--from", str(out)]) == 0
+    again = [line for line in (out / "report.md").read_text().splitlines() if line.startswith("| ") and "frames/s" not in line]
+    numbers = lambda lines: [l for l in lines if "(re-analysed)" not in l and not l.startswith("| p_gain") and "| - |" not in l]
+    assert numbers(again)[: len(numbers(first))] == numbers(first)[: len(numbers(again))]
+
+
+def test_a_bag_without_the_needed_topics_is_named(tmp_path):
+    bag = tmp_path / "only_positions"
+    with BagWriter(bag) as writer:
+        writer.add_topic("/some/other", "std_msgs/msg/String")
+    with pytest.raises(MissingTopics) as error:
+        load_run(bag)
+    assert TOPIC_BEAD_POSITION in str(error.value) and TOPIC_CONTROLLER_STATUS in str(error.value) and str(bag) in str(error.value)
+
+
+def test_ctrl_c_leaves_a_readable_bag_and_the_coils_at_zero(tmp_path):
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    process = subprocess.Popen([sys.executable, "-m", "hexapole_experiments.reproduce", "--quick", "--only", "raster_scan",
+                                "--out", str(tmp_path)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+    run_dir = tmp_path / "raster_scan" / "raster_scan"
+    deadline = time.monotonic() + 120
+    while not list((run_dir / "bag").glob("*.mcap")):
+        assert time.monotonic() < deadline and process.poll() is None, "the run did not start"
+        time.sleep(0.2)
+    time.sleep(4.0)  # a few simulated seconds into the raster
+    os.killpg(process.pid, signal.SIGINT)
+    output = process.communicate(timeout=60)[0].decode(errors="replace")
+    assert process.returncode == 130, output
+    record = json.loads((run_dir / "run.json").read_text())
+    assert record["complete"] is False and record["interrupted_at_s"] > 0
+    data = load_run(run_dir)
+    assert len(data.status) > 100 and np.all(np.isfinite(data.status["reference_m"]))
+    assert data.applied["currents_a"].shape[1] == 6
+    log = (run_dir / "logs" / "hexapole_coil_output.log").read_text(errors="replace")
+    assert record["exit_codes"]["hexapole_coil_output"] == 0, log  # clean shutdown: backend closed at zero; the plant takes missing commands as zero current
+    assert "interrupted during raster_scan" in output
