@@ -12,6 +12,7 @@ hexapole_simulator:
     exposure_time_s: 0.005
     measurement_noise_m: [3.0e-9, 3.0e-9, 8.0e-9]
     buoyancy: true
+    coverslip_z_m: -100.0e-6      # bottom wall, far below the +-9 um working range; scripts/calibrate-z --graph sets -bead_radius_m
     force_gain_n: 0.53e-12        # true k_Ihat at reference_current_a
     reference_current_a: 1.2
 

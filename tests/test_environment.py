@@ -21,7 +21,7 @@ def test_hexapole_msgs_are_built():
     assert ControllerStatus().mode == ''
 
 
-@pytest.mark.parametrize('name', ['hexapole_sim', 'hexapole_control', 'hexapole_tracker', 'hexapole_bag'])
+@pytest.mark.parametrize('name', ['hexapole_sim', 'hexapole_control', 'hexapole_tracker', 'hexapole_bag', 'hexapole_camera', 'hexapole_experiments'])
 def test_python_packages_come_from_the_source_tree(name):
     module = importlib.import_module(name)
     # --symlink-install: the workspace links back to the sources, no stale copy

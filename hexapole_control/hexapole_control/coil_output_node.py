@@ -5,8 +5,12 @@ tracking status); publishes /hexapole/coil_currents/applied, which in the
 simulator backend is what the simulated amplifiers drive; the 'dry_run' and
 'nidaqmx' backends (amplifier_backends.py) get each output first and the topic
 then says what they applied. The safety rules (limit clamp, NaN/infinity
-rejection, watchdog, safe state on LOST) are in output_safety.py. A refused
-command is answered with the held output, its reason starting
+rejection, watchdog, safe state on LOST) are in output_safety.py. A
+LATERAL_ONLY position (no z measured) counts as LOST unless
+`accept_lateral_only` is set, for a controller in 'lateral' mode (the z
+calibration): an output in a z-controlled graph never acts on a z it never
+got (and a controller in another mode refuses such positions, so its commands
+stop and the watchdog trips). A refused command is answered with the held output, its reason starting
 "command refused (N so far): ...", N counting every refused command.
 """
 
@@ -31,6 +35,7 @@ DEFAULTS = {
     "safe_currents_a": (0.0,) * 6,
     "ramp_time_s": 0.0,
     "tracking_lost_timeout_s": 0.0,
+    "accept_lateral_only": False,
     "device": "Dev1",
     "channels": "ao0:5",
     "amperes_per_volt": (0.5,) * 6,
@@ -47,6 +52,8 @@ DESCRIPTIONS = {
     "safe_currents_a": "currents of the safe state, A (zero by default)",
     "ramp_time_s": "ramp into and out of the safe state over this time instead of a step, s (0: step)",
     "tracking_lost_timeout_s": "safe state when the bead is LOST or OUT_OF_RANGE for this long, s (0: at once)",
+    "accept_lateral_only": "LATERAL_ONLY positions (x, y without z) count as tracking, only with the controller in 'lateral' mode; "
+                           "false: they count as LOST",
     "device": "nidaqmx: the DAQ device name, e.g. 'Dev1'",
     "channels": "nidaqmx: six analogue outputs of the device, coil j on the j-th, e.g. 'ao0:5'",
     "amperes_per_volt": "dry_run, nidaqmx: current per input volt of each coil's amplifier, A/V",
@@ -60,6 +67,7 @@ class CoilOutputNode(Node):
     def __init__(self) -> None:
         super().__init__("hexapole_coil_output")
         p = declare_parameters(self, DEFAULTS, DESCRIPTIONS)
+        self._usable = {BeadPosition.STATUS_TRACKING} | ({BeadPosition.STATUS_LATERAL_ONLY} if p["accept_lateral_only"] else set())
         self.safety = CoilOutputSafety(p["current_limit_a"], p["command_timeout_s"], tuple(p["safe_currents_a"]), p["ramp_time_s"],
                                        p["tracking_lost_timeout_s"])
         self.applied_pub = self.create_publisher(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
@@ -114,7 +122,7 @@ class CoilOutputNode(Node):
 
     def _on_position(self, msg: BeadPosition) -> None:
         reason = f"bead position status {msg.status} since t = {msg_to_time(msg.header.stamp):.3f} s"
-        decision = self.safety.on_tracking_status(msg.status == BeadPosition.STATUS_TRACKING, reason, self._now())
+        decision = self.safety.on_tracking_status(msg.status in self._usable, reason, self._now())
         if decision is not None:
             self.get_logger().warning(f"SAFE STATE: {decision.reason}")
             self._publish(decision, None)

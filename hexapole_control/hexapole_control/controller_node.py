@@ -1,4 +1,4 @@
-"""Controller node: feedback linearisation plus P or minimum-variance control.
+"""Controller node: feedback linearisation plus P or minimum-variance control (or 'lateral': 2-D, z pulled down).
 
 Subscribes /hexapole/bead/position and /hexapole/setpoint (PointStamped, metres);
 publishes /hexapole/coil_currents/command and /hexapole/controller/status.
@@ -72,7 +72,9 @@ class ControllerNode(Node):
     def _on_position(self, msg: BeadPosition) -> None:
         started = time.perf_counter()
         measured = point_to_array(msg.position)
-        if msg.status != BeadPosition.STATUS_TRACKING or not np.all(np.isfinite(measured)) or msg.header.frame_id not in (self.params["frame_id"], ""):
+        # LATERAL_ONLY (no z measured) only for the 'lateral' mode, which feeds back no z; any other mode takes it as LOST
+        usable = msg.status == BeadPosition.STATUS_TRACKING or (msg.status == BeadPosition.STATUS_LATERAL_ONLY and not self.servo.needs_z)
+        if not usable or not np.all(np.isfinite(measured)) or msg.header.frame_id not in (self.params["frame_id"], ""):
             self.rejected_measurements += 1
             self.get_logger().warning(f"measurement refused (status {msg.status}, frame {msg.header.frame_id!r}); {self.rejected_measurements} so far", throttle_duration_sec=1.0)
             return

@@ -12,7 +12,7 @@ from .actuator_geometry import MEASUREMENT_FRAME_ID
 from .bead import BeadProperties
 from .controllers import MinimumVarianceController, paper_stability_bound_n_per_m
 from .inverse_force_model import DEFAULT_BIAS, InverseForceModel
-from .servo import MODES, VisualServo
+from .servo import DEFAULT_PULL_DOWN_FORCE_N, LATERAL, LATERAL_LAWS, MODES, VisualServo
 from .setpoint_gate import DEFAULT_WORKSPACE_HALF_WIDTH_M
 from .stability import MINIMUM_VARIANCE, PROPORTIONAL
 
@@ -32,9 +32,12 @@ DEFAULTS = {
     "frame_id": MEASUREMENT_FRAME_ID,
     "initial_setpoint_m": (0.0, 0.0, 0.0),
     "setpoint_max_speed_m_per_s": float("inf"),
+    "lateral_law": MINIMUM_VARIANCE,
+    "pull_down_force_n": DEFAULT_PULL_DOWN_FORCE_N,
 }
 DESCRIPTIONS = {
-    "mode": "control law: 'proportional', 'minimum_variance' or 'off' (zero current)",
+    "mode": "control law: 'proportional', 'minimum_variance', 'off' (zero current) or 'lateral' (x, y by lateral_law, "
+            "z no feedback but pull_down_force_n along -z: the bead on the coverslip for the z calibration)",
     "proportional_gain_n_per_m": "K_p of eq. (12), N/m",
     "minimum_variance_gain_n_per_m": "K of C = K (d+1)/(1 + ... + q^d), N/m; optimum gamma/((d+1) t_s)",
     "allow_unstable_gain": "accept gains above the discrete stability bound",
@@ -48,8 +51,11 @@ DESCRIPTIONS = {
     "frame_id": "frame of positions and setpoints",
     "initial_setpoint_m": "setpoint before any is received, metres",
     "setpoint_max_speed_m_per_s": "the reference follows a new setpoint in a straight line at most this fast, m/s (reference_shaper); .inf: jumps",
+    "lateral_law": "mode 'lateral': the law of x and y, 'proportional' or 'minimum_variance' (with its gain above)",
+    "pull_down_force_n": "mode 'lateral': constant force along -z of the measurement frame, N (at most half the capacity along -z)",
 }
-LIVE_PARAMETERS = {"mode", "proportional_gain_n_per_m", "minimum_variance_gain_n_per_m", "allow_unstable_gain", "setpoint_max_speed_m_per_s"}
+LIVE_PARAMETERS = {"mode", "proportional_gain_n_per_m", "minimum_variance_gain_n_per_m", "allow_unstable_gain", "setpoint_max_speed_m_per_s",
+                   "lateral_law", "pull_down_force_n"}
 
 
 
@@ -73,6 +79,13 @@ def check(params: dict) -> str | None:
     speed = params["setpoint_max_speed_m_per_s"]
     if not (isinstance(speed, (int, float)) and speed > 0):
         return f"setpoint_max_speed_m_per_s must be > 0 (.inf for no shaping), got {speed!r}"
+    if params["lateral_law"] not in LATERAL_LAWS:
+        return f"lateral_law {params['lateral_law']!r} is not one of {LATERAL_LAWS}"
+    pull = params["pull_down_force_n"]
+    if not (isinstance(pull, (int, float)) and np.isfinite(pull) and pull >= 0):
+        return f"pull_down_force_n must be finite and >= 0, got {pull!r}"
+    if make_inverse_model(params).allocate(np.array([0.0, 0.0, -2.0 * pull]), np.zeros(3)).saturated:
+        return f"pull_down_force_n = {pull:.3g} N leaves less than half the force capacity along -z at the centre"
     return None
 
 
@@ -85,5 +98,7 @@ def make_servo(params: dict, inverse_model: InverseForceModel | None = None) -> 
     problem = check(params)
     if problem:
         raise ValueError(problem)
-    gain = params["proportional_gain_n_per_m"] if params["mode"] == PROPORTIONAL else params["minimum_variance_gain_n_per_m"]
-    return VisualServo(params["mode"], gain, inverse_model or make_inverse_model(params), int(params["delay_steps"]))
+    law = params["lateral_law"] if params["mode"] == LATERAL else params["mode"]
+    gain = params["proportional_gain_n_per_m"] if law == PROPORTIONAL else params["minimum_variance_gain_n_per_m"]
+    return VisualServo(params["mode"], gain, inverse_model or make_inverse_model(params), int(params["delay_steps"]),
+                       lateral_law=params["lateral_law"], pull_down_force_n=float(params["pull_down_force_n"]))

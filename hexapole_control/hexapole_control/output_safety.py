@@ -147,7 +147,8 @@ class CoilOutputSafety:
         return self._output
 
     def on_tracking_status(self, tracking: bool, reason: str, now_s: float) -> OutputDecision | None:
-        """A bead position's status: LOST or OUT_OF_RANGE for tracking_lost_timeout_s (0: at once) means the safe state.
+        """A bead position's status: not usable (LOST, OUT_OF_RANGE, or LATERAL_ONLY when z is controlled) for
+        tracking_lost_timeout_s (0: at once) means the safe state.
 
         Returns the new decision when it went to the safe state, else None.
         """

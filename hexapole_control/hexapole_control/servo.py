@@ -5,6 +5,13 @@ goes through the control law to a desired force (N), the inverse model turns
 that force into six coil currents (A) for the measured position, and the
 force actually achievable (scaled to capacity) is fed back into the law's
 history. Mode 'off' commands zero current in every coil.
+
+Mode 'lateral' (2-D control for the z calibration, Sec. III-B): x and y go
+through `lateral_law` (P or minimum variance) as in 3-D control, z has no
+feedback: a constant force pull_down_force_n along -z of the measurement frame
+holds the bead on the coverslip, and the law's history keeps only the x, y
+parts of the applied force. The measured z is used only to place the inverse
+model (a tracker without a z model reports the last valid z, 0 before any).
 """
 
 from __future__ import annotations
@@ -18,7 +25,11 @@ from .inverse_force_model import Allocation, InverseForceModel
 from .stability import MINIMUM_VARIANCE, PROPORTIONAL
 
 OFF = "off"
-MODES = (OFF, PROPORTIONAL, MINIMUM_VARIANCE)
+LATERAL = "lateral"
+MODES = (OFF, PROPORTIONAL, MINIMUM_VARIANCE, LATERAL)
+LATERAL_LAWS = (PROPORTIONAL, MINIMUM_VARIANCE)
+DEFAULT_PULL_DOWN_FORCE_N = 0.5e-12
+"""Lateral mode: a seventh of the capacity along -z_m at the centre (3.7 pN), 11 times the buoyant weight (0.045 pN)."""
 
 
 @dataclass(frozen=True)
@@ -33,13 +44,25 @@ class ServoCommand:
 class VisualServo:
     """Control law plus inverse model for one bead (or a batch of independent beads)."""
 
-    def __init__(self, mode: str, gain_n_per_m, inverse_model: InverseForceModel, delay_steps: int = 2) -> None:
+    def __init__(self, mode: str, gain_n_per_m, inverse_model: InverseForceModel, delay_steps: int = 2,
+                 lateral_law: str = MINIMUM_VARIANCE, pull_down_force_n: float = DEFAULT_PULL_DOWN_FORCE_N) -> None:
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}: use one of {MODES}")
+        if mode == LATERAL and lateral_law not in LATERAL_LAWS:
+            raise ValueError(f"unknown lateral law {lateral_law!r}: use one of {LATERAL_LAWS}")
+        if not (np.isfinite(pull_down_force_n) and pull_down_force_n >= 0):
+            raise ValueError(f"pull_down_force_n must be finite and >= 0, got {pull_down_force_n!r}")
         self.mode = mode
         self.inverse_model = inverse_model
         self.delay_steps = int(delay_steps)
-        self.controller = None if mode == OFF else make_controller(mode, gain_n_per_m, delay_steps)
+        self.pull_down_force_n = float(pull_down_force_n)
+        law = lateral_law if mode == LATERAL else mode
+        self.controller = None if mode == OFF else make_controller(law, gain_n_per_m, delay_steps)
+
+    @property
+    def needs_z(self) -> bool:
+        """Whether the law feeds back z: False only in 'lateral' mode, which alone accepts positions without a z."""
+        return self.mode != LATERAL
 
     def update(self, measured_m: np.ndarray, setpoint_m: np.ndarray) -> ServoCommand:
         """Currents for the newest measured position (..., 3) and setpoint (..., 3)."""
@@ -52,6 +75,13 @@ class VisualServo:
                 np.ones(error.shape[:-1]), np.zeros(error.shape[:-1], dtype=bool),
             )
             return ServoCommand(error, zero, allocation)
+        if self.mode == LATERAL:
+            lateral = self.controller.desired_force(error[..., :2])
+            pull = np.full(lateral.shape[:-1] + (1,), -self.pull_down_force_n)
+            desired = np.concatenate([lateral, pull], axis=-1)
+            allocation = self.inverse_model.allocate(desired, measured_m)
+            self.controller.commit(allocation.applied_force_n[..., :2])
+            return ServoCommand(error, desired, allocation)
         desired = self.controller.desired_force(error)
         allocation = self.inverse_model.allocate(desired, measured_m)
         self.controller.commit(allocation.applied_force_n)

@@ -26,6 +26,13 @@ coefficient D (the thermal amplitude 4 gamma k_B T = 4 gamma^2 D) and the
 measurement-noise variance sigma^2 (m^2) of the fitted axis; gamma and t_s
 are known. The PSD is linear in D and sigma^2, so these are solved exactly
 (Fisher scoring) for every trial K_p, which is found by a bounded 1-D search.
+Goodness of fit: Pearson chi2 = sum_p n_p (P_p - mu_p)^2 / mu_p^2, whose
+expected value is the dof and whose spread is sqrt(sum_p (2 + 6 / n_p)).
+A log-binned point averages values with slightly different means: it is
+given the summed shape and the bin-averaged mean (exact in the mean,
+approximate in the law); calibrate on unbinned points where it matters.
+K_p is the effective gain; force_gain_n turns it into k_Ihat (eq. 12).
+The models, the likelihood and measured numbers: docs/psd-calibration.md.
 """
 
 from __future__ import annotations
@@ -395,7 +402,7 @@ def _fit(
         c = _solve_linear(data, shape, b, best.get("c", coefficients), free)
         value = _negative_log_likelihood(data, shape, c @ b)
         if value < best.get("nll", np.inf):
-            best.update(nll=value, c=c, gain=gain)
+            best.update(nll=value, c=c, gain=gain, basis=b)
         return value
 
     converged = False
@@ -410,9 +417,7 @@ def _fit(
         else:
             converged = not (at_low or at_high)
             break
-    gain = best["gain"]
-    c = best["c"]
-    b = basis(gain)
+    gain, c, b = best["gain"], best["c"], best["basis"]
     mu = c @ b
     # Fisher information over (K_p, free coefficients); dmu/dK_p by a central difference
     h = 1e-4

@@ -30,6 +30,10 @@ NODE_MODULES = {
 TRACKER = "hexapole_tracker"
 TRACKER_MODULE = "hexapole_tracker.tracker_node"
 """Added by Graph(with_tracker=True), which also switches the simulator to its camera backend."""
+CAMERA = "hexapole_camera"
+CAMERA_MODULE = "hexapole_camera.camera_node"
+"""A real image source (camera or file) instead of the simulator: name it in `nodes`, e.g. (CAMERA, CONTROLLER, COIL_OUTPUT)
+with with_tracker=True, its parameters (backend, path, ...) in the params file or overrides."""
 NODE_ENV = {TRACKER: {"OPENBLAS_NUM_THREADS": "1"}}  # BLAS threads double the tracker core's CPU time
 
 
@@ -62,7 +66,7 @@ class Graph:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.time_mode = time_mode
         self.nodes: dict[str, NodeProcess] = {}
-        modules = dict(NODE_MODULES, **({TRACKER: TRACKER_MODULE} if with_tracker else {}))
+        modules = {**NODE_MODULES, CAMERA: CAMERA_MODULE, **({TRACKER: TRACKER_MODULE} if with_tracker else {})}
         nodes = tuple(nodes) + ((TRACKER,) if with_tracker and TRACKER not in nodes else ())
         for name in nodes:
             extra = {"use_sim_time": "true" if (time_mode == "lockstep" and name != SIMULATOR) else "false"}

@@ -8,7 +8,10 @@ measurement of frame k - d, by `measurement_backend`:
     /hexapole/camera/camera_info, rendered by hexapole_sim.image_backend from
     the exposure's substep positions; the tracker node turns them into
     /hexapole/bead/position with the image's stamp.
-Subscribes /hexapole/coil_currents/applied and /hexapole/stage/command.
+Subscribes /hexapole/coil_currents/applied and /hexapole/stage/command; with
+every frame it publishes /hexapole/stage/state, the stage offset added to that
+frame, with the frame's stamp (a reader selects frames taken after a stage
+move by it, e.g. the z calibration).
 
 Lock-step: tick k publishes /clock = start + k t_s and frame k - d, waits (up
 to answer_timeout_s of wall time) for the applied current that answers that
@@ -30,48 +33,22 @@ import rclpy
 from geometry_msgs.msg import PointStamped
 from hexapole_msgs.msg import BeadPosition, CoilCurrents
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image
 
 from hexapole_control.ros_conventions import (
-    CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_COMMAND, TOPIC_IMAGE, TOPIC_STAGE_COMMAND, TOPIC_TRUE_POSITION,
+    CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_COMMAND, TOPIC_IMAGE, TOPIC_STAGE_COMMAND, TOPIC_STAGE_STATE, TOPIC_TRUE_POSITION,
     declare_parameters, fill_xyz, msg_to_time, point_to_array, stamp_key, time_to_msg,
 )
 
 from hexapole_control.ros_diagnostics import WARN, OK, NodeDiagnostics
+from hexapole_tracker.image_messages import IMAGE_QOS, camera_info_message, image_message
 
 from .simulator_parameters import (
     CAMERA_BACKEND, DEFAULTS, DESCRIPTIONS, LOCKSTEP, POSITION_BACKEND, REALTIME, make_camera_backend, make_plant,
 )
 
 STAGE_RANGE_M = 10e-6  # the piezo stage moves +-10 um (20 um range)
-IMAGE_QOS = QoSProfile(reliability=CONTROL_QOS.reliability, history=CONTROL_QOS.history, depth=10, durability=CONTROL_QOS.durability)
-"""Images: reliable (a best-effort subscriber such as the tracker's SENSOR_QOS matches too), a short queue."""
-
-
-def image_message(frame: np.ndarray, encoding: str, stamp, frame_id: str) -> Image:
-    msg = Image()
-    msg.header.stamp, msg.header.frame_id = stamp, frame_id
-    msg.height, msg.width = (int(v) for v in frame.shape)
-    msg.encoding, msg.is_bigendian = encoding, 0
-    msg.step = int(frame.shape[1] * frame.itemsize)
-    msg.data = frame.astype(frame.dtype.newbyteorder("<"), copy=False).tobytes()
-    return msg
-
-
-def camera_info_message(config, stamp, frame_id: str) -> CameraInfo:
-    """Orthographic microscope camera: u = cx + x / pixel, so K holds fx = fy = 1 / pixel_size_m (pixels per metre)."""
-    msg = CameraInfo()
-    msg.header.stamp, msg.header.frame_id = stamp, frame_id
-    rows, cols = (int(v) for v in config.roi_px)
-    msg.height, msg.width = rows, cols
-    f, cx, cy = 1.0 / config.pixel_size_m, (cols - 1) / 2, (rows - 1) / 2
-    msg.distortion_model, msg.d = "plumb_bob", [0.0] * 5
-    msg.k = [f, 0.0, cx, 0.0, f, cy, 0.0, 0.0, 1.0]
-    msg.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
-    msg.p = [f, 0.0, cx, 0.0, 0.0, f, cy, 0.0, 0.0, 0.0, 1.0, 0.0]
-    return msg
 
 
 class SimulatorNode(Node):
@@ -102,6 +79,7 @@ class SimulatorNode(Node):
             self.image_pub = self.create_publisher(Image, TOPIC_IMAGE, IMAGE_QOS)
             self.info_pub = self.create_publisher(CameraInfo, TOPIC_CAMERA_INFO, IMAGE_QOS)
         self.truth_pub = self.create_publisher(PointStamped, TOPIC_TRUE_POSITION, CONTROL_QOS)
+        self.stage_pub = self.create_publisher(PointStamped, TOPIC_STAGE_STATE, CONTROL_QOS)
         self.create_subscription(CoilCurrents, TOPIC_APPLIED, self._on_applied, CONTROL_QOS)
         self.create_subscription(PointStamped, TOPIC_STAGE_COMMAND, self._on_stage, CONTROL_QOS)
         if p["time_mode"] == LOCKSTEP:
@@ -157,11 +135,15 @@ class SimulatorNode(Node):
         truth = PointStamped()
         truth.header.stamp, truth.header.frame_id = now_stamp, self.params["frame_id"]
         fill_xyz(truth.point, self.plant.position_m[0])
+        stage = PointStamped()
+        stage.header.stamp, stage.header.frame_id = frame_stamp, self.params["frame_id"]
+        fill_xyz(stage.point, m.stage_offset_m)
+        self.stage_pub.publish(stage)  # before the frame: a reader has the offset when the frame arrives
         if self.camera is not None:
             frame = self.camera.frame(m.substep_means_m[:, 0], m.exposure_centre_s)
             camera_frame = self.params["camera_frame_id"]
             self.truth_pub.publish(truth)
-            self.info_pub.publish(camera_info_message(self.camera.config, frame_stamp, camera_frame))
+            self.info_pub.publish(camera_info_message(self.camera.config.roi_px, self.camera.config.pixel_size_m, frame_stamp, camera_frame))
             self.image_pub.publish(image_message(frame, self.camera.config.encoding, frame_stamp, camera_frame))
             return
         msg = BeadPosition()

@@ -6,7 +6,7 @@ from hexapole_control.actuator_geometry import MEASUREMENT_FRAME_ID
 from hexapole_control.bead import BeadProperties
 
 from .actuator_truth import ActuatorTruth
-from .plant import BeadPlant, PlantConfig
+from .plant import DEFAULT_COVERSLIP_Z_M, BeadPlant, PlantConfig
 
 LOCKSTEP, REALTIME = "lockstep", "realtime"
 POSITION_BACKEND, CAMERA_BACKEND = "position", "camera"
@@ -20,6 +20,7 @@ DEFAULTS = {
     "measurement_delay_steps": 2,
     "measurement_noise_m": (3e-9, 3e-9, 8e-9),
     "buoyancy": True,
+    "coverslip_z_m": DEFAULT_COVERSLIP_Z_M,
     "bead_radius_m": 1.4e-6,
     "bead_density_kg_m3": 1400.0,
     "viscosity_pa_s": 1.0e-3,
@@ -53,6 +54,8 @@ DESCRIPTIONS = {
     "measurement_delay_steps": "frames between exposure centre and control tick (2: exposure, transfer, processing)",
     "measurement_noise_m": "std of the Gaussian measurement noise per axis (x, y, z), m",
     "buoyancy": "apply the bead's buoyant weight along -z",
+    "coverslip_z_m": "surface of the coverslip (a hard wall for the bead), plant frame, m: the bead centre stays at or above it "
+                     "plus bead_radius_m; the default is far below the working range; the z calibration puts it at -bead_radius_m",
     "bead_radius_m": "bead radius, m",
     "bead_density_kg_m3": "bead density, kg/m^3",
     "viscosity_pa_s": "fluid viscosity, Pa s",
@@ -96,7 +99,7 @@ def make_plant(params: dict, batch: int = 1) -> BeadPlant:
     config = PlantConfig(
         sample_time_s=params["sample_time_s"], substeps=int(params["substeps"]), exposure_time_s=params["exposure_time_s"],
         measurement_delay_steps=int(params["measurement_delay_steps"]), measurement_noise_m=tuple(params["measurement_noise_m"]),
-        buoyancy=bool(params["buoyancy"]),
+        buoyancy=bool(params["buoyancy"]), coverslip_z_m=float(params["coverslip_z_m"]),
     )
     bead = BeadProperties(params["bead_radius_m"], params["bead_density_kg_m3"], params["viscosity_pa_s"], params["temperature_k"])
     actuator = ActuatorTruth(params["force_gain_n"], params["reference_current_a"], params["saturation_knee_a"], params["saturation_slope"])

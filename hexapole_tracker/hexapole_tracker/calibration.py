@@ -18,8 +18,9 @@ from .tracker import LateralResult, Tracker
 from .z_model import ZModel
 
 
-def average_radius_vector(tracker: Tracker, frames: Iterable[np.ndarray], min_frames: int = 10) -> tuple[np.ndarray, np.ndarray]:
-    """Count-weighted mean radius vector (e-) and total counts over the usable frames."""
+def average_radius_vector(tracker: Tracker, frames: Iterable[np.ndarray], min_frames: int = 10,
+                          keep: list | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Count-weighted mean radius vector (e-) and total counts over the usable frames (their LateralResults appended to keep)."""
     n_bins = tracker.profiler.n_bins
     sums, counts, used = np.zeros(n_bins), np.zeros(n_bins), 0
     reasons = set()
@@ -28,6 +29,8 @@ def average_radius_vector(tracker: Tracker, frames: Iterable[np.ndarray], min_fr
         if not isinstance(lateral, LateralResult):
             reasons.add(lateral.reason)
             continue
+        if keep is not None:
+            keep.append(lateral)
         sums += lateral.fit.profile * lateral.fit.counts
         counts += lateral.fit.counts
         used += 1
@@ -43,6 +46,11 @@ def build_z_model(tracker: Tracker, z_m: Sequence[float], frame_stacks: Iterable
         v, n = average_radius_vector(tracker, frames, min_frames)
         vectors.append(v)
         counts.append(n)
+    return z_model_from_vectors(tracker, z_m, vectors, counts)
+
+
+def z_model_from_vectors(tracker: Tracker, z_m: Sequence[float], vectors: Sequence[np.ndarray], counts: Sequence[np.ndarray]) -> ZModel:
+    """The z model from one averaged radius vector and its counts per stage position z_m (increasing)."""
     counts = np.array(counts)
     if len(vectors) != len(z_m):
         raise ValueError(f"calibration: {len(vectors)} frame stacks for {len(z_m)} z positions")

@@ -9,6 +9,12 @@ its answer (lock-step matching). Status: TRACKING (x, y, z finite), or
 OUT_OF_RANGE / LOST with the last valid position (zero before the first) and
 that status: never NaN, and never TRACKING without a fresh valid position.
 
+Lateral only (`lateral_only: true`, for the z calibration, Sec. III-B): no z
+model needed (one given is not used); each frame gives x, y from the
+symmetric centre with status LATERAL_ONLY, z = the last valid z (0: this mode
+never has one) and position_std_m.z = inf. Only a controller in 'lateral'
+mode acts on such positions.
+
 A missing, corrupt or mismatched z model (ROI, pixel size, bins) stops the
 node at start with the reason. Lock-step: the image subscription is created
 only once `min_position_subscribers` readers (controller, output node, any
@@ -42,7 +48,7 @@ from hexapole_control.ros_conventions import (  # noqa: E402
 )
 from hexapole_control.ros_diagnostics import OK, WARN, NodeDiagnostics  # noqa: E402
 
-from .tracker import TrackStatus, Tracker, TrackerConfig  # noqa: E402
+from .tracker import LateralResult, TrackResult, TrackStatus, Tracker, TrackerConfig  # noqa: E402
 from .z_model import ZModel  # noqa: E402
 
 IMAGE_TO_MEASUREMENT = np.eye(3)  # the camera's x (columns), y (rows), z (above focus) are the measurement frame's axes
@@ -52,6 +58,8 @@ ENCODINGS = {"mono16": np.dtype("<u2"), "mono8": np.dtype("u1")}
 
 DEFAULTS = {
     "z_model_file": "",
+    "lateral_only": False,
+    "roi_px": (128, 128),
     "frame_id": MEASUREMENT_FRAME_ID,
     "pixel_size_m": 100e-9,
     "bit_depth": 16,
@@ -63,7 +71,9 @@ DEFAULTS = {
     "min_position_subscribers": 2,
 }
 DESCRIPTIONS = {
-    "z_model_file": "z model (.npz from scripts/calibrate-z); required",
+    "z_model_file": "z model (.npz from scripts/calibrate-z); required unless lateral_only",
+    "lateral_only": "x, y only, status LATERAL_ONLY, no z model (the z calibration, controller in 'lateral' mode)",
+    "roi_px": "image rows, columns without a z model (lateral_only); a z model carries its own",
     "frame_id": "frame of the published positions (the measurement frame)",
     "pixel_size_m": "pixel size at the sample, m (must equal the z model's)",
     "bit_depth": "camera bit depth: 16 (mono16) or 8 (mono8)",
@@ -79,16 +89,22 @@ DESCRIPTIONS = {
 def load_tracker(params: dict) -> Tracker:
     """The tracker these parameters describe; ValueError with the reason when the z model is missing or does not fit."""
     path = params["z_model_file"]
+    if params["lateral_only"]:  # no z model: the geometry comes from the parameters
+        return Tracker(camera_config(params, tuple(int(v) for v in params["roi_px"])))
     if not path:
         raise ValueError("z_model_file is not set (make one with scripts/calibrate-z)")
     if not os.path.isfile(path):
         raise ValueError(f"z_model_file {path!r} does not exist (make one with scripts/calibrate-z)")
     model = ZModel.load(path)  # ValueError for corrupt files
-    config = TrackerConfig(roi_px=model.roi_px, pixel_size_m=float(params["pixel_size_m"]), bit_depth=int(params["bit_depth"]),
-                           gain_e_per_adu=float(params["gain_e_per_adu"]), offset_adu=float(params["offset_adu"]),
-                           read_noise_e=float(params["read_noise_e"]), saturation_adu=float(params["saturation_adu"]),
-                           bin_width_px=model.bin_width_px)
-    return Tracker(config, model)  # ValueError for a model of another geometry
+    return Tracker(camera_config(params, model.roi_px, model.bin_width_px), model)  # ValueError for a model of another geometry
+
+
+def camera_config(params: dict, roi_px: tuple, bin_width_px: float | None = None) -> TrackerConfig:
+    """The tracker's camera description from the node parameters (bins: the z model's, else the default)."""
+    bins = {} if bin_width_px is None else {"bin_width_px": bin_width_px}
+    return TrackerConfig(roi_px=roi_px, pixel_size_m=float(params["pixel_size_m"]), bit_depth=int(params["bit_depth"]),
+                         gain_e_per_adu=float(params["gain_e_per_adu"]), offset_adu=float(params["offset_adu"]),
+                         read_noise_e=float(params["read_noise_e"]), saturation_adu=float(params["saturation_adu"]), **bins)
 
 
 def image_to_array(msg: Image, expected_encoding: str) -> np.ndarray | None:
@@ -111,6 +127,11 @@ class TrackerNode(Node):
         self.tracker = load_tracker(p)
         self.last_valid_m = np.zeros(3)
         self.counts = {status: 0 for status in TrackStatus}
+        self.lateral_only_count = 0
+        self.lateral_only = bool(p["lateral_only"])
+        self.position_std_m = np.array(p["position_std_m"], dtype=float)
+        if self.lateral_only:
+            self.position_std_m[2] = np.inf  # no z measured
         self.malformed = 0
         self.frames_seen = 0
         self.track_ms = 0.0
@@ -118,19 +139,37 @@ class TrackerNode(Node):
         self._subscription = None
         self._ready_timer = self.create_timer(0.05, self._subscribe_when_connected, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.diagnostics = NodeDiagnostics(
-            self, lambda: {**{s.name.lower(): n for s, n in self.counts.items()}, "malformed": self.malformed,
+            self, lambda: {**{s.name.lower(): n for s, n in self.counts.items()}, "lateral_only": self.lateral_only_count, "malformed": self.malformed,
                            "last_track_ms": round(self.track_ms, 3)},
             lambda: (WARN, f"{self.counts[TrackStatus.LOST]} lost frames") if self.counts[TrackStatus.LOST] else (OK, "tracking"),
         )
-        lo, hi = self.tracker.z_model.range_m
-        self.get_logger().info(f"z model {p['z_model_file']}: {self.tracker.z_model.z_m.size} knots, "
-                               f"{lo * 1e6:+.2f} .. {hi * 1e6:+.2f} um, ROI {self.tracker.z_model.roi_px}")
+        if self.lateral_only:
+            unused = f" (z_model_file {p['z_model_file']} not used)" if p["z_model_file"] else ""
+            self.get_logger().info(f"lateral only: x, y with status LATERAL_ONLY, no z{unused}; ROI {self.tracker.config.roi_px}")
+        else:
+            lo, hi = self.tracker.z_model.range_m
+            self.get_logger().info(f"z model {p['z_model_file']}: {self.tracker.z_model.z_m.size} knots, "
+                                   f"{lo * 1e6:+.2f} .. {hi * 1e6:+.2f} um, ROI {self.tracker.z_model.roi_px}")
 
     def _subscribe_when_connected(self) -> None:
         if self._subscription is None and self.position_pub.get_subscription_count() >= self.params["min_position_subscribers"]:
             self._subscription = self.create_subscription(Image, TOPIC_IMAGE, self._on_image, SENSOR_QOS)
             self._ready_timer.cancel()
             self.get_logger().info(f"{self.position_pub.get_subscription_count()} position readers: subscribed to {TOPIC_IMAGE}")
+
+    def _lateral_only(self, frame: np.ndarray) -> tuple[int, np.ndarray, float]:
+        """Status, position and residual of a frame without z: LATERAL_ONLY (x, y fresh, z the last valid) or LOST."""
+        lateral = self.tracker.lateral(frame)
+        if isinstance(lateral, LateralResult):
+            xy = (IMAGE_TO_MEASUREMENT @ np.array([lateral.x_m, lateral.y_m, 0.0]))[:2]
+            if np.all(np.isfinite(xy)):
+                self.lateral_only_count += 1
+                self.last_valid_m = np.array([xy[0], xy[1], self.last_valid_m[2]])
+                return BeadPosition.STATUS_LATERAL_ONLY, self.last_valid_m, 0.0
+        self.counts[TrackStatus.LOST] += 1
+        reason = lateral.reason if isinstance(lateral, TrackResult) else "non-finite lateral position"
+        self.get_logger().warning(f"frame LOST: {reason}", throttle_duration_sec=1.0)
+        return BeadPosition.STATUS_LOST, self.last_valid_m, 0.0
 
     def _on_image(self, msg: Image) -> None:
         started = time.perf_counter()
@@ -142,6 +181,8 @@ class TrackerNode(Node):
             self.get_logger().warning(f"malformed image or encoding {msg.encoding!r} ({self.malformed} so far)", throttle_duration_sec=1.0)
             status, position, residual = BeadPosition.STATUS_LOST, self.last_valid_m, 0.0
             self.counts[TrackStatus.LOST] += 1
+        elif self.lateral_only:
+            status, position, residual = self._lateral_only(frame)
         else:
             result = self.tracker.track(frame)
             self.counts[result.status] += 1
@@ -155,7 +196,7 @@ class TrackerNode(Node):
                 position = self.last_valid_m
                 self.get_logger().warning(f"frame {result.status.name}: {result.reason}", throttle_duration_sec=1.0)
         fill_xyz(out.position, position)
-        fill_xyz(out.position_std_m, self.params["position_std_m"])
+        fill_xyz(out.position_std_m, self.position_std_m)
         out.status, out.fit_residual = status, float(residual)
         out.frame_index = self.frames_seen  # images received (the Image message has no frame counter)
         self.frames_seen += 1

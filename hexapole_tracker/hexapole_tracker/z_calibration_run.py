@@ -1,4 +1,9 @@
-"""Z calibration run (paper Sec. III-B), offline on the simulated camera: `scripts/calibrate-z`.
+"""Z calibration run (paper Sec. III-B), offline on the simulated camera: `scripts/calibrate-z OUT.npz`.
+
+`scripts/calibrate-z --graph OUT.npz` runs it through the ROS graph instead
+(hexapole_tracker.graph_calibration: lateral 2-D control, the bead pulled onto
+the coverslip, stage steps on /hexapole/stage/command, frames from
+/hexapole/camera/image_raw); that is the way for a rig (`--graph --attach`).
 
 The bead rests on the surface (z = 0 relative to focus at zero stage offset);
 the piezo stage steps 200 nm over -9.4 .. +9.4 um; at each step frames are
@@ -10,11 +15,6 @@ The bead is not perfectly still: each step's frames are spread over a few
 sub-pixel lateral positions (`positions`, Brownian wander of a bead on the
 surface of about +-50 nm), each rendered once (the expected image) and sampled
 frames / positions times. No ROS needed.
-
-Left for the ROS-driven version (the rig): run the graph with lateral 2-D
-control on and z control off, publish each stage step on
-/hexapole/stage/command, wait for the stage to settle, collect the frames from
-/hexapole/camera/image_raw, and feed them to build_z_model the same way.
 """
 
 from __future__ import annotations
@@ -88,14 +88,24 @@ def main(argv=None) -> int:
     from hexapole_sim.camera import BeadCamera
 
     parser = argparse.ArgumentParser(description="Build a z model by stepping the stage past a bead resting on the surface "
-                                                 "(offline, simulated camera).")
+                                                 "(offline on the simulated camera, or --graph through the ROS graph).")
     parser.add_argument("output", help="z model file to write (.npz)")
     parser.add_argument("--frames", type=int, default=100, help="frames averaged per stage step (paper: 100)")
-    parser.add_argument("--positions", type=int, default=4, help="lateral positions of the bead per step (each rendered once)")
+    parser.add_argument("--positions", type=int, default=4, help="offline: lateral positions of the bead per step (each rendered once)")
     parser.add_argument("--step", type=float, default=200e-9, help="stage step, m")
     parser.add_argument("--range", type=float, default=9.4e-6, help="half range of the stage sweep, m")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="random seed (--graph: the simulator's)")
+    parser.add_argument("--graph", action="store_true", help="through the ROS graph: start the simulated graph set up for it "
+                                                              "(or use a running one with --attach)")
+    parser.add_argument("--time-mode", choices=("lockstep", "realtime"), default="lockstep", help="--graph: time of the simulated graph")
+    parser.add_argument("--settle", type=float, default=0.1, help="--graph: frame time after each stage step before averaging, s")
+    parser.add_argument("--params", default=None, help="--graph: ROS params YAML (default: config/graph.yaml)")
+    parser.add_argument("--log-dir", default="log/calibrate-z", help="--graph: one log file per node")
+    parser.add_argument("--attach", action="store_true", help="--graph: do not start a graph; calibrate in the running one "
+                                                               "(tracker lateral_only, controller mode lateral, output accept_lateral_only)")
     args = parser.parse_args(argv)
+    if args.graph:
+        return _main_graph(args)
     camera = BeadCamera()
     stage = stage_steps_m(args.range, args.step)
     started = time.perf_counter()
@@ -113,6 +123,25 @@ def main(argv=None) -> int:
     ZModel.load(args.output)  # what the tracker node will read
     print(f"wrote {args.output}: {stage.size} knots {stage[0] * 1e6:+.1f} .. {stage[-1] * 1e6:+.1f} um, "
           f"{int(model.valid.sum())} valid bins, {time.perf_counter() - started:.1f} s")
+    return 0
+
+
+def _main_graph(args) -> int:
+    from . import graph_calibration as gc
+
+    try:
+        if args.attach:
+            _, meta = gc.calibrate_attached(args.output, args.range, args.step, args.frames, args.settle)
+        else:
+            _, meta = gc.calibrate_in_graph(args.output, args.range, args.step, args.frames, args.settle, args.time_mode,
+                                            args.params, args.log_dir, args.seed)
+    except (RuntimeError, TimeoutError, ValueError) as error:
+        print(f"calibration failed: {error}", file=sys.stderr)
+        return 1
+    lo, hi = meta["range_m"]
+    print(f"wrote {args.output}: {lo * 1e6:+.1f} .. {hi * 1e6:+.1f} um in {meta['step_m'] * 1e9:.0f} nm steps, "
+          f"{meta['frames_per_step']} frames each ({meta['method']}, {meta['time_mode']})")
+    print(gc.summary(meta))
     return 0
 
 

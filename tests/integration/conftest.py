@@ -12,7 +12,9 @@ import pytest
 import rclpy
 
 from hexapole_control.parameters_file import write_with_overrides
+from hexapole_sim.camera import BeadCamera
 from hexapole_sim.topic_collector import TopicCollector
+from hexapole_tracker.z_calibration_run import calibrate_offline, stage_steps_m
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -34,3 +36,12 @@ def params_file(tmp_path):
         return write_with_overrides(REPO / "config" / "graph.yaml", overrides, tmp_path / "graph.yaml")
 
     return write
+
+
+@pytest.fixture(scope="session")
+def z_model_file(tmp_path_factory):
+    """A small z model of the default simulated camera (+-3 um, 6 frames per step, 128 x 128 px), for the tracker node."""
+    path = tmp_path_factory.mktemp("z_model") / "z_model.npz"
+    model = calibrate_offline(BeadCamera(), stage_steps_m(3e-6), frames_per_step=6, positions=2, seed=11)
+    model.save(path, {"source": "tests/integration/conftest.py"})
+    return path

@@ -1,10 +1,11 @@
 """The closed loop through images: simulator camera backend -> tracker node -> controller, in lock-step.
 
-The z model is calibrated in the test on the simulated camera (a small
-calibration: +-3 um, few frames per step). Checks: the bead stays trapped
-under minimum-variance control (the exact statistical match through images
-is a later step), every applied current is finite and within the limit, the
-tracker's positions follow the true bead, and every frame is answered.
+The z model is calibrated on the simulated camera (a small calibration:
++-3 um, few frames per step: conftest.py's z_model_file). Checks: the bead
+stays trapped under minimum-variance control (the exact statistical match
+through images is a later step), every applied current is finite and within
+the limit, the tracker's positions follow the true bead, and every frame is
+answered.
 """
 
 from __future__ import annotations
@@ -12,25 +13,14 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import pytest
 from geometry_msgs.msg import PointStamped
 from hexapole_msgs.msg import BeadPosition, CoilCurrents
 
 from hexapole_control.ros_conventions import CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_TRUE_POSITION, point_to_array, stamp_key
-from hexapole_sim.camera import BeadCamera
 from hexapole_sim.graph import SIMULATOR, TRACKER, Graph
-from hexapole_tracker.z_calibration_run import calibrate_offline, stage_steps_m
 
 SIGMA = 63e-9  # minimum-variance spread per axis with the position backend (exact theory 62-66 nm)
 FRAMES = 500
-
-
-@pytest.fixture(scope="session")
-def z_model_file(tmp_path_factory):
-    path = tmp_path_factory.mktemp("z_model") / "z_model.npz"
-    model = calibrate_offline(BeadCamera(), stage_steps_m(3e-6), frames_per_step=6, positions=2, seed=11)
-    model.save(path, {"source": "tests/integration/test_camera_loop.py"})
-    return path
 
 
 def test_camera_loop_traps_the_bead(probe, params_file, tmp_path, z_model_file):
@@ -77,7 +67,9 @@ def test_camera_loop_traps_the_bead(probe, params_file, tmp_path, z_model_file):
 
 def test_replayed_images_reproduce_the_recorded_positions(probe, params_file, tmp_path, z_model_file):
     """Issue 5: images recorded from a live camera loop, written to an MCAP bag and replayed by the player into a
-    fresh tracker with the same z model, give the positions the live tracker published, frame by frame."""
+    fresh tracker with the same z model, give the positions the live tracker published, frame by frame; replayed into
+    a tracker with another z model (another calibration of the same camera) they are re-analysed: new positions,
+    as close to the true bead as the live ones."""
     import subprocess
     import sys
 
@@ -86,33 +78,40 @@ def test_replayed_images_reproduce_the_recorded_positions(probe, params_file, tm
 
     from hexapole_bag.bag_writer import BagWriter
     from hexapole_control.ros_conventions import TOPIC_IMAGE
+    from hexapole_sim.camera import BeadCamera
+    from hexapole_tracker.z_calibration_run import calibrate_offline, stage_steps_m
 
     frames = 120
     path = params_file({SIMULATOR: {"seed": 9, "max_ticks": frames, "min_position_subscribers": 3, "min_image_subscribers": 2},
                         TRACKER: {"z_model_file": str(z_model_file), "min_position_subscribers": 3}})
     images = probe.collect(Image, TOPIC_IMAGE, CONTROL_QOS)  # reliable: the simulator waits for this reader too
     positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
+    truth = probe.collect(PointStamped, TOPIC_TRUE_POSITION, CONTROL_QOS)
     with Graph(path, tmp_path / "logs", with_tracker=True):
         probe.wait_for(lambda: len(images) >= frames and len(positions) >= frames, 120, f"{frames} images and positions")
     live = {stamp_key(m.header.stamp): m for m in positions}
+    true_at = {stamp_key(m.header.stamp): point_to_array(m.point) for m in truth}
     bag = tmp_path / "images"
     with BagWriter(bag) as writer:
         connection = writer.add_topic(TOPIC_IMAGE, "sensor_msgs/msg/Image")
         for image in images[:frames]:
             writer.write(connection, image.header.stamp.sec * 1_000_000_000 + image.header.stamp.nanosec, serialize_message(image))
 
-    mark = len(positions)
-    tracker = subprocess.Popen([sys.executable, "-m", "hexapole_tracker.tracker_node", "--ros-args", "-p", f"z_model_file:={z_model_file}",
-                                "-p", "min_position_subscribers:=1"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        player = subprocess.run([sys.executable, "-m", "hexapole_bag.player_node", str(bag), "--rate", "0.25", "--wait-for-subscribers", "60"],
-                                capture_output=True, text=True, timeout=120)
-        assert player.returncode == 0, player.stdout + player.stderr
-        probe.wait_for(lambda: len(positions) - mark >= 0.9 * frames, 30, "the replayed frames tracked")
-    finally:
-        tracker.terminate()
-        tracker.communicate(timeout=10)
-    replayed = positions[mark:]
+    def replay_through(model_file) -> list:
+        mark = len(positions)
+        tracker = subprocess.Popen([sys.executable, "-m", "hexapole_tracker.tracker_node", "--ros-args", "-p", f"z_model_file:={model_file}",
+                                    "-p", "min_position_subscribers:=1"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            player = subprocess.run([sys.executable, "-m", "hexapole_bag.player_node", str(bag), "--rate", "0.25", "--wait-for-subscribers", "60"],
+                                    capture_output=True, text=True, timeout=120)
+            assert player.returncode == 0, player.stdout + player.stderr
+            probe.wait_for(lambda: len(positions) - mark >= 0.9 * frames, 60, "the replayed frames tracked")
+        finally:
+            tracker.terminate()
+            tracker.communicate(timeout=10)
+        return positions[mark:]
+
+    replayed = replay_through(z_model_file)
     # The tracker reads images best effort (sensor-data QoS, depth 5): a fresh tracker warming up drops some at the
     # 200 Hz of the recording (106 of 120 seen), hence a quarter of the rate here; every frame tracked must match.
     assert len(replayed) >= 0.9 * frames
@@ -120,3 +119,19 @@ def test_replayed_images_reproduce_the_recorded_positions(probe, params_file, tm
         original = live[stamp_key(message.header.stamp)]
         assert message.status == original.status
         assert point_to_array(message.position).tolist() == point_to_array(original.position).tolist()
+
+    other_model = tmp_path / "other_z_model.npz"
+    calibrate_offline(BeadCamera(), stage_steps_m(3e-6, 150e-9), frames_per_step=10, positions=3, seed=12).save(
+        other_model, {"source": "test_camera_loop.py: a second calibration"})
+    reanalysed = replay_through(other_model)
+    assert len(reanalysed) >= 0.9 * frames
+    assert np.all([m.status == BeadPosition.STATUS_TRACKING for m in reanalysed])
+    known = [m for m in reanalysed if stamp_key(m.header.stamp) in true_at]  # the truth topic is not waited for: its first few may be missed
+    assert len(known) >= 0.8 * frames
+    new = np.array([point_to_array(m.position) for m in known])
+    old = np.array([point_to_array(live[stamp_key(m.header.stamp)].position) for m in known])
+    true = np.array([true_at[stamp_key(m.header.stamp)] for m in known])
+    assert np.any(new[:, 2] != old[:, 2])  # another z model: another z for the same image
+    rms_new, rms_old = np.sqrt(((new - true) ** 2).mean(axis=0)), np.sqrt(((old - true) ** 2).mean(axis=0))
+    print(f"\nre-analysed with another z model: rms vs truth {rms_new * 1e9} nm (live {rms_old * 1e9} nm)")
+    assert np.all(rms_new < 30e-9)

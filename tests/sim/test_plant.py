@@ -85,3 +85,57 @@ def test_stage_offset_moves_the_measurement_not_the_bead():
     assert np.array_equal(still.position_m, moved.position_m)
     # frames exposed after the stage moved (frame 0 onward) carry the offset; delivered with the 2-frame delay
     assert np.allclose(moved.measurement.position_m - still.measurement.position_m, [0.0, 0.0, 2e-6], atol=1e-18)
+
+
+def heavy_bead_on_the_wall(batch, seed, steps=200):
+    """A bead whose buoyant weight is 0.5 pN (the z calibration's pull-down force) on a coverslip at -radius."""
+    heavy = BeadProperties(density_kg_m3=5434.0)
+    config = PlantConfig(coverslip_z_m=-heavy.radius_m, measurement_noise_m=(0, 0, 0))
+    return heavy, BeadPlant(config, heavy, batch=batch, seed=seed)
+
+
+def test_coverslip_wall_gives_the_boltzmann_layer():
+    """On the wall under a constant force F the heights above contact are exponential with mean and std k_B T / F
+    (8.1 nm at 0.5 pN), exactly at the substep ends even though each substep's drift (47 nm) is six times that."""
+    heavy, plant = heavy_bead_on_the_wall(batch=2000, seed=2)
+    scale = heavy.thermal_energy_j / heavy.buoyant_weight_n
+    heights, lowest = [], np.inf
+    for k in range(160):
+        plant.step(np.zeros(6))
+        lowest = min(lowest, plant.position_m[:, 2].min(), plant.measurement.position_m[:, 2].min(),
+                     plant.measurement.substep_means_m[..., 2].min())
+        if k >= 40 and k % 4 == 0:  # the layer relaxes in gamma k_B T / F^2 = 0.4 ms: every sample is independent
+            heights.append(plant.position_m[:, 2].copy())
+    assert lowest >= 0.0  # the centre never below contact, neither the bead nor its exposure averages
+    h = np.concatenate(heights)
+    standard_error = scale / np.sqrt(h.size)
+    assert abs(h.mean() - scale) < 4 * standard_error
+    assert abs(h.std() - scale) < 4 * standard_error * np.sqrt(2)  # exponential: var(s^2) = 8 s^4 / n, so se(s) ~ sqrt(2) s / sqrt(n)
+
+
+def test_far_coverslip_leaves_the_seeded_run_unchanged():
+    """Free diffusion far from the wall: the default coverslip (100 um below) and no wall give the same run, bit for bit."""
+    runs = []
+    for coverslip in (PlantConfig().coverslip_z_m, -np.inf):
+        plant = BeadPlant(PlantConfig(coverslip_z_m=coverslip), batch=20, seed=4)
+        for _ in range(300):
+            plant.step(np.zeros(6))
+        runs.append((plant.position_m.copy(), plant.measurement.position_m.copy()))
+    assert np.array_equal(runs[0][0], runs[1][0]) and np.array_equal(runs[0][1], runs[1][1])
+
+
+def test_coverslip_refuses_nan_and_a_bead_below_it():
+    with pytest.raises(ValueError):
+        PlantConfig(coverslip_z_m=np.nan)
+    with pytest.raises(ValueError):
+        BeadPlant(PlantConfig(coverslip_z_m=-1e-6), initial_position_m=(0.0, 0.0, 0.0))  # centre 0.4 um inside the glass
+
+
+def test_measurement_carries_the_stage_offset_of_its_frame():
+    plant = BeadPlant(PlantConfig(), seed=1)
+    offsets = []
+    for k in range(5):
+        plant.stage_offset_m = np.array([0.0, 0.0, k * 1e-7])
+        offsets.append(plant.stage_offset_m)
+        plant.step(np.zeros(6))
+    assert np.array_equal(plant.measurement.stage_offset_m, offsets[3])  # frame 3 (tick 5 - 2), completed by the step from tick 3

@@ -43,3 +43,10 @@ def test_image_round_trip_and_malformed_images(camera, tracker):
     assert image_to_array(msg, "mono8") is None
     msg.step = 10
     assert image_to_array(msg, "mono16") is None
+
+
+def test_lateral_only_needs_no_z_model(model_file):
+    tracker = load_tracker(dict(DEFAULTS, lateral_only=True))
+    assert tracker.z_model is None and tracker.config.roi_px == (128, 128)
+    assert load_tracker(dict(DEFAULTS, lateral_only=True, roi_px=(96, 112))).config.roi_px == (96, 112)
+    assert load_tracker(dict(DEFAULTS, lateral_only=True, z_model_file=str(model_file))).z_model is None  # given but not used

@@ -1,0 +1,187 @@
+"""Camera node: frames of a real camera, a stream or a file, as the tracker's images.
+
+Publishes /hexapole/camera/image_raw (sensor_msgs/Image, mono8 or mono16) and
+/hexapole/camera/camera_info, the same messages as the simulator's camera
+backend (hexapole_tracker.image_messages). The frames come from
+hexapole_camera.image_sources (backend, device or path, ROI); a
+misconfigured source is refused at start with the reason (exit code 2), and
+a missing driver is never replaced by the simulator.
+
+Stamps are the exposure times. Files: start_time_s (0: the ROS clock at the
+first frame) + index / frame_rate_hz, paced by a timer at frame_rate_hz (0:
+the file's own rate). Live sources: a reading thread publishes every frame
+as it arrives, stamped with the ROS clock minus capture_latency_s.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo, Image
+
+from hexapole_control.ros_conventions import TOPIC_CAMERA_INFO, TOPIC_IMAGE, declare_parameters, msg_to_time, time_to_msg
+from hexapole_control.ros_diagnostics import OK, WARN, NodeDiagnostics
+from hexapole_tracker.image_messages import IMAGE_QOS, camera_info_message, image_message
+
+from .image_sources import BACKENDS, CameraFrames, ImageSourceError, Roi, make_source
+
+SETTLE_S = 0.5  # after the subscribers appear, before the first frame of a file: the readers see us as we see them
+
+DEFAULTS = {
+    "backend": "",
+    "path": "",
+    "cti_file": "",
+    "roi_px": (0, 0, 0, 0),
+    "roi_centre_on_bead": False,
+    "pixel_size_m": 100e-9,
+    "frame_rate_hz": 0.0,
+    "start_time_s": 0.0,
+    "loop": False,
+    "encoding": "mono16",
+    "camera_frame_id": "hexapole_camera",
+    "capture_latency_s": 0.0,
+    "min_subscribers": 0,
+}
+DEVICE_DESCRIPTION = "opencv: device index (0), device path or stream URL; harvesters: list index or serial number (string or integer)"
+DESCRIPTIONS = {
+    "backend": f"image source, one of {', '.join(BACKENDS)} (docs/camera.md); required",
+    "path": "video_file, tiff_stack: the file",
+    "cti_file": "harvesters: the GenTL producer (.cti); empty: the first one in GENICAM_GENTL64_PATH",
+    "roi_px": "ROI [x, y, width, height] in pixels, x, y the top-left column and row; all zero: the whole frame",
+    "roi_centre_on_bead": "centre an ROI of roi_px's width and height on the bead of the first frame (x, y ignored)",
+    "pixel_size_m": "pixel size at the sample, m (camera_info; the tracker's z model must have the same)",
+    "frame_rate_hz": "files: playback rate and time base of the stamps, Hz (0: the file's own rate)",
+    "start_time_s": "files: stamp of the first frame, s (0: the ROS clock when it is published)",
+    "loop": "files: start again at the end (the stamps keep increasing)",
+    "encoding": "mono16 or mono8; the source's bit depth must match",
+    "camera_frame_id": "frame_id of the images and camera info (the simulator's parameter of the same name)",
+    "capture_latency_s": "live sources: time from the exposure to the frame's arrival, subtracted from the stamp, s",
+    "min_subscribers": "files: start playing once this many subscribers read the images (0: at once)",
+}
+
+
+class CameraNode(Node):
+    def __init__(self) -> None:
+        super().__init__("hexapole_camera")
+        self.params = p = declare_parameters(self, DEFAULTS, DESCRIPTIONS)
+        # `-p device:=0` arrives as an integer, a URL as a string: either is accepted
+        p["device"] = str(self.declare_parameter("device", "", ParameterDescriptor(description=DEVICE_DESCRIPTION, dynamic_typing=True)).value)
+        if not (np.isfinite(p["pixel_size_m"]) and p["pixel_size_m"] > 0):
+            raise ValueError(f"pixel_size_m must be finite and positive, got {p['pixel_size_m']!r}")
+        for name in ("start_time_s", "capture_latency_s"):
+            if not (np.isfinite(p[name]) and p[name] >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {p[name]!r}")
+        source = make_source(p["backend"], p["device"], p["path"], p["cti_file"], raw=p["encoding"] == "mono16")
+        self.frames = CameraFrames(source, p["encoding"], Roi.from_values(p["roi_px"]), bool(p["roi_centre_on_bead"]),
+                                   bool(p["loop"]), float(p["frame_rate_hz"]))
+        self.frames.start()  # ImageSourceError (a ValueError): refused with the reason
+        self.image_pub = self.create_publisher(Image, TOPIC_IMAGE, IMAGE_QOS)
+        self.info_pub = self.create_publisher(CameraInfo, TOPIC_CAMERA_INFO, IMAGE_QOS)
+        self.published = 0
+        self.missing = 0  # live: reads that gave no frame
+        self.state = "waiting for subscribers" if p["min_subscribers"] > 0 and source.is_file else "publishing"
+        self._start_s = None  # files: stamp of frame 0
+        self._settled_at = None
+        self._stopping = threading.Event()
+        self._thread = None
+        self.diagnostics = NodeDiagnostics(
+            self, lambda: {"backend": p["backend"], "source": source.description, "roi_px": self._roi_text(),
+                           "frames_published": self.published, "missing_frames": self.missing, "state": self.state},
+            lambda: (WARN, f"{self.missing} reads gave no frame") if self.missing else (OK, self.state),
+        )
+        if source.is_file:
+            self._timer = self.create_timer(1.0 / self.frames.frame_rate_hz, self._on_file_tick)
+        else:
+            self._thread = threading.Thread(target=self._live_loop, name="camera", daemon=True)
+            self._thread.start()
+        rows, cols = self.frames.shape
+        self.get_logger().info(f"{source.description}: {self.frames.frame_size_px[1]} x {self.frames.frame_size_px[0]} px frames, "
+                               f"ROI {self._roi_text()} -> {cols} x {rows} px {p['encoding']}, "
+                               f"{self.frames.frame_rate_hz:g} frames/s" + (" (loop)" if p["loop"] and source.is_file else ""))
+
+    def _roi_text(self) -> str:
+        r = self.frames.roi
+        return "whole frame" if r is None else f"x {r.x_px}, y {r.y_px}, {r.width_px} x {r.height_px}"
+
+    def _publish(self, frame: np.ndarray, stamp_s: float) -> None:
+        stamp, frame_id = time_to_msg(max(stamp_s, 0.0)), self.params["camera_frame_id"]
+        self.info_pub.publish(camera_info_message(frame.shape, self.params["pixel_size_m"], stamp, frame_id))
+        self.image_pub.publish(image_message(frame, self.params["encoding"], stamp, frame_id))
+        self.published += 1
+        self.diagnostics.tick()
+
+    def _now_s(self) -> float:
+        return msg_to_time(self.get_clock().now().to_msg())
+
+    def _read(self) -> tuple[np.ndarray | None, bool]:
+        """(frame, skipped): the next frame or None (end of file, or no frame from a camera); skipped: a bad frame, logged."""
+        try:
+            return self.frames.next_frame(), False
+        except ImageSourceError as error:
+            self.get_logger().error(f"frame {self.frames.frames_read + 1} skipped: {error}", throttle_duration_sec=1.0)
+            return None, True
+
+    # --- files: one frame per timer tick, stamped start + index / rate --------------------
+    def _ready(self) -> bool:
+        if self.state != "waiting for subscribers":
+            return True
+        if self.image_pub.get_subscription_count() < self.params["min_subscribers"]:
+            return False
+        if self._settled_at is None:
+            self._settled_at = time.monotonic() + SETTLE_S
+        if time.monotonic() < self._settled_at:
+            return False
+        self.state = "publishing"
+        return True
+
+    def _on_file_tick(self) -> None:
+        if not self._ready():
+            return
+        frame, skipped = self._read()
+        if skipped:
+            return
+        if frame is None:
+            self._timer.cancel()
+            self.state = "end of file"
+            self.get_logger().info(f"end of {self.frames.source.description} after {self.published} frames")
+            return
+        if self._start_s is None:
+            self._start_s = self.params["start_time_s"] or self._now_s()
+        self._publish(frame, self._start_s + (self.frames.frames_read - 1) / self.frames.frame_rate_hz)
+
+    # --- live sources: publish every frame as it arrives ----------------------------------
+    def _live_loop(self) -> None:
+        while not self._stopping.is_set() and rclpy.ok():
+            frame, skipped = self._read()
+            if frame is None:
+                if not skipped:
+                    self.missing += 1
+                    self.get_logger().warning(f"{self.frames.source.description} gave no frame ({self.missing} so far)", throttle_duration_sec=1.0)
+                time.sleep(0.01)  # a dead capture answers at once: do not spin
+                continue
+            try:
+                self._publish(frame, self._now_s() - self.params["capture_latency_s"])
+            except Exception:  # shut down while publishing: stop quietly
+                if self._stopping.is_set() or not rclpy.ok():
+                    return
+                raise
+
+    def stop(self) -> None:
+        self._stopping.set()
+        if self._thread is not None:
+            self._thread.join(timeout=3.0)
+        self.frames.close()
+
+
+def main(args=None) -> None:
+    from hexapole_control.node_runner import run_node
+    run_node(CameraNode, args)
+
+
+if __name__ == "__main__":
+    main()
