@@ -99,11 +99,11 @@ class CoilOutputNode(Node):
     def _on_command(self, msg: CoilCurrents) -> None:
         self.diagnostics.tick()
         was_safe = self.safety.output.safe_state
-        decision, rejected = self.safety.on_command(list(msg.currents_a), self._now())
+        decision, rejected = self.safety.on_command(list(msg.currents_a), self._now(), msg_to_time(msg.header.stamp))
         refusal = ""
         if rejected:
             counters = self.safety.counters
-            refusal = f"command refused ({counters.rejected_non_finite + counters.rejected_shape} so far): {rejected}"
+            refusal = f"command refused ({counters.rejected_non_finite + counters.rejected_shape + counters.rejected_stale} so far): {rejected}"
             self.get_logger().warning(f"{refusal} (counters {counters})", throttle_duration_sec=1.0)
         elif decision.clamped:
             self.get_logger().warning(f"command {decision.reason}", throttle_duration_sec=1.0)

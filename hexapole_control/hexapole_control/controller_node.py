@@ -37,6 +37,7 @@ class ControllerNode(Node):
             raise ValueError(f"initial_setpoint_m {self.params['initial_setpoint_m']} is outside the workspace")
         self.shaper = ReferenceShaper(self.params["setpoint_max_speed_m_per_s"], self.params["sample_time_s"], self.gate.setpoint_m)
         self.rejected_measurements = 0
+        self.stale_measurements = 0
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.command_pub = self.create_publisher(CoilCurrents, TOPIC_COMMAND, CONTROL_QOS)
         self.status_pub = self.create_publisher(ControllerStatus, TOPIC_CONTROLLER_STATUS, CONTROL_QOS)
@@ -44,6 +45,7 @@ class ControllerNode(Node):
         self.create_subscription(PointStamped, TOPIC_SETPOINT, self._on_setpoint, CONTROL_QOS)
         self.diagnostics = NodeDiagnostics(self, lambda: {
             "mode": self.servo.mode, "rejected_setpoints": self.gate.rejected, "rejected_measurements": self.rejected_measurements,
+            "stale_measurements": self.stale_measurements,
             "setpoint_m": self.gate.setpoint_m.tolist(),
         })
         self.get_logger().info(f"mode {self.servo.mode}, P stability bound {cp.stability_bound(PROPORTIONAL, self.params) * 1e6:.3f} uN/m")
@@ -78,6 +80,11 @@ class ControllerNode(Node):
             self.rejected_measurements += 1
             self.get_logger().warning(f"measurement refused (status {msg.status}, frame {msg.header.frame_id!r}); {self.rejected_measurements} so far", throttle_duration_sec=1.0)
             return
+        age_s = self.get_clock().now().nanoseconds * 1e-9 - msg_to_time(msg.header.stamp)
+        if 0 < self.params["max_measurement_age_s"] < age_s:  # a backlog (the node fell behind): answer only fresh frames
+            self.stale_measurements += 1
+            self.get_logger().warning(f"stale measurement dropped ({age_s:.3f} s old); {self.stale_measurements} so far", throttle_duration_sec=1.0)
+            return
         reference = self.shaper.step(self.gate.setpoint_m)
         command = self.servo.update(measured, reference)
         self.diagnostics.tick()
@@ -101,6 +108,7 @@ class ControllerNode(Node):
         status.measurement_age_s = msg_to_time(now) - msg_to_time(msg.header.stamp)
         status.rejected_setpoints = self.gate.rejected
         status.rejected_measurements = self.rejected_measurements
+        status.stale_measurements = self.stale_measurements
         self.status_pub.publish(status)
 
 

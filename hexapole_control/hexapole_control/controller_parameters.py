@@ -32,6 +32,7 @@ DEFAULTS = {
     "frame_id": MEASUREMENT_FRAME_ID,
     "initial_setpoint_m": (0.0, 0.0, 0.0),
     "setpoint_max_speed_m_per_s": float("inf"),
+    "max_measurement_age_s": 0.05,
     "lateral_law": MINIMUM_VARIANCE,
     "pull_down_force_n": DEFAULT_PULL_DOWN_FORCE_N,
 }
@@ -50,6 +51,7 @@ DESCRIPTIONS = {
     "workspace_half_width_m": "setpoints outside +-these (x, y, z) metres are refused",
     "frame_id": "frame of positions and setpoints",
     "initial_setpoint_m": "setpoint before any is received, metres",
+    "max_measurement_age_s": "positions stamped longer ago than this are dropped as stale (counted), s; 0: never (a backlog is never worth answering)",
     "setpoint_max_speed_m_per_s": "the reference follows a new setpoint in a straight line at most this fast, m/s (reference_shaper); .inf: jumps",
     "lateral_law": "mode 'lateral': the law of x and y, 'proportional' or 'minimum_variance' (with its gain above)",
     "pull_down_force_n": "mode 'lateral': constant force along -z of the measurement frame, N (at most half the capacity along -z)",

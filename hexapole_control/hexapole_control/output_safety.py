@@ -43,6 +43,7 @@ class SafetyCounters:
     clamped: int = 0
     rejected_non_finite: int = 0
     rejected_shape: int = 0
+    rejected_stale: int = 0
     watchdog_trips: int = 0
     tracking_lost_trips: int = 0
 
@@ -106,9 +107,19 @@ class CoilOutputSafety:
     def _safe_decision(self, reason: str) -> OutputDecision:
         return OutputDecision(self._safe.copy(), False, True, reason)
 
-    def on_command(self, currents_a, now_s: float) -> tuple[OutputDecision, str | None]:
-        """Apply a command; returns the decision and a rejection reason (None when accepted)."""
+    def on_command(self, currents_a, now_s: float, stamp_s: float | None = None) -> tuple[OutputDecision, str | None]:
+        """Apply a command; returns the decision and a rejection reason (None when accepted).
+
+        stamp_s: when the command was computed (its header stamp, same clock as now_s). A
+        command stamped further than the watchdog timeout from now is refused as stale: a
+        backlog of old commands must never reach the coils, nor keep the watchdog from
+        tripping; one from the future means a clock that is not the loop's (clocks of a
+        two-machine rig must agree to better than the timeout).
+        """
         currents = np.asarray(currents_a, dtype=float)
+        if stamp_s is not None and abs(now_s - stamp_s) > self.command_timeout_s:
+            self.counters.rejected_stale += 1
+            return self._output, f"stale command, stamped {now_s - stamp_s:+.3f} s from now (timeout {self.command_timeout_s} s)"
         if currents.shape != (N_COILS,):
             self.counters.rejected_shape += 1
             return self._output, f"expected {N_COILS} currents, got shape {currents.shape}"

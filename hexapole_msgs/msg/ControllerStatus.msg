@@ -12,3 +12,4 @@ float64 compute_time_s                    # seconds spent in the control callbac
 float64 measurement_age_s                 # seconds from the measurement's stamp to this command
 uint64 rejected_setpoints                 # setpoints refused so far (non-finite, outside workspace, wrong frame)
 uint64 rejected_measurements              # measurements refused so far
+uint64 stale_measurements                 # valid measurements dropped so far because older than max_measurement_age_s

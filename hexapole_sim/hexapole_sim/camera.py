@@ -94,6 +94,24 @@ class IlluminationDrift:
         return 1.0 + self.relative_amplitude * float(np.sin(2 * np.pi * time_s / self.period_s))
 
 
+def interpolate_uniform(values: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """np.interp(index, np.arange(values.size), values): linear interpolation between
+    samples at 0, 1, 2, ..., the end values beyond either end.
+
+    The grid is uniform, so the interval is index's integer part: no binary search
+    (1.6x faster than np.interp on the camera's 384 x 384 samples). index is
+    overwritten.
+    """
+    padded = np.append(values, values[-1])  # so that the last sample has an upper neighbour
+    np.clip(index, 0.0, values.size - 1, out=index)
+    lower = np.floor(index)
+    index -= lower  # now the fraction towards the next sample
+    i = lower.astype(np.intp)
+    result = padded.take(i)
+    result += index * np.diff(padded).take(i)
+    return result
+
+
 class BeadCamera:
     """Expected images and noisy frames of one bead in the ROI."""
 
@@ -110,6 +128,13 @@ class BeadCamera:
         half_diagonal = np.hypot(rows, cols) / 2 * c.pixel_size_m + c.pixel_size_m
         if half_diagonal > self.optics.radii_m[-1]:
             raise ValueError("the ROI's half diagonal exceeds the optics' max_radius_m")
+        radii = self.optics.radii_m
+        self._radial_step_m = step = float(radii[1] - radii[0])
+        if not np.allclose(np.diff(radii), step, rtol=1e-9, atol=0.0):
+            raise ValueError("the optics' radial grid must be uniform")
+        # Sample coordinates in radial steps, so that r / step - (radii[0] / step) is the profile index.
+        self._y_steps, self._x_steps = self._y / step, self._x / step
+        self._first_radius_steps = float(radii[0] / step)
 
     def expected_image_e(self, position_m, illumination_scale: float = 1.0) -> np.ndarray:
         """mu: mean photoelectrons per pixel, float (rows, cols).
@@ -125,13 +150,16 @@ class BeadCamera:
         c, s = self.config, self.config.supersampling
         rows, cols = int(c.roi_px[0]), int(c.roi_px[1])
         profiles = self.optics.intensity(positions[:, 2])
-        radii = self.optics.radii_m
+        step = self._radial_step_m
         total = np.zeros((rows * s, cols * s))
         for (x, y, _), profile in zip(positions, profiles):
-            r = np.sqrt((self._y[:, None] - y) ** 2 + (self._x[None, :] - x) ** 2)
-            total += np.interp(r, radii, profile)
-        pixel_mean = total.reshape(rows, s, cols, s).mean(axis=(1, 3)) / len(positions)
-        return pixel_mean * (c.background_e * illumination_scale)
+            dy2, dx2 = (self._y_steps - y / step) ** 2, (self._x_steps - x / step) ** 2
+            index = np.sqrt(dy2[:, None] + dx2[None, :])  # r in radial steps
+            index -= self._first_radius_steps
+            total += interpolate_uniform(profile, index)
+        rows_summed = total.reshape(rows, s, cols * s).sum(axis=1)  # the s sample rows of each pixel row
+        pixel_sum = sum(rows_summed[:, j::s] for j in range(s))  # then the s sample columns of each pixel
+        return pixel_sum * (c.background_e * illumination_scale / (s * s * len(positions)))
 
     def sample_frame(self, mu_e: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """One camera frame (uint16 or uint8, ADU) drawn from the expected image mu_e."""

@@ -94,19 +94,28 @@ class BeadOptics:
         self._aberration_slope = 2 * np.pi * c.spherical_aberration_waves * 4 * rho**3 / c.pupil_cutoff_per_m
         # Illumination tilts q uniform in the disc |q| <= NA_c / lambda: per-component std NA_c / (2 lambda).
         self._tilt_std_per_m = c.condenser_aperture / (2 * c.wavelength_m)
-        self._inverse = 2 * np.pi * j0(2 * np.pi * np.outer(self.radii_m, k)) * (k * dk)
+        # Inverse transform (K, n_r), real: applied to the real and imaginary parts of the spectrum
+        # separately (a complex @ real product would first copy the 13 MB matrix to complex).
+        self._inverse_t = np.ascontiguousarray((2 * np.pi * j0(2 * np.pi * np.outer(self.radii_m, k)) * (k * dk)).T)
 
-    def field(self, z_m) -> np.ndarray:
-        """Complex image field U(r; z) on radii_m for each defocus z (shape (len(z), n_r)), background 1."""
+    def scattered_field(self, z_m) -> tuple[np.ndarray, np.ndarray]:
+        """Real and imaginary parts of the scattered image field U - 1 on radii_m, each (len(z), n_r)."""
         z = np.atleast_1d(np.asarray(z_m, dtype=float))
         if not np.all(np.isfinite(z)):
             raise ValueError("defocus must be finite")
         phase_slope = 2 * np.pi * np.outer(z, self._axial_slope) + self._aberration_slope  # d chi / dk, rad m
         envelope = np.exp(-0.5 * (self._tilt_std_per_m * phase_slope) ** 2)
         propagated = self._spectrum * self._aberration * envelope * np.exp(2j * np.pi * np.outer(z, self._axial_frequency))
-        return 1.0 + propagated @ self._inverse.T
+        back = np.concatenate((propagated.real, propagated.imag)) @ self._inverse_t
+        return back[: z.size], back[z.size :]
+
+    def field(self, z_m) -> np.ndarray:
+        """Complex image field U(r; z) on radii_m for each defocus z (shape (len(z), n_r)), background 1."""
+        real, imag = self.scattered_field(z_m)
+        return (1.0 + real) + 1j * imag
 
     def intensity(self, z_m) -> np.ndarray:
         """I(r; z) = |U|^2 on radii_m, shape (len(z), n_r); 1 far from the bead."""
-        u = self.field(z_m)
-        return u.real**2 + u.imag**2
+        real, imag = self.scattered_field(z_m)
+        real += 1.0
+        return real * real + imag * imag

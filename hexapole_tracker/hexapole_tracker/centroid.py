@@ -9,9 +9,9 @@ pulls it to the ROI centre, and truncated rings pull it further. Here:
   3. refine_symmetric: iterative symmetric refinement. The image is modelled
      as a radially symmetric function about the centre c, the function being
      the image's own sub-pixel radial profile about c; Gauss-Newton steps on
-     c minimise the noise-weighted misfit until the step is below tol. For a
-     symmetric bead image the fixed point is the true centre whatever the
-     background, rings or ROI truncation; no calibration is needed.
+     c minimise the noise-weighted misfit until converged. For a symmetric
+     bead image the fixed point is the true centre whatever the background,
+     rings or ROI truncation; no calibration is needed.
 Centres are (row, col) in pixels of the ROI array.
 """
 
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .radial_profile import PixelGeometry, RadialProfiler
+from .radial_profile import PIXEL_DTYPE, PixelGeometry, RadialProfiler
 
 
 def naive_centroid(image: np.ndarray) -> tuple[float, float]:
@@ -35,12 +35,13 @@ def naive_centroid(image: np.ndarray) -> tuple[float, float]:
 def thresholded_centroid(deviation: np.ndarray, threshold: float) -> tuple[float, float] | None:
     """Centroid (row, col) of |deviation| over pixels where it exceeds threshold; None if there are none."""
     weights = np.abs(deviation)
-    weights = np.where(weights > threshold, weights, 0.0)
-    total = weights.sum()
+    weights *= weights > threshold  # (a multiply: boolean-mask assignment is 10x slower)
+    rows, cols = deviation.shape
+    per_row = weights @ np.array((np.ones(cols), np.arange(cols)), dtype=weights.dtype).T  # sums of w and of w col
+    total = per_row[:, 0].sum()
     if total <= 0:
         return None
-    rows, cols = deviation.shape
-    return float(weights.sum(axis=1) @ np.arange(rows) / total), float(weights.sum(axis=0) @ np.arange(cols) / total)
+    return float(np.arange(rows) @ per_row[:, 0] / total), float(per_row[:, 1].sum() / total)
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,12 @@ class SymmetricFit:
     converged: bool
 
 
+def _window(centre: np.ndarray, half_width_px: float, rows: int, cols: int) -> tuple[int, int, int, int]:
+    """(first row, end row, first column, end column) of the pixels within half_width_px of centre, inside the ROI."""
+    r, c, w = float(centre[0]), float(centre[1]), float(half_width_px)
+    return max(int(r - w), 0), min(int(r + w) + 1, rows), max(int(c - w), 0), min(int(c + w) + 1, cols)
+
+
 def refine_symmetric(
     image_e: np.ndarray,
     profiler: RadialProfiler,
@@ -62,31 +69,73 @@ def refine_symmetric(
     extra_variance_e2: float,
     max_iterations: int = 8,
     tolerance_px: float = 2e-3,
+    first_window_px: float | None = None,
 ) -> SymmetricFit:
-    """Gauss-Newton refinement of the centre; image_e is the flattened frame in photoelectrons."""
+    """Gauss-Newton refinement of the centre; image_e is the flattened frame in photoelectrons.
+
+    Each step takes the image's radial profile about the current centre as the
+    model (its interpolated value and slope at every pixel, weights 1 / (model
+    + extra variance)) and solves the 2 x 2 normal equations for the centre.
+
+    first_window_px: the first step uses only the pixels within this many of
+    the start (a square window), which hold most of the lateral information
+    (the inner rings), at a fraction of the cost; the steps after it, the
+    profile returned and chi2 use the whole ROI. None: every step uses the ROI.
+
+    Convergence: the steps of this fixed-point iteration shrink geometrically
+    (by a factor kappa of about 0.02 near focus to 0.2 at |z| = 9 um), so
+    after step s_k the centre is still about |s_k| kappa / (1 - kappa) from the
+    fixed point, kappa estimated as |s_k| / |s_k-1|. The fit has converged when
+    that estimate, or the step itself, is below tolerance_px (a windowed step
+    never ends the fit). From the thresholded centroid that takes two steps;
+    stopping there instead of after a third costs under 1 % in precision
+    (docs/tracking.md "Latency").
+
+    The model derivative with respect to the centre is -q (pixel - centre),
+    q = slope / r, so the normal equations need sums of w q^2 dy^2, w q^2 dy dx,
+    ... over the pixel grid; each factors into per-row sums of the per-pixel
+    terms times powers of dx (one small matrix product) and then a sum over
+    rows times powers of dy. Per-pixel arithmetic is float32 (PIXEL_DTYPE).
+    """
+    rows, cols = profiler.roi_px
+    image_e = np.asarray(image_e, dtype=PIXEL_DTYPE)
     centre = np.array(start_rc, dtype=float)
-    converged, iterations = False, 0
+    converged, iterations, previous_step = False, 0, np.inf
     for iterations in range(1, max_iterations + 1):
-        geometry: PixelGeometry = profiler.geometry(centre)
-        profile, counts = profiler.profile(image_e, geometry)
+        windowed = iterations == 1 and first_window_px is not None
+        if windowed:
+            window = _window(centre, first_window_px, rows, cols)
+            pixels = image_e.reshape(rows, cols)[window[0] : window[1], window[2] : window[3]].ravel()
+        else:
+            window, pixels = None, image_e
+        geometry: PixelGeometry = profiler.geometry(centre, window)
+        profile, counts = profiler.profile(pixels, geometry)
         model, slope = profiler.interpolate(profile, geometry)
-        weight = 1.0 / (np.maximum(model, 0.0) + extra_variance_e2)
-        residual = image_e - model
-        q = slope / np.maximum(geometry.r_px, 1e-6)  # d model / d centre = -q * d (d = pixel - centre)
-        sy, sx = q * geometry.dy_px, q * geometry.dx_px
-        wsy, wsx = weight * sy, weight * sx
-        a11, a12, a22 = wsy @ sy, wsy @ sx, wsx @ sx
-        b1, b2 = wsy @ residual, wsx @ residual
+        weight = np.maximum(model, 0.0)
+        weight += extra_variance_e2
+        np.reciprocal(weight, out=weight)  # 1 / variance of each pixel
+        residual = pixels - model
+        q = slope / geometry.r_px  # r_px >= 1e-6
+        wq = weight * q
+        dy, dx = geometry.dy_px, geometry.dx_px
+        dx_powers = np.array((np.ones(dx.size), dx, dx * dx), dtype=PIXEL_DTYPE).T  # columns 1, dx, dx^2
+        jj = (wq * q).reshape(dy.size, dx.size) @ dx_powers  # per row: sums of w q^2 times 1, dx, dx^2
+        jr = (wq * residual).reshape(dy.size, dx.size) @ dx_powers[:, :2]  # per row: sums of w q residual times 1, dx
+        a11, a12, a22 = jj[:, 0] @ (dy * dy), jj[:, 1] @ dy, jj[:, 2].sum()
+        b1, b2 = jr[:, 0] @ dy, jr[:, 1].sum()
         det = a11 * a22 - a12 * a12
         if not (np.isfinite(det) and det > 0):
             break
-        step = -np.array([a22 * b1 - a12 * b2, a11 * b2 - a12 * b1]) / det
-        if not np.all(np.isfinite(step)):
+        step_row, step_col = -(a22 * b1 - a12 * b2) / det, -(a11 * b2 - a12 * b1) / det
+        if not (np.isfinite(step_row) and np.isfinite(step_col)):
             break
-        step = np.clip(step, -2.0, 2.0)  # trust region while far from the centre
-        centre = centre + step
-        if np.max(np.abs(step)) < tolerance_px:
+        step_row, step_col = min(max(step_row, -2.0), 2.0), min(max(step_col, -2.0), 2.0)  # trust region while far from the centre
+        centre = centre + (step_row, step_col)
+        step = max(abs(step_row), abs(step_col))
+        kappa = step / previous_step  # 0 on the first iteration: no estimate yet
+        if not windowed and (step < tolerance_px or (0 < kappa < 1 and step * kappa / (1 - kappa) < tolerance_px)):
             converged = True
             break
-    chi2 = float(residual * residual @ weight / residual.size)
+        previous_step = step
+    chi2 = float(residual * weight @ residual / residual.size)
     return SymmetricFit((float(centre[0]), float(centre[1])), profile, counts, chi2, iterations, converged)

@@ -5,8 +5,15 @@ radii b h (h = bin_width_px, sub-pixel) with linear weights: a pixel at
 r = (i + f) h adds (1 - f) to bin i and f to bin i + 1. The profile value of a
 bin is the weighted mean of its pixels, its count the sum of weights. The same
 weights interpolate the profile back onto the pixels (the radially symmetric
-model image used by the lateral refinement). Pixel geometry is precomputed;
-per frame the work is two bincounts and a few vector operations.
+model image used by the lateral refinement).
+
+Cost (it runs twice per frame, docs/tracking.md "Latency"): the distances
+come from one broadcast of the squared row and column offsets (the ROI is a
+grid, so only rows + cols differences are computed); the profile needs three
+weighted bincounts and one plain one (the pixel values and their upper-bin
+parts, the pixel counts and their upper-bin parts), the back interpolation two
+gathers. Per-pixel arrays are float32 (PIXEL_DTYPE); bin sums and profiles
+float64.
 """
 
 from __future__ import annotations
@@ -15,16 +22,26 @@ from dataclasses import dataclass
 
 import numpy as np
 
+PIXEL_DTYPE = np.float32
+"""dtype of the per-pixel arrays (distances, weights, model image, residuals): 7 digits are far finer
+than the shot noise, and than 1e-4 of a bin even at the ROI corner (3e-5); half the memory traffic of float64
+makes a refinement step 1.7-2x faster. Centres, bin sums and the normal equations stay float64."""
+
 
 @dataclass(frozen=True)
 class PixelGeometry:
-    """Per-pixel radial coordinates about one centre (flattened ROI)."""
+    """Radial coordinates of the ROI's pixels about one centre.
 
-    dx_px: np.ndarray  # column - centre column
-    dy_px: np.ndarray  # row - centre row
-    r_px: np.ndarray
-    index: np.ndarray  # lower bin
-    frac: np.ndarray  # weight of the upper bin
+    dy_px and dx_px are the offsets of each row and each column (the pixel at
+    [row, col] is at (dy_px[row], dx_px[col]) from the centre); r_px, index
+    and frac are per pixel, flattened in the image's row-major order.
+    """
+
+    dy_px: np.ndarray  # (rows,) row - centre row, float64
+    dx_px: np.ndarray  # (cols,) column - centre column, float64
+    r_px: np.ndarray  # (rows * cols,) distance from the centre, pixels (PIXEL_DTYPE)
+    index: np.ndarray  # (rows * cols,) lower bin
+    frac: np.ndarray  # (rows * cols,) weight of the upper bin (PIXEL_DTYPE)
 
 
 class RadialProfiler:
@@ -38,35 +55,50 @@ class RadialProfiler:
             raise ValueError(f"bin_width_px must be in (0, 2], got {bin_width_px!r}")
         self.roi_px = (rows, cols)
         self.bin_width_px = float(bin_width_px)
-        self._row = np.repeat(np.arange(rows, dtype=float), cols)
-        self._col = np.tile(np.arange(cols, dtype=float), rows)
+        self._rows = np.arange(rows, dtype=float)
+        self._cols = np.arange(cols, dtype=float)
         self.n_bins = int(np.ceil(np.hypot(rows, cols) / self.bin_width_px)) + 2
         self.radii_px = np.arange(self.n_bins) * self.bin_width_px
 
-    def geometry(self, centre_rc: tuple) -> PixelGeometry:
-        """Radial coordinates of every pixel about centre (row, col) in pixels."""
-        dy = self._row - centre_rc[0]
-        dx = self._col - centre_rc[1]
-        r = np.sqrt(dx * dx + dy * dy)
-        scaled = r / self.bin_width_px
-        index = scaled.astype(np.intp)
-        np.minimum(index, self.n_bins - 2, out=index)
-        return PixelGeometry(dx, dy, r, index, scaled - index)
+    def geometry(self, centre_rc: tuple, window: tuple | None = None) -> PixelGeometry:
+        """Radial coordinates of every pixel about centre (row, col) in pixels.
+
+        window: (first row, end row, first column, end column) to cover only
+        that block of the ROI (its pixels flattened row-major in turn).
+        Radii are clamped to [1e-6 px, last bin] (the lower end so that 1 / r
+        is finite for a pixel on the centre; the upper end only matters for a
+        centre far outside the ROI).
+        """
+        h = self.bin_width_px
+        rows, cols = (self._rows, self._cols) if window is None else (self._rows[window[0]:window[1]], self._cols[window[2]:window[3]])
+        dy = rows - centre_rc[0]
+        dx = cols - centre_rc[1]
+        scaled = (dy * dy / h**2).astype(PIXEL_DTYPE)[:, None] + (dx * dx / h**2).astype(PIXEL_DTYPE)[None, :]  # (r / h)^2
+        np.sqrt(scaled, out=scaled)
+        scaled = scaled.ravel()
+        np.clip(scaled, 1e-6 / h, self.n_bins - 2, out=scaled)
+        lower = np.floor(scaled)
+        return PixelGeometry(dy, dx, scaled * PIXEL_DTYPE(h), lower.astype(np.intp), scaled - lower)
 
     def profile(self, image_flat: np.ndarray, geometry: PixelGeometry) -> tuple[np.ndarray, np.ndarray]:
-        """(values, counts) per bin; values are 0 where counts are 0."""
+        """(values, counts) per bin, float64; values are 0 where counts are 0."""
         n, i, f = self.n_bins, geometry.index, geometry.frac
-        upper = f * image_flat
-        sums = np.bincount(i, weights=image_flat - upper, minlength=n)
-        sums[1:] += np.bincount(i, weights=upper, minlength=n)[:-1]
-        counts = np.bincount(i, weights=1.0 - f, minlength=n)
-        counts[1:] += np.bincount(i, weights=f, minlength=n)[:-1]
+        # A pixel gives (1 - f) of itself to bin i and f to bin i + 1: per bin,
+        # everything binned at i minus its upper parts, plus the upper parts binned at i - 1.
+        upper = np.bincount(i, weights=f * image_flat, minlength=n)
+        sums = np.bincount(i, weights=image_flat, minlength=n) - upper
+        sums[1:] += upper[:-1]
+        upper = np.bincount(i, weights=f, minlength=n)
+        counts = np.bincount(i, minlength=n) - upper
+        counts[1:] += upper[:-1]
         values = np.divide(sums, counts, out=np.zeros(n), where=counts > 1e-9)
         return values, counts
 
     def interpolate(self, values: np.ndarray, geometry: PixelGeometry) -> tuple[np.ndarray, np.ndarray]:
-        """Profile interpolated onto the pixels and its radial derivative d/dr (per pixel)."""
-        i, f = geometry.index, geometry.frac
-        lower, upper = values[i], values[i + 1]
-        slope = upper - lower
-        return lower + f * slope, slope / self.bin_width_px
+        """Profile interpolated onto the pixels and its radial derivative d/dr (per pixel, PIXEL_DTYPE)."""
+        i = geometry.index  # at most n_bins - 2, so every pixel has a next bin
+        values = values.astype(PIXEL_DTYPE)
+        step = np.diff(values).take(i)  # value of the next bin minus this one's
+        model = values.take(i)
+        model += geometry.frac * step
+        return model, step * PIXEL_DTYPE(1.0 / self.bin_width_px)

@@ -7,12 +7,21 @@ bin counts n_b is matched by weighted least squares
     min_{A, z}  sum_b w_b (p_b - A S_b(z))^2,   w_b = n_b / (p_b + sigma^2),
 A absorbing illumination drift: a grid search over the calibration knots (A
 solved in closed form per knot), then Gauss-Newton on (A, z) along the spline
-(sub-sample refinement). z is confined to the calibrated range; a minimum on
-its boundary is reported as out of range, never as a z.
+(sub-sample refinement) until a z step is below tolerance_m (the steps shrink
+15- to 50-fold per iteration: 3-4 iterations from the best knot). z is
+confined to the calibrated range; a minimum on its boundary is reported as out
+of range, never as a z.
+
+Speed (docs/tracking.md "Latency"): everything per frame works on the valid
+bins only, with the knots' profiles, their squares and the spline
+coefficients of every segment precomputed as contiguous arrays; bins with too
+few pixels in this frame get weight 0 instead of being cut out. One spline
+evaluation (value and slope of every bin) is one small matrix product.
 """
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 import json
 from pathlib import Path
@@ -45,6 +54,7 @@ class ZModel:
         pixel_size_m: float,
         roi_px: tuple,
         newton_iterations: int = 6,
+        tolerance_m: float = 1e-10,
     ) -> None:
         z = np.asarray(z_m, dtype=float)
         profiles = np.asarray(profiles_e, dtype=float)
@@ -61,57 +71,65 @@ class ZModel:
         self.bin_width_px, self.pixel_size_m = float(bin_width_px), float(pixel_size_m)
         self.roi_px = (int(roi_px[0]), int(roi_px[1]))
         self.newton_iterations = int(newton_iterations)
+        self.tolerance_m = float(tolerance_m)  # a last step of 0.1 nm leaves under 0.01 nm, 1/70 of the best axial CRB
         self._spacing = float(np.diff(z).min())
-        profiles_valid = np.where(valid, profiles, 1.0)
-        self._coefficients = CubicSpline(z, profiles_valid, axis=0, bc_type="not-a-knot").c  # (4, K - 1, B)
+        self._knot_list = z.tolist()
+        self._bins = np.flatnonzero(valid)
+        self._knots = np.ascontiguousarray(profiles[:, valid])  # (K, V): calibration radius vectors on the V valid bins
+        self._knots_squared = self._knots**2
+        # Cubic per segment k on [z_k, z_k+1]: S = c0 t^3 + c1 t^2 + c2 t + c3, t = z - z_k.
+        self._coefficients = np.ascontiguousarray(
+            CubicSpline(z, self._knots, axis=0, bc_type="not-a-knot").c.transpose(1, 0, 2))  # (K - 1, 4, V)
 
     @property
     def range_m(self) -> tuple[float, float]:
         return float(self.z_m[0]), float(self.z_m[-1])
 
-    def evaluate(self, z: float, bins: np.ndarray | slice = slice(None)) -> tuple[np.ndarray, np.ndarray]:
-        """S(z) and dS/dz on the given bins."""
-        k = int(np.clip(np.searchsorted(self.z_m, z, side="right") - 1, 0, self.z_m.size - 2))
-        t = z - self.z_m[k]
-        c0, c1, c2, c3 = (self._coefficients[j, k, bins] for j in range(4))
-        return ((c0 * t + c1) * t + c2) * t + c3, (3 * c0 * t + 2 * c1) * t + c2
+    def evaluate(self, z: float) -> tuple[np.ndarray, np.ndarray]:
+        """S(z) and dS/dz on the valid bins (those of np.flatnonzero(valid))."""
+        k = min(max(bisect.bisect_right(self._knot_list, z) - 1, 0), len(self._knot_list) - 2)  # segment
+        t = z - self._knot_list[k]
+        powers = np.array([[t**3, t * t, t, 1.0], [3 * t * t, 2 * t, 1.0, 0.0]])  # value, d/dz
+        s, ds = powers @ self._coefficients[k]
+        return s, ds
 
     def match(self, profile_e: np.ndarray, counts: np.ndarray, extra_variance_e2: float) -> ZMatch:
         """Weighted least-squares z of one radius vector (same bins as the model)."""
-        use = self.valid & (counts > 0.5)
-        n = int(use.sum())
-        if n < 8 or profile_e.shape != self.valid.shape:
+        if profile_e.shape != self.valid.shape:
             return ZMatch(float("nan"), float("nan"), float("inf"), False)
-        p = profile_e[use]
-        w = counts[use] / (np.maximum(p, 0.0) + extra_variance_e2)
-        knots = self.profiles_e[:, use]
+        p, n_b = profile_e[self._bins], counts[self._bins]
+        use = n_b > 0.5  # bins with under half a pixel in this frame are left out (weight 0)
+        n = int(np.count_nonzero(use))
+        if n < 8:
+            return ZMatch(float("nan"), float("nan"), float("inf"), False)
+        w = np.where(use, n_b / (np.maximum(p, 0.0) + extra_variance_e2), 0.0)
         wp = w * p
-        num = knots @ wp
-        den = (knots * knots) @ w
+        num = self._knots @ wp
+        den = self._knots_squared @ w
         cost = wp @ p - num * num / den
         k = int(np.argmin(cost))
         z, scale = float(self.z_m[k]), float(num[k] / den[k])
         lo, hi = self.range_m
         spacing = self._spacing
-        bins = np.flatnonzero(use)
         for _ in range(self.newton_iterations):
-            s, ds = self.evaluate(z, bins)
+            s, ds = self.evaluate(z)
             r = p - scale * s
-            j_a, j_z = s, scale * ds
-            wa, wz = w * j_a, w * j_z
-            a11, a12, a22, b1, b2 = wa @ j_a, wa @ j_z, wz @ j_z, wa @ r, wz @ r
+            jacobian = np.array([s, scale * ds])  # d model / d (A, z)
+            jw = jacobian * w
+            (a11, a12), (_, a22) = jw @ jacobian.T
+            b1, b2 = jw @ r
             det = a11 * a22 - a12 * a12
             if not (np.isfinite(det) and det > 0):
                 break
             d_scale, d_z = (a22 * b1 - a12 * b2) / det, (a11 * b2 - a12 * b1) / det
-            d_z = float(np.clip(d_z, -spacing, spacing))
-            scale += d_scale
+            d_z = float(min(max(d_z, -spacing), spacing))
+            scale += float(d_scale)
             z_new = min(max(z + d_z, lo), hi)
-            done = abs(z_new - z) < 1e-13
+            done = abs(z_new - z) < self.tolerance_m
             z = z_new
             if done:
                 break
-        s, _ = self.evaluate(z, bins)
+        s, _ = self.evaluate(z)
         residual = p - scale * s
         chi2 = float(residual * w @ residual / max(n - 2, 1))
         edge = 1e-3 * spacing

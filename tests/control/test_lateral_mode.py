@@ -4,6 +4,8 @@ pull-down force; only this mode acts on LATERAL_ONLY positions, and the output n
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -90,7 +92,8 @@ def position(status, xyz=(10e-9, -20e-9, 0.0)):
 
     msg = BeadPosition()
     msg.header.frame_id = "hexapole_measurement"
-    msg.header.stamp.sec = 1
+    now = time.time()  # the node's clock (wall): a fresh measurement, not dropped as stale
+    msg.header.stamp.sec, msg.header.stamp.nanosec = int(now), int((now % 1) * 1e9)
     msg.position.x, msg.position.y, msg.position.z = xyz
     msg.status = status
     return msg
@@ -131,6 +134,7 @@ def test_output_node_counts_lateral_only_as_lost_unless_accepted(ros_args, accep
     node.applied_pub.publish = lambda msg: None
     try:
         command = CoilCurrents()
+        command.header.stamp = node.get_clock().now().to_msg()  # fresh: not refused as stale
         command.currents_a = [0.1] * 6
         node._on_command(command)
         assert not node.safety.output.safe_state
@@ -139,5 +143,28 @@ def test_output_node_counts_lateral_only_as_lost_unless_accepted(ros_args, accep
         node._on_command(command)
         node._on_position(position(BeadPosition.STATUS_LOST))
         assert node.safety.output.safe_state  # LOST is LOST either way
+    finally:
+        node.destroy_node()
+
+
+def test_controller_drops_a_stale_backlog_and_counts_it(ros_args):
+    """Message acceptance of the controller node beyond the status: a position older than max_measurement_age_s is
+    dropped (counted in ControllerStatus.stale_measurements), never answered."""
+    from hexapole_msgs.msg import BeadPosition
+
+    from hexapole_control.controller_node import ControllerNode
+
+    ros_args("max_measurement_age_s:=0.05")
+    node = ControllerNode()
+    sent, statuses = [], []
+    node.command_pub.publish = sent.append
+    node.status_pub.publish = statuses.append
+    try:
+        old = position(BeadPosition.STATUS_TRACKING)
+        old.header.stamp.sec -= 1  # a second old
+        node._on_position(old)
+        assert not sent and node.stale_measurements == 1 and node.rejected_measurements == 0
+        node._on_position(position(BeadPosition.STATUS_TRACKING))
+        assert len(sent) == 1 and statuses[-1].stale_measurements == 1
     finally:
         node.destroy_node()

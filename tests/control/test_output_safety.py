@@ -63,3 +63,17 @@ def test_safe_state_after_tracking_lost_for_the_configured_time():
     immediate = CoilOutputSafety(current_limit_a=1.0)
     immediate.on_command([0.1] * 6, now_s=0.0)
     assert immediate.on_tracking_status(False, "OUT_OF_RANGE", now_s=0.0).safe_state
+
+
+def test_a_stale_backlog_never_reaches_the_coils_nor_feeds_the_watchdog():
+    safety = CoilOutputSafety(current_limit_a=1.0, command_timeout_s=0.05)
+    fresh, why = safety.on_command([0.2] * 6, now_s=1.0, stamp_s=0.999)
+    assert why is None and not fresh.safe_state
+    for stamp in (0.9, 0.94, 1.2):  # computed 100 ms and 60 ms ago, or 200 ms ahead of this clock
+        held, why = safety.on_command([0.9] * 6, now_s=1.0, stamp_s=stamp)
+        assert "stale" in why and np.allclose(held.currents_a, 0.2)
+    assert safety.counters.rejected_stale == 3 and safety.counters.accepted == 1
+    for t in np.arange(1.01, 1.2, 0.01):  # only stale commands keep arriving: the watchdog still trips
+        safety.on_command([0.9] * 6, now_s=t, stamp_s=t - 0.2)
+        decision = safety.on_tick(t)
+    assert decision.safe_state and "watchdog" in decision.reason and np.all(decision.currents_a == 0)

@@ -17,9 +17,9 @@ from hexapole_msgs.msg import BeadPosition, CoilCurrents, ControllerStatus
 
 from hexapole_control.ros_conventions import (
     CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_SETPOINT,
-    fill_xyz, point_to_array, stamp_key,
+    fill_xyz, msg_to_time, point_to_array, stamp_key,
 )
-from hexapole_sim.graph import SIMULATOR, Graph
+from hexapole_sim.graph import COIL_OUTPUT, SIMULATOR, Graph
 
 LIMIT_A = 1.2  # current_limit_a of config/graph.yaml
 FRAME = "hexapole_measurement"
@@ -34,7 +34,10 @@ def wait_matched(probe, publisher, count: int) -> None:
 
 
 def test_garbage_is_refused_counted_and_never_applied(probe, params_file, tmp_path):
-    path = params_file({SIMULATOR: {"seed": 17, "min_position_subscribers": 3, "min_applied_subscribers": 2}})
+    # command_timeout_s 1 s: the probe stamps its commands with the newest frame it has seen, which in lock-step
+    # may trail the loop by many ticks; the stale cases below are 10 s off
+    path = params_file({SIMULATOR: {"seed": 17, "min_position_subscribers": 3, "min_applied_subscribers": 2},
+                        COIL_OUTPUT: {"command_timeout_s": 1.0}})
     positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
     applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
     status = probe.collect(ControllerStatus, TOPIC_CONTROLLER_STATUS, CONTROL_QOS)
@@ -50,9 +53,11 @@ def test_garbage_is_refused_counted_and_never_applied(probe, params_file, tmp_pa
 
     sent_commands: dict[tuple[int, int], list[float]] = {}
 
-    def command(currents):
+    def command(currents, age_s=0.0):
         msg = CoilCurrents()
         msg.header.frame_id = "garbage"
+        # stamped at the loop's time (the newest frame, lock-step clock) minus age_s: fresh unless age_s says otherwise
+        msg.header.stamp = TimeMsg(**dict(zip(("sec", "nanosec"), divmod(int((msg_to_time(positions[-1].header.stamp) - age_s) * 1e9), 10**9))))
         msg.measurement_stamp = TimeMsg(sec=1_000_000 + len(sent_commands))  # no simulated frame has this stamp
         msg.currents_a = [float(c) for c in currents]
         sent_commands[stamp_key(msg.measurement_stamp)] = list(currents)
@@ -90,6 +95,9 @@ def test_garbage_is_refused_counted_and_never_applied(probe, params_file, tmp_pa
             command([NAN] * 6 if i % 2 else [-1e9, 1e9, 0.0, 1e300, -1e300, 0.5])
             time.sleep(BURST_PERIOD_S)
         non_finite = [key for key, c in sent_commands.items() if not np.all(np.isfinite(c))]
+        command([0.1] * 6, age_s=10.0)  # finite and within the limit, but 10 s old: stale
+        command([0.1] * 6, age_s=-10.0)  # from 10 s in the future: not the loop's clock
+        stale = list(sent_commands)[-2:]
 
         # measurements: lost, out of range, NaN, infinite, wrong frame
         position([0.0, 0.0, 0.0], BeadPosition.STATUS_LOST)
@@ -114,13 +122,14 @@ def test_garbage_is_refused_counted_and_never_applied(probe, params_file, tmp_pa
     counts = []
     for key, currents in sent_commands.items():
         answer = answers[key]
-        if key in non_finite:
+        if key in non_finite or key in stale:
             match = REFUSED.match(answer.reason)
             assert match, answer.reason
+            assert ("stale" in answer.reason) is (key in stale), answer.reason
             counts.append(int(match.group(1)))
         else:  # finite but beyond the limit: applied clamped, sign kept
             assert answer.clamped and "clamped" in answer.reason, answer.reason
             np.testing.assert_array_equal(answer.currents_a, np.clip(currents, -LIMIT_A, LIMIT_A))
-    assert counts == list(range(1, len(non_finite) + 1))  # every refusal counted once, in order, none other
+    assert counts == list(range(1, len(non_finite) + len(stale) + 1))  # every refusal counted once, in order, none other
     currents = np.array([list(m.currents_a) for m in applied])
     assert np.all(np.isfinite(currents)) and np.abs(currents).max() <= LIMIT_A  # exact: clamping is np.clip

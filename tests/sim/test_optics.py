@@ -2,8 +2,9 @@
 
 import numpy as np
 import pytest
+from scipy.special import j0
 
-from hexapole_sim.camera import BeadCamera, CameraConfig, IlluminationDrift, defocus_position_m
+from hexapole_sim.camera import BeadCamera, CameraConfig, IlluminationDrift, defocus_position_m, interpolate_uniform
 from hexapole_sim.optics import BeadOptics, OpticsConfig
 
 
@@ -102,3 +103,36 @@ def test_stage_offset_and_illumination_drift(camera):
     np.testing.assert_allclose(camera.expected_image_e(rel, drift.scale(10.0)), 1.05 * a)
     with pytest.raises(ValueError):
         camera.expected_image_e([0.0, np.nan, 0.0])
+
+
+def test_uniform_interpolation_is_np_interp():
+    """The camera's table look-up (no binary search) gives np.interp's values, the end values beyond either end."""
+    rng = np.random.default_rng(8)
+    values = rng.normal(size=50)
+    index = np.concatenate([rng.uniform(-3.0, 53.0, 2000), [0.0, 49.0, 48.999999, 17.0]])
+    np.testing.assert_allclose(interpolate_uniform(values, index.copy()), np.interp(index, np.arange(50), values), rtol=0, atol=1e-12)
+
+
+def test_profiles_with_real_matrix_products_equal_the_complex_transform(optics):
+    """intensity() transforms the spectrum's real and imaginary parts with a real matrix: the same as the complex product."""
+    z = np.array([-7e-6, 0.4e-6, 3e-6])
+    c = optics.config
+    k = optics.frequencies_per_m
+    slope = 2 * np.pi * np.outer(z, optics._axial_slope) + optics._aberration_slope
+    propagated = (optics._spectrum * optics._aberration * np.exp(-0.5 * (optics._tilt_std_per_m * slope) ** 2)
+                  * np.exp(2j * np.pi * np.outer(z, optics._axial_frequency)))
+    inverse = 2 * np.pi * j0(2 * np.pi * np.outer(optics.radii_m, k)) * (k * c.pupil_cutoff_per_m / c.pupil_samples)
+    field = 1.0 + propagated @ inverse.T
+    np.testing.assert_allclose(optics.field(z), field, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(optics.intensity(z), np.abs(field) ** 2, rtol=0, atol=1e-12)
+
+
+def test_camera_image_equals_np_interp_rendering(camera):
+    """expected_image_e samples the profile at every supersample's radius exactly as np.interp on optics.radii_m would."""
+    position = np.array([[0.37e-6, -0.81e-6, -2.2e-6], [0.39e-6, -0.80e-6, -2.18e-6]])
+    c, s = camera.config, camera.config.supersampling
+    profiles = camera.optics.intensity(position[:, 2])
+    total = sum(np.interp(np.hypot(camera._y[:, None] - y, camera._x[None, :] - x), camera.optics.radii_m, p)
+                for (x, y, _), p in zip(position, profiles))
+    expected = total.reshape(c.roi_px[0], s, c.roi_px[1], s).mean(axis=(1, 3)) / len(position) * c.background_e
+    np.testing.assert_allclose(camera.expected_image_e(position), expected, rtol=1e-12, atol=1e-9)

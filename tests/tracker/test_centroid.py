@@ -1,6 +1,7 @@
 """The naive centroid's bias and its removal by the symmetric refinement."""
 
 import numpy as np
+import pytest
 
 from hexapole_tracker.centroid import naive_centroid, refine_symmetric, thresholded_centroid
 from hexapole_tracker.cramer_rao import cramer_rao_std, fisher_information
@@ -44,3 +45,40 @@ def test_fisher_information_of_a_gaussian_spot():
 
     bound = cramer_rao_std(fisher_information(model, [31.6, 32.2], [1e-4, 1e-4], 0.0))
     np.testing.assert_allclose(bound, s / np.sqrt(n), rtol=0.01)
+
+
+def test_profile_is_the_linear_splat_of_the_pixels():
+    """The bincount formula of RadialProfiler.profile equals splatting each pixel by hand: (1 - f) to bin i, f to bin i + 1."""
+    profiler = RadialProfiler((40, 48), 0.25)
+    geometry = profiler.geometry((19.37, 23.81))
+    image = np.random.default_rng(5).uniform(100.0, 9000.0, 40 * 48)
+    sums, counts = np.zeros(profiler.n_bins), np.zeros(profiler.n_bins)
+    r = np.hypot(*np.meshgrid(np.arange(40) - 19.37, np.arange(48) - 23.81, indexing="ij")).ravel() / 0.25
+    i, f = np.floor(r).astype(int), r - np.floor(r)
+    np.add.at(sums, i, (1 - f) * image)
+    np.add.at(sums, i + 1, f * image)
+    np.add.at(counts, i, 1 - f)
+    np.add.at(counts, i + 1, f)
+    values, got_counts = profiler.profile(image, geometry)
+    np.testing.assert_allclose(got_counts, counts, rtol=0, atol=1e-4)  # float32 distances: weights to 1e-5
+    filled = counts > 0.5
+    np.testing.assert_allclose(values[filled], sums[filled] / counts[filled], rtol=2e-5)
+    model, _ = profiler.interpolate(values, geometry)
+    np.testing.assert_allclose(model, (values[i] * (1 - f) + values[i + 1] * f), rtol=2e-5)
+
+
+@pytest.mark.parametrize("z", [-9e-6, 0.0, 3.5e-6, 9e-6])
+def test_the_tracker_s_refinement_stops_at_its_fixed_point(camera, tracker, z):
+    """The shortcuts for speed (first step on a 65 x 65 window, stop when the estimated distance to the
+    fixed point is below 0.002 px) end, within three steps, at most 0.004 px from the fixed point that
+    twelve full steps reach; the precision is 0.017 px at focus and 0.07 px at |z| = 9 um."""
+    c = tracker.config
+    rng = np.random.default_rng(int(100 + z * 1e7))
+    for _ in range(10):
+        frame = camera.sample_frame(camera.expected_image_e([rng.uniform(-1e-6, 1e-6), rng.uniform(-1e-6, 1e-6), z]), rng)
+        fit = tracker.lateral(frame).fit
+        assert fit.converged and fit.iterations <= 3
+        image = (frame.astype(float) - c.offset_adu) * c.gain_e_per_adu
+        start = thresholded_centroid(image - np.median(image), c.start_sigma * np.sqrt(np.median(image)))
+        reference = refine_symmetric(image.ravel(), tracker.profiler, start, c.extra_variance_e2, 12, 0.0)
+        assert np.abs(np.subtract(fit.centre_rc, reference.centre_rc)).max() < 4e-3
