@@ -43,7 +43,7 @@ def knee_model(current_a, k_i, knee_a, slope):
 
 def plans(quick: bool) -> list[Plan]:
     currents = (0.8, 1.2, 1.8) if quick else CURRENTS_A
-    dwell = 8.0 if quick else 40.0
+    dwell = 6.0 if quick else 40.0
     return [Plan(f"{NAME}_{i:.2f}A", dwell, [], {
         CONTROLLER: {"mode": "proportional", "proportional_gain_n_per_m": GAIN_N_PER_M, "max_current_a": i,
                      "force_gain_n": float(ideal_gain_n(i))},

@@ -25,6 +25,10 @@ from .graph_session import RunInterrupted, SessionOptions, run_plan
 from .report import write_report
 from .run_data import MissingTopics, load_run
 
+class MissingRuns(FileNotFoundError):
+    """--from a folder without the saved runs of an experiment."""
+
+
 EXPERIMENTS = {m.NAME: m for m in (p_gain_sweep, force_gain_saturation, mv_gain_sweep, raster_scan, stepping, cube_outline)}
 
 
@@ -34,17 +38,21 @@ def run_experiment(module, out: Path, options: SessionOptions, quick: bool, simu
 
     folder = out / module.NAME
     runs, frames, wall = [], 0, 0.0
+    if not simulate:  # the runs saved in the folder, whatever mode made them
+        saved = sorted(d for d in folder.iterdir() if (d / "run.json").exists()) if folder.is_dir() else []
+        if not saved:
+            raise MissingRuns(f"no saved runs of {module.NAME} in {folder} (run scripts/reproduce-paper --out {out} first)")
+        return module.analyse([load_run(d) for d in saved], out), {"frames": 0, "wall_s": 0.0}
     for plan in module.plans(quick):
         run_dir = folder / plan.name
-        if simulate:
-            started = time.monotonic()
-            with tqdm(total=round(plan.duration_s, 2), desc=plan.name, unit="sim s", leave=False, file=sys.stderr, disable=None, mininterval=1.0) as bar:
-                def progress(now_s, bar=bar):
-                    bar.update(max(0.0, round(min(now_s, plan.duration_s), 2) - bar.n))
+        started = time.monotonic()
+        with tqdm(total=round(plan.duration_s, 2), desc=plan.name, unit="sim s", leave=False, file=sys.stderr, disable=None, mininterval=1.0) as bar:
+            def progress(now_s, bar=bar):
+                bar.update(max(0.0, round(min(now_s, plan.duration_s), 2) - bar.n))
 
-                run_plan(plan, run_dir, options, progress)
-            wall += time.monotonic() - started
-            frames += int(round(plan.duration_s / 0.005))
+            run_plan(plan, run_dir, options, progress)
+        wall += time.monotonic() - started
+        frames += int(round(plan.duration_s / 0.005))
         runs.append(load_run(run_dir))
     result = module.analyse(runs, out)
     return result, {"frames": frames, "wall_s": wall}
@@ -78,7 +86,7 @@ def main(argv=None) -> int:
             interrupted = f"interrupted during {name}: {stop}"
             print(interrupted, file=sys.stderr)
             break
-        except MissingTopics as missing:
+        except (MissingTopics, MissingRuns) as missing:
             print(f"{name}: {missing}", file=sys.stderr)
             return 2
         results[name] = (module.TITLE, result)

@@ -29,7 +29,7 @@ MOVING_AVERAGE = 100
 
 
 def plans(quick: bool) -> list[Plan]:
-    count, dwell = (3, 4.0) if quick else (10, 10.0)
+    count, dwell = (3, 3.0) if quick else (10, 10.0)
     points = np.vstack([np.zeros(3), steps_along(0, STEP_M, count)])
     actions = [Action(i * dwell, {}, tuple(p)) for i, p in enumerate(points)]
     return [Plan(NAME, dwell * len(points), actions, {CONTROLLER: {"mode": "minimum_variance"}})]

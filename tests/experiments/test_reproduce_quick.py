@@ -47,13 +47,18 @@ def test_quick_reproduction_writes_every_figure_and_matches(quick_run):
         assert f"| {name} |" in report  # frames and wall time per experiment
 
 
-def test_reanalysis_from_the_saved_bags_gives_the_same_numbers(quick_run, tmp_path):
+def test_reanalysis_from_the_saved_bags_gives_the_same_numbers(quick_run):
     out, _ = quick_run
-    first = [line for line in (out / "report.md").read_text().splitlines() if line.startswith("| ") and "frames/s" not in line]
+    rows = lambda: [line for line in (out / "report.md").read_text().splitlines() if line.startswith("| ") and line.count("|") == 7]
+    first = rows()  # the quantity tables (the timing table has 5 columns)
     assert reproduce.main(["--from", str(out)]) == 0
-    again = [line for line in (out / "report.md").read_text().splitlines() if line.startswith("| ") and "frames/s" not in line]
-    numbers = lambda lines: [l for l in lines if "(re-analysed)" not in l and not l.startswith("| p_gain") and "| - |" not in l]
-    assert numbers(again)[: len(numbers(first))] == numbers(first)[: len(numbers(again))]
+    assert len(first) > 20 and rows() == first
+    assert "(re-analysed)" in (out / "report.md").read_text()
+
+
+def test_reanalysis_of_a_folder_without_runs_says_so(tmp_path, capsys):
+    assert reproduce.main(["--from", str(tmp_path), "--only", "stepping"]) == 2
+    assert "no saved runs of stepping" in capsys.readouterr().err
 
 
 def test_a_bag_without_the_needed_topics_is_named(tmp_path):
