@@ -86,7 +86,7 @@ def check(params: dict) -> str | None:
     pull = params["pull_down_force_n"]
     if not (isinstance(pull, (int, float)) and np.isfinite(pull) and pull >= 0):
         return f"pull_down_force_n must be finite and >= 0, got {pull!r}"
-    if make_inverse_model(params).allocate(np.array([0.0, 0.0, -2.0 * pull]), np.zeros(3)).saturated:
+    if params["mode"] == LATERAL and make_inverse_model(params).allocate(np.array([0.0, 0.0, -2.0 * pull]), np.zeros(3)).saturated:
         return f"pull_down_force_n = {pull:.3g} N leaves less than half the force capacity along -z at the centre"
     return None
 

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import datetime
 import json
+import shutil
 import sys
 import threading
 import time
@@ -106,6 +107,8 @@ def run_plan(plan: Plan, out_dir: str | Path, options: SessionOptions = SessionO
     """Carry out `plan` through the graph; returns the run folder (bag/, graph.yaml, run.json, logs/)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if (out / "bag").exists():  # a rerun of this plan replaces its earlier data
+        shutil.rmtree(out / "bag")
     ticks = int(round(plan.duration_s / SAMPLE_TIME_S))
     overrides = {node: dict(values) for node, values in plan.overrides.items()}
     simulator = overrides.setdefault(SIMULATOR, {})

@@ -42,7 +42,9 @@ def run_experiment(module, out: Path, options: SessionOptions, quick: bool, simu
         saved = sorted(d for d in folder.iterdir() if (d / "run.json").exists()) if folder.is_dir() else []
         if not saved:
             raise MissingRuns(f"no saved runs of {module.NAME} in {folder} (run scripts/reproduce-paper --out {out} first)")
-        return module.analyse([load_run(d) for d in saved], out), {"frames": 0, "wall_s": 0.0}
+        runs = [load_run(d) for d in saved]
+        return module.analyse(runs, out), {"frames": sum(r.run.get("frames", 0) for r in runs),
+                                            "wall_s": sum(r.run.get("wall_s", 0.0) for r in runs), "re-analysed": True}
     for plan in module.plans(quick):
         run_dir = folder / plan.name
         started = time.monotonic()
@@ -97,8 +99,8 @@ def main(argv=None) -> int:
     header = [f"Mode: {'quick' if args.quick else 'full'}, {args.time_mode}, measurement "
               f"{'camera images + tracker' if args.camera else 'position backend'}, seed {args.seed}; wall time {total:.0f} s.",
               "", "| experiment | simulated frames | wall (s) | frames/s |", "| --- | --- | --- | --- |"]
-    header += [f"| {n} | {t['frames']} | {t['wall_s']:.0f} | {t['frames'] / t['wall_s']:.0f} |" if t["wall_s"] else f"| {n} | (re-analysed) | - | - |"
-               for n, t in timing.items()]
+    header += [f"| {n}{' (re-analysed; as recorded)' if t.get('re-analysed') else ''} | {t['frames']} | {t['wall_s']:.0f} | "
+               f"{t['frames'] / t['wall_s']:.0f} |" if t["wall_s"] else f"| {n} | (re-analysed) | - | - |" for n, t in timing.items()]
     if interrupted:
         header += ["", f"**{interrupted}**"]
     write_report(out / "report.md", results, header)

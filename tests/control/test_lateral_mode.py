@@ -51,6 +51,9 @@ def test_lateral_parameters_are_checked_and_build_the_servo():
     assert "pull_down_force_n" in cp.check(dict(params, pull_down_force_n=-1e-13))
     assert "pull_down_force_n" in cp.check(dict(params, pull_down_force_n=float("nan")))
     assert "half the force capacity" in cp.check(dict(params, pull_down_force_n=2.0e-12))  # capacity along -z_m: 3.7 pN
+    # the capacity check is the lateral mode's: a small I_max (Fig. 9's sweep) is fine for the other laws
+    small = dict(params, max_current_a=0.4, force_gain_n=0.53e-12 * (0.4 / 1.2) ** 2)
+    assert cp.check(dict(small, mode="proportional")) is None and "half the force capacity" in cp.check(small)
     assert {"mode", "lateral_law", "pull_down_force_n"} <= cp.LIVE_PARAMETERS
 
 

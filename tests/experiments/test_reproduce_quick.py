@@ -53,7 +53,7 @@ def test_reanalysis_from_the_saved_bags_gives_the_same_numbers(quick_run):
     first = rows()  # the quantity tables (the timing table has 5 columns)
     assert reproduce.main(["--from", str(out)]) == 0
     assert len(first) > 20 and rows() == first
-    assert "(re-analysed)" in (out / "report.md").read_text()
+    assert "(re-analysed; as recorded)" in (out / "report.md").read_text()
 
 
 def test_reanalysis_of_a_folder_without_runs_says_so(tmp_path, capsys):
