@@ -7,6 +7,9 @@ the knee the actuator gives less than the model, and the calibrated k_Ihat
 falls below the parabola. The knee is located by a weighted fit of
 k = k_I I^2 r(I), r = 1 below I_k and ((I_k + s (I - I_k)) / I)^2 beyond
 (flux growing with a reduced slope s past the knee), free I_k, s and k_I.
+Below 0.8 A the P gain is lowered with the force gain ((I / 0.8 A)^2), so
+that the Brownian force never meets the small capacity there: a clipped
+force would read as a lower gain (measured: -6 % at 0.4 A with 1.68 uN/m).
 """
 
 from __future__ import annotations
@@ -29,6 +32,12 @@ TITLE = "Fig. 9: force gain against I_max, saturation knee"
 CURRENTS_A = (0.4, 0.6, 0.8, 1.0, 1.2, 1.4, 1.5, 1.6, 1.8, 2.0)
 REFERENCE_A, REFERENCE_GAIN_N = 1.2, 0.53e-12  # the paper's calibration (Sec. IV-C)
 GAIN_N_PER_M = 1.68e-6
+FULL_GAIN_FROM_A = 0.8  # below this I_max the gain scales with the force gain, (I / 0.8)^2: the force stays far inside the capacity
+
+
+def gain_for(current_a: float) -> float:
+    """P gain at this I_max: 1.68 uN/m, lower at small I_max where the capacity (2.1 pN (I / 1.2 A)^2) would clip the Brownian force."""
+    return GAIN_N_PER_M * min(1.0, (current_a / FULL_GAIN_FROM_A) ** 2)
 
 
 def ideal_gain_n(current_a):
@@ -45,7 +54,7 @@ def plans(quick: bool) -> list[Plan]:
     currents = (0.8, 1.2, 1.8) if quick else CURRENTS_A
     dwell = 6.0 if quick else 40.0
     return [Plan(f"{NAME}_{i:.2f}A", dwell, [], {
-        CONTROLLER: {"mode": "proportional", "proportional_gain_n_per_m": GAIN_N_PER_M, "max_current_a": i,
+        CONTROLLER: {"mode": "proportional", "proportional_gain_n_per_m": gain_for(i), "max_current_a": i,
                      "force_gain_n": float(ideal_gain_n(i))},
         COIL_OUTPUT: {"current_limit_a": i, "amplifier_rating_a": max(i, 1.2)},
     }) for i in currents]
@@ -59,6 +68,8 @@ def analyse(runs, out: Path) -> Result:
         seg = max(steady_segments(run, SETTLE_S), key=lambda s: len(s.time_s))
         cal = calibrate(seg.deviation_m, seg.gain_n_per_m, p_sim, p_ctrl)
         rows.append((float(p_ctrl["max_current_a"]), cal.combined_n, cal.combined_se_n, cal.force_gain_n, cal.force_gain_se_n, p_sim))
+        result.notes.append(f"I_max = {p_ctrl['max_current_a']:.2f} A: K_p = {seg.gain_n_per_m * 1e6:.3f} uN/m, {len(seg.time_s)} frames, "
+                            f"force scaled to capacity in {seg.saturated.mean():.2%} of the ticks")
     rows.sort()
     current = np.array([r[0] for r in rows])
     k = np.array([r[1] for r in rows])

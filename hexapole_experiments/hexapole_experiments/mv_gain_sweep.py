@@ -60,7 +60,8 @@ def analyse(runs, out: Path) -> Result:
     result.values.update(table=table, optimal_gain_n_per_m=g_opt, theory_optimal_gain_n_per_m=theory_opt, design_gain_n_per_m=design)
     result.rows.append(Row("MV optimal gain", "about 1.9 uN/m", f"{theory_opt * 1e6:.2f} uN/m exact (gamma/(3 t_s) = {design * 1e6:.2f})",
                            f"{g_opt * 1e6:.2f} +- {g_se * 1e6:.2f} uN/m" if np.isfinite(g_opt) else "too few gains (quick mode)",
-                           "reported (the curve is flat: 62.0 to 62.2 nm from 1.9 to 2.3 uN/m)", None))
+                           "10 % (the curve is flat: 62.0 to 62.2 nm from 1.9 to 2.3 uN/m)",
+                           within(g_opt, theory_opt, 0.10 * theory_opt) if np.isfinite(g_opt) else None))
     result.figures.append(_figure(out, table, p_sim, p_ctrl, design, theory_opt, g_opt))
     return result
 
