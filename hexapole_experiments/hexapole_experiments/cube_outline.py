@@ -19,6 +19,7 @@ from hexapole_sim.graph import CONTROLLER
 from hexapole_sim.loop_theory import expected_loop
 
 from .experiment import Result, Row, node_params, within
+from .figures import pyplot, save
 from .graph_session import Action, Plan
 
 NAME = "cube_outline"
@@ -83,11 +84,7 @@ def analyse(runs, out: Path) -> Result:
 
 
 def _figure(out: Path, run, steady) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     path = out / "fig13_cube_outline.png"
     measured = run.status["reference_m"] - run.status["error_m"]
     fig = plt.figure(figsize=(11, 4.5))
@@ -95,12 +92,8 @@ def _figure(out: Path, run, steady) -> Path:
     ax.plot(*(measured.T * 1e6), linewidth=0.4, label="measured")
     ax.plot(*(run.status["reference_m"].T * 1e6), "k--", linewidth=0.8, label="reference")
     ax.set(xlabel="x (um)", ylabel="y (um)", zlabel="z (um)", title="Fig. 13: cube outline at 5 um/s")
-    ax.legend(fontsize=8)
     ax2 = fig.add_subplot(1, 2, 2)
     t = run.status.time_s - run.status.time_s[0]
     ax2.plot(t, np.linalg.norm(run.status["error_m"], axis=1) * 1e9, linewidth=0.4)
     ax2.set(xlabel="time (s)", ylabel="|error| (nm)", title="tracking error")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save(fig, path, legend_size=8)

@@ -23,6 +23,7 @@ from hexapole_sim.graph import COIL_OUTPUT, CONTROLLER
 
 from .experiment import Result, Row, node_params, within
 from .force_calibration import calibrate
+from .figures import pyplot, save
 from .graph_session import Plan
 from .p_gain_sweep import SETTLE_S
 from .segments import steady_segments
@@ -110,11 +111,7 @@ def _truth_gain(p_sim: dict, current_a: float) -> float:
 
 
 def _figure(out: Path, current, k, se, knee) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     path = out / "fig09_force_gain_saturation.png"
     fine = np.linspace(0, max(2.1, current.max() * 1.05), 200)
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
@@ -123,8 +120,4 @@ def _figure(out: Path, current, k, se, knee) -> Path:
     if np.isfinite(knee[0]):
         ax.axvline(knee[0], color="C3", linestyle=":", label=f"knee {knee[0]:.2f} +- {knee[1]:.2f} A")
     ax.set(xlabel="I_max (A)", ylabel="k_Ihat (pN)", title="Fig. 9: force gain against the current limit")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save(fig, path, legend_size=8)

@@ -17,6 +17,7 @@ from hexapole_sim.graph import CONTROLLER
 from hexapole_sim.loop_theory import expected_loop
 
 from .experiment import Result, Row, node_params, within
+from .figures import std_against_gain
 from .graph_session import Action, Plan
 from .p_gain_sweep import SETTLE_S, quadratic_minimum
 from .segments import by_gain, steady_segments
@@ -67,26 +68,7 @@ def analyse(runs, out: Path) -> Result:
 
 
 def _figure(out: Path, table, p_sim, p_ctrl, design, theory_opt, g_opt) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     fine = np.linspace(0.8e-6, 3.4e-6, 100)
-    curve = [expected_loop(p_sim, p_ctrl, MODE, x).measured_std_m.mean() * 1e9 for x in fine]
-    path = out / "fig10_mv_gain_std.png"
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    ax.plot(fine * 1e6, curve, "k-", label="exact theory (exposure-averaged)")
-    for axis, marker in zip(range(3), "o^s"):
-        ax.errorbar([r[0] * 1e6 for r in table], [r[2][axis] * 1e9 for r in table], yerr=[r[4] * 1e9 for r in table],
-                    fmt=marker, markersize=4, capsize=2, label=f"measured {'xyz'[axis]}")
-    ax.axvline(design * 1e6, color="C2", linestyle=":", label=f"gamma/(3 t_s) = {design * 1e6:.2f}")
-    ax.axvline(theory_opt * 1e6, color="k", linestyle=":", label=f"exact optimum {theory_opt * 1e6:.2f}")
-    if np.isfinite(g_opt):
-        ax.axvline(g_opt * 1e6, color="C3", linestyle="--", label=f"measured optimum {g_opt * 1e6:.2f}")
-    ax.set(xlabel="K (uN/m)", ylabel="std (nm)", title="Fig. 10: minimum-variance law, detuned gain")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    curve = [expected_loop(p_sim, p_ctrl, MODE, x).measured_std_m.mean() for x in fine]
+    return std_against_gain(out / "fig10_mv_gain_std.png", table, fine, curve, theory_opt, g_opt, "K (uN/m)",
+                            "Fig. 10: minimum-variance law, detuned gain", {"gamma/(3 t_s) =": design})

@@ -21,6 +21,7 @@ from hexapole_sim.graph import CONTROLLER
 from hexapole_sim.loop_theory import expected_loop
 
 from .experiment import Result, Row, node_params, within
+from .figures import pyplot, save, std_against_gain
 from .force_calibration import calibrate
 from .graph_session import Action, Plan
 from .psd import blocked_psd
@@ -143,13 +144,9 @@ def loop_bound(p_sim: dict, p_ctrl: dict, law: str = "proportional") -> float:
 
 
 def _figures(out: Path, psds, table, fine, curve, g_opt, theory_opt, p_sim) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from hexapole_sim import simulator_parameters
 
+    plt = pyplot()
     plant = simulator_parameters.make_plant(p_sim)
     fig7 = out / "fig07_p_gain_psd.png"
     fig, ax = plt.subplots(figsize=(7, 5))
@@ -163,22 +160,7 @@ def _figures(out: Path, psds, table, fine, curve, g_opt, theory_opt, p_sim) -> l
             ax.loglog(cal.discrete[0].frequency_hz, cal.discrete[0].model_m2_per_hz, "-", color=colour, linewidth=1.2,
                       label=f"{gain * 1e6:.2f} uN/m")
     ax.set(xlabel="frequency (Hz)", ylabel="PSD of x (m$^2$/Hz)", title="Fig. 7: dots measured, solid exact discrete model, dashed eq. (15)")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(fig7, dpi=120)
-    plt.close(fig)
-    fig8 = out / "fig08_p_gain_std.png"
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    ax.plot(fine * 1e6, curve * 1e9, "-", color="k", label="exact theory (exposure-averaged)")
-    for axis, marker in zip(range(3), "o^s"):
-        ax.errorbar([r[0] * 1e6 for r in table], [r[2][axis] * 1e9 for r in table], yerr=[r[4] * 1e9 for r in table],
-                    fmt=marker, markersize=4, capsize=2, label=f"measured {'xyz'[axis]}")
-    ax.axvline(theory_opt * 1e6, color="k", linestyle=":", label=f"theory optimum {theory_opt * 1e6:.2f}")
-    if np.isfinite(g_opt):
-        ax.axvline(g_opt * 1e6, color="C3", linestyle="--", label=f"measured optimum {g_opt * 1e6:.2f}")
-    ax.set(xlabel="K_p (uN/m)", ylabel="std (nm)", title="Fig. 8: Brownian std against the proportional gain")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(fig8, dpi=120)
-    plt.close(fig)
+    save(fig, fig7)
+    fig8 = std_against_gain(out / "fig08_p_gain_std.png", table, fine, curve, theory_opt, g_opt, "K_p (uN/m)",
+                            "Fig. 8: Brownian std against the proportional gain")
     return [fig7, fig8]

@@ -19,6 +19,7 @@ from hexapole_sim.graph import CONTROLLER
 from hexapole_sim.loop_theory import expected_loop
 
 from .experiment import Result, Row, node_params, shaped_speed_m_per_s, within
+from .figures import pyplot, save
 from .graph_session import Action, Plan
 from .segments import steady_segments
 
@@ -74,11 +75,7 @@ def _markdown(table) -> str:
 
 
 def _figure(out: Path, run, table) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     path = out / "fig11_raster_scan.png"
     fig = plt.figure(figsize=(11, 4.5))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
@@ -90,8 +87,4 @@ def _figure(out: Path, run, table) -> Path:
     for axis in range(3):
         ax2.plot(std[:, axis], "o-", markersize=3, label="xyz"[axis])
     ax2.set(xlabel="grid point (visit order)", ylabel="std over the last half of the dwell (nm)", title="Fig. 11: per-point std")
-    ax2.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save(fig, path, legend_size=8)

@@ -18,6 +18,7 @@ from hexapole_sim.graph import CONTROLLER
 from hexapole_sim.loop_theory import expected_loop
 
 from .experiment import Result, Row, node_params, within
+from .figures import pyplot, save
 from .graph_session import Action, Plan
 from .segments import steady_segments
 
@@ -55,11 +56,7 @@ def analyse(runs, out: Path) -> Result:
 
 
 def _figure(out: Path, run) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     path = out / "fig12_stepping.png"
     t = run.status.time_s - run.status.time_s[0]
     x = (run.status["reference_m"] - run.status["error_m"])[:, 0]
@@ -69,8 +66,4 @@ def _figure(out: Path, run) -> Path:
     ax.plot(t[MOVING_AVERAGE - 1:], np.convolve(x, kernel, mode="valid") * 1e9, color="C0", label=f"{MOVING_AVERAGE}-point moving average")
     ax.plot(t, run.status["reference_m"][:, 0] * 1e9, "k--", linewidth=1, label="setpoint")
     ax.set(xlabel="time (s)", ylabel="x (nm)", title="Fig. 12: 100 nm steps")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save(fig, path, legend_size=8)
