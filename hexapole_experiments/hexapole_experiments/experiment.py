@@ -55,7 +55,7 @@ def shaped_speed_m_per_s(p_ctrl: dict | None = None, fraction: float = 0.5) -> f
 
     p_ctrl = p_ctrl or controller_parameters.DEFAULTS
     capacity = controller_parameters.make_inverse_model(p_ctrl).capacity_n().min()
-    return speed_limit_m_per_s(capacity, p_ctrl["drag_n_s_per_m"], fraction)
+    return float(speed_limit_m_per_s(capacity, p_ctrl["drag_n_s_per_m"], fraction))
 
 
 def within(measured: float, expected: float, tolerance: float) -> bool:

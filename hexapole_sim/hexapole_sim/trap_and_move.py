@@ -28,7 +28,7 @@ from hexapole_control.ros_conventions import (
     CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CONTROLLER_STATUS, TOPIC_TRUE_POSITION, msg_to_time, point_to_array,
 )
 from hexapole_control.setpoint_publisher import SetpointPublisher
-from hexapole_control.trajectory import Trajectory, speed_limit_m_per_s, through_waypoints
+from hexapole_control.trajectory import speed_limit_m_per_s
 
 from . import simulator_parameters
 from .graph import CONTROLLER, SIMULATOR, Graph
@@ -46,19 +46,6 @@ SCHEDULE_UM = [  # (seconds after the start, setpoint in micrometres, measuremen
 DURATION_S = 10.0
 
 
-def schedule_trajectory(servo_capacity_n: float, drag_n_s_per_m: float) -> Trajectory:
-    """SCHEDULE_UM as shaped moves: straight lines at half the force capacity's speed, starting at each hold time."""
-    pieces_t, pieces_p = [], []
-    speed = speed_limit_m_per_s(servo_capacity_n, drag_n_s_per_m)
-    previous = np.zeros(3)
-    for (start, point), (end, _) in zip(SCHEDULE_UM, SCHEDULE_UM[1:] + [(DURATION_S, None)]):
-        piece = through_waypoints([np.array(point) * 1e-6], end - start, speed, start_m=previous)
-        pieces_t.append(start + piece.time_s)
-        pieces_p.append(piece.point_m)
-        previous = np.array(point) * 1e-6
-    return Trajectory(np.concatenate(pieces_t), np.concatenate(pieces_p))
-
-
 def run(args) -> Path:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -68,6 +55,9 @@ def run(args) -> Path:
         SIMULATOR: {"seed": args.seed, "max_ticks": ticks, "min_position_subscribers": 3, "min_applied_subscribers": 2},
         CONTROLLER: {"mode": args.mode},
     }, work / "graph.yaml")
+    p_ctrl0 = node_parameters(params, CONTROLLER, controller_parameters.DEFAULTS)
+    speed = float(speed_limit_m_per_s(controller_parameters.make_inverse_model(p_ctrl0).capacity_n().min(), p_ctrl0["drag_n_s_per_m"]))
+    params = write_with_overrides(params, {CONTROLLER: {"setpoint_max_speed_m_per_s": speed}}, work / "graph.yaml")
     p_sim = node_parameters(params, SIMULATOR, simulator_parameters.DEFAULTS)
     p_ctrl = node_parameters(params, CONTROLLER, controller_parameters.DEFAULTS)
     start_s = p_sim["start_time_s"]
@@ -87,19 +77,15 @@ def run(args) -> Path:
             raise RuntimeError("the controller did not appear; see the logs")
         collector.wait_for(lambda: len(positions) > 0, 120, "the first frame")
         wall_start = time.monotonic()
-        trajectory = schedule_trajectory(servo_capacity_n=controller_parameters.make_inverse_model(p_ctrl).capacity_n().min(),
-                                         drag_n_s_per_m=simulator_parameters.make_plant(p_sim).drag)
-        sent = None
+        pending = list(SCHEDULE_UM)  # the controller shapes each move (setpoint_max_speed_m_per_s: half the capacity's speed)
         seen, last_new = 0, time.monotonic()
         delay_s = p_sim["measurement_delay_steps"] * p_sim["sample_time_s"]
         while len(positions) < ticks:  # the simulator waits for this subscription, so no frame is missed
             now = msg_to_time(positions[-1].header.stamp) + delay_s - start_s
-            target = trajectory.at(now)
-            if sent is None or not np.array_equal(target, sent):
-                sender.send(target)
-                if any(np.allclose(target, np.array(p) * 1e-6) for _, p in SCHEDULE_UM):
-                    print(f"  t = {now:5.2f} s  setpoint reached {np.round(target * 1e6, 3).tolist()} um", flush=True)
-                sent = target
+            while pending and now >= pending[0][0]:
+                at, point = pending.pop(0)
+                sender.send(np.array(point) * 1e-6)
+                print(f"  t = {now:5.2f} s  setpoint {list(point)} um", flush=True)
             if len(positions) != seen:
                 seen, last_new = len(positions), time.monotonic()
             elif time.monotonic() - last_new > 10.0:
@@ -172,9 +158,8 @@ def summarise(t, measured, setpoint, saturated, expected_std, currents, fps, mis
               "Brownian spread of a 200-frame mean.",
               "Settle time: from the tick at which the controller took the setpoint to the first measured frame within "
               "3 sigma (3-D) of it (the measurement lags the bead by 2 frames, 10 ms). Moves are shaped: the setpoint "
-              "ramps at half the force capacity's speed (about 40 um/s). The few saturated ticks come from setpoint "
-              "samples this script skipped: it polls the simulated time while the lock-step loop runs faster than real "
-              "time, and a doubled step asks twice the ramp force.",
+              "ramps at half the force capacity's speed (about 40 um/s), by the controller's own rate limit "
+              "(setpoint_max_speed_m_per_s), so it needs at most half the capacity for the drag plus the tracking force.",
               "", "![trajectory](trajectory.png)", ""]
     return "\n".join(lines)
 
