@@ -18,7 +18,7 @@ from hexapole_control.trajectory import cube_outline
 from hexapole_sim.graph import CONTROLLER
 from hexapole_sim.loop_theory import expected_loop
 
-from .experiment import Result, Row, node_params, within
+from .experiment import Result, Row, node_params, shaped_speed_m_per_s, within
 from .figures import pyplot, save
 from .graph_session import Action, Plan
 
@@ -31,8 +31,8 @@ CORNER_PAUSE_S = 0.2  # hold at each corner: a setpoint sent a few ticks late (l
 def plans(quick: bool) -> list[Plan]:
     edge = 4e-6 if quick else 10e-6
     corners = cube_outline(edge)
-    actions = [Action(0.0, {"setpoint_max_speed_m_per_s": SPEED_M_PER_S * 20}, tuple(corners[0]))]
-    t = 1.0  # reach the first corner, then trace at 5 um/s
+    actions = [Action(0.0, {"setpoint_max_speed_m_per_s": shaped_speed_m_per_s()}, tuple(corners[0]))]
+    t = 1.0  # reach the first corner at the shaped speed (half the capacity's, about 40 um/s), then trace at 5 um/s
     actions.append(Action(t - 1e-3, {"setpoint_max_speed_m_per_s": SPEED_M_PER_S}))
     for a, b in zip(corners, corners[1:]):
         actions.append(Action(t, {}, tuple(b)))

@@ -42,7 +42,12 @@ def analyse(runs, out: Path) -> Result:
     points = [tuple(a["setpoint_m"]) for a in plan.get("actions", []) if a.get("setpoint_m") is not None]
     dwell = plan["duration_s"] / len(points) if points else 10.0
     analysed_s = dwell / 2
-    segs = [s for s in steady_segments(run, 0.0) if any(np.allclose(s.reference_m, p, atol=1e-12) for p in points)]
+    found = steady_segments(run, 0.0)
+    segs = []  # per planned point, its longest hold (the start can show a few ticks at the initial setpoint, itself a grid point)
+    for point in points:
+        holds = [s for s in found if np.allclose(s.reference_m, point, atol=1e-12)]
+        if holds and max(h.duration_s for h in holds) >= analysed_s:
+            segs.append(max(holds, key=lambda h: h.duration_s))
     result = Result()
     expect = expected_loop(p_sim, p_ctrl)
     table = []
