@@ -9,7 +9,11 @@ a missing driver is never replaced by the simulator.
 
 Stamps are the exposure times. Files: start_time_s (0: the ROS clock at the
 first frame) + index / frame_rate_hz, paced by a timer at frame_rate_hz (0:
-the file's own rate). Live sources: a reading thread publishes every frame
+the file's own rate). On the clock's time base (start_time_s 0) a playback
+that falls more than one frame period behind (a loaded machine delays the
+timer) is re-anchored to the clock, counted as `resyncs`: the stamps stay the
+time a frame is published, as a camera's would, never a growing lag that the
+controller would drop as stale. Live sources: a reading thread publishes every frame
 as it arrives, stamped with the ROS clock minus capture_latency_s.
 """
 
@@ -84,6 +88,7 @@ class CameraNode(Node):
         self.info_pub = self.create_publisher(CameraInfo, TOPIC_CAMERA_INFO, IMAGE_QOS)
         self.published = 0
         self.missing = 0  # live: reads that gave no frame
+        self.resyncs = 0  # files: playback re-anchored to the clock after falling behind
         self.state = "waiting for subscribers" if p["min_subscribers"] > 0 and source.is_file else "publishing"
         self._start_s = None  # files: stamp of frame 0
         self._settled_at = None
@@ -91,7 +96,7 @@ class CameraNode(Node):
         self._thread = None
         self.diagnostics = NodeDiagnostics(
             self, lambda: {"backend": p["backend"], "source": source.description, "roi_px": self._roi_text(),
-                           "frames_published": self.published, "missing_frames": self.missing, "state": self.state},
+                           "frames_published": self.published, "missing_frames": self.missing, "resyncs": self.resyncs, "state": self.state},
             lambda: (WARN, f"{self.missing} reads gave no frame") if self.missing else (OK, self.state),
         )
         if source.is_file:
@@ -152,7 +157,12 @@ class CameraNode(Node):
             return
         if self._start_s is None:
             self._start_s = self.params["start_time_s"] or self._now_s()
-        self._publish(frame, self._start_s + (self.frames.frames_read - 1) / self.frames.frame_rate_hz)
+        stamp_s = self._start_s + (self.frames.frames_read - 1) / self.frames.frame_rate_hz
+        if not self.params["start_time_s"] and self._now_s() - stamp_s > 1.0 / self.frames.frame_rate_hz:
+            self._start_s += self._now_s() - stamp_s  # fell behind the clock: re-anchor
+            stamp_s = self._now_s()
+            self.resyncs += 1
+        self._publish(frame, stamp_s)
 
     # --- live sources: publish every frame as it arrives ----------------------------------
     def _live_loop(self) -> None:

@@ -52,7 +52,7 @@ def knee_model(current_a, k_i, knee_a, slope):
 
 
 def plans(quick: bool) -> list[Plan]:
-    currents = (0.8, 1.2, 1.8) if quick else CURRENTS_A
+    currents = (1.2, 1.8) if quick else CURRENTS_A
     dwell = 6.0 if quick else 40.0
     return [Plan(f"{NAME}_{i:.2f}A", dwell, [], {
         CONTROLLER: {"mode": "proportional", "proportional_gain_n_per_m": gain_for(i), "max_current_a": i,

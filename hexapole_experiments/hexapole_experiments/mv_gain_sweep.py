@@ -30,7 +30,7 @@ MODE = "minimum_variance"
 
 def plans(quick: bool) -> list[Plan]:
     gains = (1.0e-6, 1.76e-6, 2.6e-6) if quick else GAINS_N_PER_M
-    dwell = 5.0 if quick else 40.0
+    dwell = 4.0 if quick else 40.0
     actions = [Action(i * dwell, {"minimum_variance_gain_n_per_m": g}) for i, g in enumerate(gains) if i]
     return [Plan(NAME, dwell * len(gains), actions, {CONTROLLER: {"mode": MODE, "minimum_variance_gain_n_per_m": gains[0]}})]
 

@@ -38,7 +38,7 @@ LOST_FACTOR = 3.0  # trap lost: std above LOST_FACTOR x the theory's minimum, or
 
 
 def plans(quick: bool) -> list[Plan]:
-    gains = PAPER_GAINS_N_PER_M[::2] + PAPER_GAINS_N_PER_M[-1:] if quick else PAPER_GAINS_N_PER_M
+    gains = PAPER_GAINS_N_PER_M[::2] if quick else PAPER_GAINS_N_PER_M
     dwell = 5.0 if quick else 60.0
     beyond = BEYOND_BOUND_N_PER_M[1::2] if quick else BEYOND_BOUND_N_PER_M
     beyond_dwell = 2.0 if quick else 4.0

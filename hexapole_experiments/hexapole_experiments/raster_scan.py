@@ -28,7 +28,7 @@ TITLE = "Fig. 11: raster scan, 5 x 5 x 3 grid"
 
 
 def plans(quick: bool) -> list[Plan]:
-    counts, dwell = ((2, 2, 2), 3.0) if quick else ((5, 5, 3), 10.0)
+    counts, dwell = ((2, 2, 2), 2.5) if quick else ((5, 5, 3), 10.0)
     points = raster_grid(counts, (20e-6, 20e-6, 5e-6))
     speed = shaped_speed_m_per_s()
     actions = [Action(i * dwell, {"setpoint_max_speed_m_per_s": speed} if i == 0 else {}, tuple(p)) for i, p in enumerate(points)]

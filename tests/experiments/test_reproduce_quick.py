@@ -76,10 +76,13 @@ def test_ctrl_c_leaves_a_readable_bag_and_the_coils_at_zero(tmp_path):
                                 "--out", str(tmp_path)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
     run_dir = tmp_path / "raster_scan" / "raster_scan"
     deadline = time.monotonic() + 120
-    while not list((run_dir / "bag").glob("*.mcap")):
+    def recorded_bytes() -> int:
+        return sum(f.stat().st_size for f in (run_dir / "bag").glob("*.mcap"))
+
+    while recorded_bytes() < 200_000:  # the loop is running and its first chunks are written (start-up on a loaded machine varies)
         assert time.monotonic() < deadline and process.poll() is None, "the run did not start"
         time.sleep(0.2)
-    time.sleep(4.0)  # a few simulated seconds into the raster
+    time.sleep(1.0)
     os.killpg(process.pid, signal.SIGINT)
     output = process.communicate(timeout=60)[0].decode(errors="replace")
     assert process.returncode == 130, output

@@ -102,6 +102,10 @@ def run(tmp_path_factory) -> Run:
     try:
         probe.wait_for(lambda: all(_subscribed(probe, "hexapole_recorder", t) for t in (TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_APPLIED)),
                        30, "the recorder subscribed to the controller's and the coil output's topics")
+        # and this probe matched with their publishers (discovery of a reader is not yet its match with the writer:
+        # on a loaded machine the first second of applied currents was lost to the probe)
+        probe.wait_for(lambda: all(probe.matched_publishers(t) >= 1 for t in (TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_APPLIED)),
+                       30, "the probe matched with the controller's and the coil output's publishers")
         simulator.start()
         try:
             probe.wait_for(lambda: all(len(received[t]) >= TICKS for t in TYPES) and len(received["/clock"]) > TICKS, 120,
