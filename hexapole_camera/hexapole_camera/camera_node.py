@@ -158,9 +158,10 @@ class CameraNode(Node):
         if self._start_s is None:
             self._start_s = self.params["start_time_s"] or self._now_s()
         stamp_s = self._start_s + (self.frames.frames_read - 1) / self.frames.frame_rate_hz
-        if not self.params["start_time_s"] and self._now_s() - stamp_s > 1.0 / self.frames.frame_rate_hz:
-            self._start_s += self._now_s() - stamp_s  # fell behind the clock: re-anchor
-            stamp_s = self._now_s()
+        now_s = self._now_s()
+        if not self.params["start_time_s"] and now_s - stamp_s > 1.0 / self.frames.frame_rate_hz:
+            self._start_s += now_s - stamp_s  # fell behind the clock: re-anchor
+            stamp_s = now_s
             self.resyncs += 1
         self._publish(frame, stamp_s)
 

@@ -80,7 +80,8 @@ class ControllerNode(Node):
             self.rejected_measurements += 1
             self.get_logger().warning(f"measurement refused (status {msg.status}, frame {msg.header.frame_id!r}); {self.rejected_measurements} so far", throttle_duration_sec=1.0)
             return
-        age_s = self.get_clock().now().nanoseconds * 1e-9 - msg_to_time(msg.header.stamp)
+        clock_now = self.get_clock().now()
+        age_s = clock_now.nanoseconds * 1e-9 - msg_to_time(msg.header.stamp)
         if 0 < self.params["max_measurement_age_s"] < age_s:  # a backlog (the node fell behind): answer only fresh frames
             self.stale_measurements += 1
             self.get_logger().warning(f"stale measurement dropped ({age_s:.3f} s old); {self.stale_measurements} so far", throttle_duration_sec=1.0)
@@ -88,7 +89,7 @@ class ControllerNode(Node):
         reference = self.shaper.step(self.gate.setpoint_m)
         command = self.servo.update(measured, reference)
         self.diagnostics.tick()
-        now = self.get_clock().now().to_msg()
+        now = clock_now.to_msg()
         out = CoilCurrents()
         out.header.stamp, out.header.frame_id = now, msg.header.frame_id
         out.measurement_stamp = msg.header.stamp

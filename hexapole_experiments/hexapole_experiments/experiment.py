@@ -39,10 +39,6 @@ class Result:
     notes: list[str] = field(default_factory=list)
     values: dict = field(default_factory=dict)  # numbers for tests and the benchmark
 
-    @property
-    def ok(self) -> bool:
-        return all(r.ok is not False for r in self.rows)
-
 
 def node_params(run: RunData) -> tuple[dict, dict]:
     """The simulator's and the controller's parameters of a run."""
@@ -61,6 +57,3 @@ def shaped_speed_m_per_s(p_ctrl: dict | None = None, fraction: float = 0.5) -> f
 def within(measured: float, expected: float, tolerance: float) -> bool:
     return bool(np.isfinite(measured) and abs(measured - expected) <= tolerance)
 
-
-def nm(value_m) -> str:
-    return ", ".join(f"{v * 1e9:.1f}" for v in np.atleast_1d(value_m))

@@ -47,12 +47,12 @@ def calibrate(deviation_m: np.ndarray, commanded_gain_n_per_m: float, p_sim: dic
               block_length: int = BLOCK_LENGTH) -> ForceGainCalibration:
     """k_Ihat from the deviation (N, 3) of a P-controlled bead at one commanded gain."""
     model_gain = float(p_ctrl["force_gain_n"])
+    plant = simulator_parameters.make_plant(p_sim)
     discrete, continuous, k, se, kc = [], [], [], [], []
     for axis in range(3):
         psd = blocked_psd(deviation_m[:, axis], p_sim["sample_time_s"], block_length, bins_per_decade=BINS_PER_DECADE)
         loop = sampled_loop(p_sim, p_ctrl, axis)
         fit = fit_discrete_psd(psd, loop, gain_guess_n_per_m=commanded_gain_n_per_m)
-        plant = simulator_parameters.make_plant(p_sim)
         eq15 = fit_continuous_psd(psd, plant.drag, plant.bead.diffusion_m2_per_s, noise_m=float(p_sim["measurement_noise_m"][axis]),
                                   gain_guess_n_per_m=commanded_gain_n_per_m)
         discrete.append(fit)

@@ -101,7 +101,6 @@ def analyse(runs, out: Path) -> Result:
                             f"saturated {saturated:.1%}")
     result.values.update(lost_at_n_per_m=lost_at, table=table)
     for gain, n, std, theory, se, saturated, cal in table:
-        tol = max(0.05 * theory.mean(), 4 * se)
         ok = all(within(m, t, max(0.05 * t, 4 * se)) for m, t in zip(std, theory))
         result.rows.append(Row(f"P std at {gain * 1e6:.2f} uN/m (x, y, z; {n} frames)", "" if gain not in PAPER_GAINS_N_PER_M else "Fig. 8",
                                ", ".join(f"{v * 1e9:.1f}" for v in theory) + " nm",

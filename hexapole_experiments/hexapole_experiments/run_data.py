@@ -20,8 +20,6 @@ from hexapole_control.ros_conventions import (
     TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CONTROLLER_STATUS, TOPIC_TRUE_POSITION,
 )
 
-STATUS_TRACKING = 0
-
 
 class MissingTopics(ValueError):
     def __init__(self, path: Path, missing: list[str], present: list[str]) -> None:

@@ -8,14 +8,14 @@ against the same numbers. No rclpy.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
 from hexapole_control import controller_parameters
 from hexapole_control.actuator_geometry import ROTATION_ACTUATION_TO_MEASUREMENT
 from hexapole_control.closed_loop_theory import LoopModel, loop_statistics, measurement_frame_statistics
-from hexapole_control.stability import MINIMUM_VARIANCE, PROPORTIONAL
+from hexapole_control.stability import PROPORTIONAL
 
 from . import simulator_parameters
 
@@ -31,13 +31,14 @@ class LoopExpectation:
         return loop_statistics(self.model).std_standard_error(n_samples)
 
 
-def loop_model(p_sim: dict, p_ctrl: dict, law: str | None = None, gain_n_per_m: float | None = None) -> LoopModel:
+def loop_model(p_sim: dict, p_ctrl: dict, law: str | None = None, gain_n_per_m: float | None = None,
+               anti_spring_n_per_m: np.ndarray | None = None) -> LoopModel:
     """One axis of the loop these node parameters describe (law and gain default to the controller's)."""
     law = law or p_ctrl["mode"]
     if gain_n_per_m is None:
         gain_n_per_m = p_ctrl["proportional_gain_n_per_m"] if law == PROPORTIONAL else p_ctrl["minimum_variance_gain_n_per_m"]
     plant = simulator_parameters.make_plant(p_sim)
-    kappa = controller_parameters.make_inverse_model(p_ctrl).anti_spring_n_per_m()
+    kappa = controller_parameters.make_inverse_model(p_ctrl).anti_spring_n_per_m() if anti_spring_n_per_m is None else anti_spring_n_per_m
     return LoopModel(law, float(gain_n_per_m), plant.drag, plant.bead.diffusion_m2_per_s, p_sim["sample_time_s"],
                      int(p_sim["measurement_delay_steps"]), p_sim["exposure_time_s"],
                      float(np.mean(p_sim["measurement_noise_m"])), float(np.mean(kappa)))
@@ -45,8 +46,8 @@ def loop_model(p_sim: dict, p_ctrl: dict, law: str | None = None, gain_n_per_m: 
 
 def expected_loop(p_sim: dict, p_ctrl: dict, law: str | None = None, gain_n_per_m: float | None = None) -> LoopExpectation:
     """Exact stationary std per measurement axis (and the axis-mean model for standard errors)."""
-    model = loop_model(p_sim, p_ctrl, law, gain_n_per_m)
     kappa = controller_parameters.make_inverse_model(p_ctrl).anti_spring_n_per_m()
+    model = loop_model(p_sim, p_ctrl, law, gain_n_per_m, kappa)
     cov_m, cov_x = measurement_frame_statistics(model, kappa, p_sim["measurement_noise_m"], ROTATION_ACTUATION_TO_MEASUREMENT)
     return LoopExpectation(model, np.sqrt(np.diag(cov_m)), np.sqrt(np.diag(cov_x)))
 
@@ -55,5 +56,3 @@ def defaults() -> tuple[dict, dict]:
     """The simulator's and the controller's default parameters."""
     return dict(simulator_parameters.DEFAULTS), dict(controller_parameters.DEFAULTS)
 
-
-__all__ = ["LoopExpectation", "loop_model", "expected_loop", "defaults", "MINIMUM_VARIANCE", "PROPORTIONAL", "replace"]
