@@ -11,6 +11,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/BeadPosition.msg"
   "msg/CoilCurrents.msg"
   "msg/ControllerStatus.msg"
+  "msg/LockstepHold.msg"
   DEPENDENCIES builtin_interfaces geometry_msgs std_msgs
 )
 

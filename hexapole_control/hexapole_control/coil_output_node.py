@@ -21,11 +21,14 @@ from hexapole_msgs.msg import BeadPosition, CoilCurrents
 from rclpy.node import Node
 
 from .amplifier_backends import BACKENDS, make_backend
+from .answer_stamp import AnswerStamp
 from dataclasses import asdict
 
 from .output_safety import CoilOutputSafety, OutputDecision
 from .ros_diagnostics import OK, WARN, NodeDiagnostics
-from .ros_conventions import CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, declare_parameters, msg_to_time
+from .ros_conventions import (
+    CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, declare_parameters, msg_to_ns, msg_to_time, ns_to_msg,
+)
 
 DEFAULTS = {
     "backend": "sim",
@@ -70,6 +73,7 @@ class CoilOutputNode(Node):
         self._usable = {BeadPosition.STATUS_TRACKING} | ({BeadPosition.STATUS_LATERAL_ONLY} if p["accept_lateral_only"] else set())
         self.safety = CoilOutputSafety(p["current_limit_a"], p["command_timeout_s"], tuple(p["safe_currents_a"]), p["ramp_time_s"],
                                        p["tracking_lost_timeout_s"])
+        self._answer_stamp = AnswerStamp() if self.get_parameter("use_sim_time").value else None
         self.applied_pub = self.create_publisher(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
         self.create_subscription(CoilCurrents, TOPIC_COMMAND, self._on_command, CONTROL_QOS)
         self.create_subscription(BeadPosition, TOPIC_BEAD_POSITION, self._on_position, CONTROL_QOS)
@@ -88,7 +92,10 @@ class CoilOutputNode(Node):
         if self.backend is not None:
             self.backend.apply(decision.currents_a)
         msg = CoilCurrents()
-        msg.header.stamp = self.get_clock().now().to_msg()
+        now_ns = self.get_clock().now().nanoseconds
+        if answered is not None and self._answer_stamp is not None:  # lock-step: the command's tick, whatever /clock shows yet
+            now_ns = self._answer_stamp(now_ns, msg_to_ns(answered.header.stamp))
+        msg.header.stamp = ns_to_msg(now_ns)
         if answered is not None:
             msg.header.frame_id, msg.measurement_stamp = answered.header.frame_id, answered.measurement_stamp
         msg.currents_a = decision.currents_a.tolist()

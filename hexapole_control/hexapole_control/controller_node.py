@@ -1,7 +1,9 @@
 """Controller node: feedback linearisation plus P or minimum-variance control (or 'lateral': 2-D, z pulled down).
 
 Subscribes /hexapole/bead/position and /hexapole/setpoint (PointStamped, metres);
-publishes /hexapole/coil_currents/command and /hexapole/controller/status.
+publishes /hexapole/coil_currents/command, /hexapole/controller/status and, on every
+setpoint offered, /hexapole/controller/active_setpoint (the setpoint in force, with the
+offered message's stamp: accepted if it equals the offer, refused otherwise).
 All control logic is in servo.py; this node converts messages and parameters.
 """
 
@@ -17,9 +19,10 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
 from . import controller_parameters as cp
+from .answer_stamp import AnswerStamp
 from .ros_conventions import (
-    CONTROL_QOS, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_SETPOINT,
-    declare_parameters, fill_xyz, msg_to_time, point_to_array,
+    CONTROL_QOS, LATCHED_QOS, TOPIC_ACTIVE_SETPOINT, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_SETPOINT,
+    declare_parameters, fill_xyz, msg_to_ns, msg_to_time, ns_to_msg, point_to_array,
 )
 from .reference_shaper import ReferenceShaper
 from .ros_diagnostics import NodeDiagnostics
@@ -37,10 +40,12 @@ class ControllerNode(Node):
             raise ValueError(f"initial_setpoint_m {self.params['initial_setpoint_m']} is outside the workspace")
         self.shaper = ReferenceShaper(self.params["setpoint_max_speed_m_per_s"], self.params["sample_time_s"], self.gate.setpoint_m)
         self.rejected_measurements = 0
+        self._answer_stamp = AnswerStamp() if self.get_parameter("use_sim_time").value else None  # lock-step: the tick's time
         self.stale_measurements = 0
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.command_pub = self.create_publisher(CoilCurrents, TOPIC_COMMAND, CONTROL_QOS)
         self.status_pub = self.create_publisher(ControllerStatus, TOPIC_CONTROLLER_STATUS, CONTROL_QOS)
+        self.active_setpoint_pub = self.create_publisher(PointStamped, TOPIC_ACTIVE_SETPOINT, LATCHED_QOS)
         self.create_subscription(BeadPosition, TOPIC_BEAD_POSITION, self._on_position, CONTROL_QOS)
         self.create_subscription(PointStamped, TOPIC_SETPOINT, self._on_setpoint, CONTROL_QOS)
         self.diagnostics = NodeDiagnostics(self, lambda: {
@@ -70,6 +75,10 @@ class ControllerNode(Node):
         reason = self.gate.offer(point_to_array(msg.point), msg.header.frame_id)
         if reason:
             self.get_logger().warning(f"setpoint refused ({self.gate.rejected} so far): {reason}")
+        active = PointStamped()  # the acknowledgement: the offered stamp with the setpoint now in force (the old one if refused)
+        active.header.stamp, active.header.frame_id = msg.header.stamp, self.params["frame_id"]
+        fill_xyz(active.point, self.gate.setpoint_m)
+        self.active_setpoint_pub.publish(active)
 
     def _on_position(self, msg: BeadPosition) -> None:
         started = time.perf_counter()
@@ -80,8 +89,10 @@ class ControllerNode(Node):
             self.rejected_measurements += 1
             self.get_logger().warning(f"measurement refused (status {msg.status}, frame {msg.header.frame_id!r}); {self.rejected_measurements} so far", throttle_duration_sec=1.0)
             return
-        clock_now = self.get_clock().now()
-        age_s = clock_now.nanoseconds * 1e-9 - msg_to_time(msg.header.stamp)
+        now_ns = self.get_clock().now().nanoseconds
+        if self._answer_stamp is not None:
+            now_ns = self._answer_stamp(now_ns, msg_to_ns(msg.header.stamp))
+        age_s = (now_ns - msg_to_ns(msg.header.stamp)) * 1e-9
         if 0 < self.params["max_measurement_age_s"] < age_s:  # a backlog (the node fell behind): answer only fresh frames
             self.stale_measurements += 1
             self.get_logger().warning(f"stale measurement dropped ({age_s:.3f} s old); {self.stale_measurements} so far", throttle_duration_sec=1.0)
@@ -89,7 +100,7 @@ class ControllerNode(Node):
         reference = self.shaper.step(self.gate.setpoint_m)
         command = self.servo.update(measured, reference)
         self.diagnostics.tick()
-        now = clock_now.to_msg()
+        now = ns_to_msg(now_ns)
         out = CoilCurrents()
         out.header.stamp, out.header.frame_id = now, msg.header.frame_id
         out.measurement_stamp = msg.header.stamp

@@ -24,10 +24,19 @@ TOPIC_STAGE_STATE = "/hexapole/stage/state"
 TOPIC_TRUE_POSITION = "/hexapole/sim/true_position"
 TOPIC_IMAGE = "/hexapole/camera/image_raw"
 TOPIC_CAMERA_INFO = "/hexapole/camera/camera_info"
+TOPIC_ACTIVE_SETPOINT = "/hexapole/controller/active_setpoint"
+"""The setpoint in force (PointStamped, metres), published by the controller on every setpoint it is offered,
+stamped with the offered message's stamp: the acknowledgement a lock-step session waits for."""
+TOPIC_LOCKSTEP_HOLD = "/hexapole/lockstep/hold"
+"""hexapole_msgs/LockstepHold: a lock-step session's next action time, which the simulator does not pass unacknowledged."""
+TOPIC_CLOCK = "/clock"
 
 CONTROL_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000, durability=DurabilityPolicy.VOLATILE)
 """Loop topics: reliable, matches `ros2 topic pub` (reliable, volatile). The depth (5 s at 200 Hz) lets a
 slow reader such as a recorder fall behind without losing samples; the loop's own readers never lag."""
+
+LATCHED_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+"""State that a late joiner must see (the active setpoint, lock-step holds): reliable, the last samples kept for it."""
 
 SENSOR_QOS = qos_profile_sensor_data
 """Images, subscriber side (best effort accepts reliable and best-effort publishers)."""
@@ -47,7 +56,15 @@ def declare_parameters(node: Node, defaults: dict[str, Any], descriptions: dict[
 
 def time_to_msg(seconds: float) -> TimeMsg:
     """ROS time message for seconds (>= 0), rounded to the nanosecond."""
-    nanoseconds = int(round(seconds * 1e9))
+    return ns_to_msg(int(round(seconds * 1e9)))
+
+
+def msg_to_ns(stamp: TimeMsg) -> int:
+    """A stamp in integer nanoseconds (exact)."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def ns_to_msg(nanoseconds: int) -> TimeMsg:
     return TimeMsg(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
 
 

@@ -1,22 +1,34 @@
 """`scripts/send-trajectory`: play a setpoint trajectory into /hexapole/setpoint.
 
-Subcommands: point, csv, steps, raster, cube (trajectory.py builds them). The
-setpoints follow the node's clock, so with --use-sim-time they follow the
-simulator's /clock in lock-step. A setpoint is published whenever it changes.
+Subcommands: point, csv, steps, raster, cube (trajectory.py builds them). A
+setpoint is published whenever it changes.
+
+Real time: the setpoints follow the wall clock (a timer at the trajectory's
+sample time). Lock-step (--use-sim-time): the trajectory starts
+LOCKSTEP_LEAD_S of simulated time after the first /clock this tool sees, and
+the tool holds the simulator at every tick where the setpoint changes until
+the controller has acknowledged it (hexapole_control.lockstep_actions), so
+each setpoint lands exactly at its planned tick. Only the start can be late:
+if the simulator passes the start before the first hold reaches it (a machine
+so busy that LOCKSTEP_LEAD_S of simulated time goes by first), the tool says
+by how much, and the whole trajectory starts there.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import threading
 
 import numpy as np
 import rclpy
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from .bead import BeadProperties
 from .inverse_force_model import InverseForceModel
+from .lockstep_actions import LockstepActions
 from .setpoint_publisher import SetpointPublisher
 from .trajectory import Trajectory, cube_outline, raster_grid, read_csv, speed_limit_m_per_s, steps_along, through_waypoints
 
@@ -40,6 +52,10 @@ def build(args) -> Trajectory:
     return through_waypoints(waypoints, dwell, speed, args.sample_time, start_m=start)
 
 
+LOCKSTEP_LEAD_S = 1.0
+"""Lock-step: simulated time between the first /clock seen and the trajectory's start, s (room for the first hold)."""
+
+
 def play(trajectory: Trajectory, use_sim_time: bool, timeout_s: float = 10.0) -> None:
     rclpy.init()
     node = Node("hexapole_trajectory", parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
@@ -47,30 +63,76 @@ def play(trajectory: Trajectory, use_sim_time: bool, timeout_s: float = 10.0) ->
     try:
         if not sender.wait_for_controller(timeout_s):
             raise TimeoutError(f"no controller on /hexapole/setpoint after {timeout_s} s")
-        state = {"start": None, "last": None}
-
-        def tick() -> None:
-            now = node.get_clock().now().nanoseconds * 1e-9
-            if state["start"] is None:
-                state["start"] = now
-            point = trajectory.at(now - state["start"])
-            if state["last"] is None or not np.array_equal(point, state["last"]):
-                sender.send(point)
-                state["last"] = point
-            if now - state["start"] > trajectory.duration_s:
-                raise SystemExit(0)
-
-        node.create_timer(float(trajectory.time_s[1] - trajectory.time_s[0]) if len(trajectory.time_s) > 1 else 0.005, tick)
-        try:
-            rclpy.spin(node)
-        except SystemExit:
-            pass
+        if use_sim_time:
+            play_lockstep(trajectory, node, sender, timeout_s)
+        else:
+            play_realtime(trajectory, node, sender)
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
 
 
-def main(argv=None) -> int:
+def change_points(trajectory: Trajectory) -> list[tuple[float, np.ndarray]]:
+    """(time after the start (s), setpoint (m)) wherever the setpoint changes, the first point included."""
+    points = trajectory.point_m
+    changed = np.ones(len(points), dtype=bool)
+    changed[1:] = np.any(points[1:] != points[:-1], axis=1)
+    return [(float(trajectory.time_s[i]), points[i]) for i in np.flatnonzero(changed)]
+
+
+def play_lockstep(trajectory: Trajectory, node: Node, sender: SetpointPublisher, timeout_s: float) -> None:
+    """Each setpoint at its exact tick: hold the simulator there, send, wait for the controller's acknowledgement."""
+    holds = LockstepActions(node)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    try:
+        if not holds.wait_for_match(timeout_s):
+            raise TimeoutError(f"no lock-step simulator on /hexapole/lockstep/hold after {timeout_s} s (is the graph in lock-step?)")
+        start_s = holds.wait_until(0.0, timeout_s) + LOCKSTEP_LEAD_S
+        changes = change_points(trajectory)
+        holds.hold(start_s + changes[0][0])
+        for i, (at_s, point) in enumerate(changes):
+            planned_s = start_s + at_s
+            clock_s = holds.wait_until(planned_s, timeout_s)
+            if i == 0 and clock_s > planned_s + 1e-7:
+                print(f"send-trajectory: the simulator passed the planned start before the first hold reached it; "
+                      f"the trajectory starts {clock_s - planned_s:.3f} s of simulated time late, at {clock_s:.3f} s", file=sys.stderr)
+                start_s += clock_s - planned_s
+            sender.wait_for_ack(sender.send(point, clock_s), point, timeout_s)
+            if i + 1 < len(changes):
+                holds.hold(start_s + changes[i + 1][0])  # releases this tick
+    finally:
+        holds.done(delivery_timeout_s=5.0)
+        executor.shutdown()
+        spinner.join(timeout=5.0)
+
+
+def play_realtime(trajectory: Trajectory, node: Node, sender: SetpointPublisher) -> None:
+    """The setpoints on the wall clock: a timer at the trajectory's sample time publishes each change."""
+    state = {"start": None, "last": None}
+
+    def tick() -> None:
+        now = node.get_clock().now().nanoseconds * 1e-9
+        if state["start"] is None:
+            state["start"] = now
+        point = trajectory.at(now - state["start"])
+        if state["last"] is None or not np.array_equal(point, state["last"]):
+            sender.send(point)
+            state["last"] = point
+        if now - state["start"] > trajectory.duration_s:
+            raise SystemExit(0)
+
+    node.create_timer(float(trajectory.time_s[1] - trajectory.time_s[0]) if len(trajectory.time_s) > 1 else 0.005, tick)
+    try:
+        rclpy.spin(node)
+    except SystemExit:
+        pass
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    """The command line of scripts/send-trajectory (build(args) makes its trajectory)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--speed", type=float, default=None, help="largest setpoint speed, m/s (default: half the force capacity over the drag, ~40 um/s)")
@@ -99,13 +161,18 @@ def main(argv=None) -> int:
     args.scale = {"m": 1.0, "um": 1e-6, "nm": 1e-9}[getattr(args, "unit", "m")]
     if args.shape == "cube" and args.speed is None:
         args.speed = 5e-6  # the paper's 5 um/s
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
     try:
         trajectory = build(args)
         if args.dry_run:
             print(f"{len(trajectory.time_s)} setpoints over {trajectory.duration_s:.2f} s; ends at {trajectory.point_m[-1].tolist()} m")
             return 0
         play(trajectory, args.use_sim_time)
-    except (ValueError, TimeoutError, OSError) as error:
+    except (ValueError, RuntimeError, OSError) as error:  # OSError: a timeout; RuntimeError: a stalled simulator, a refused setpoint
         print(f"send-trajectory: {error}", file=sys.stderr)
         return 1
     return 0

@@ -14,11 +14,15 @@ duration. The run's folder then holds:
     run.json       the plan, the time mode, the measurement backend, seed, date
     logs/          one log per node
 
-Lock-step by default (deterministic, as fast as the machine allows); the
-actions are taken when the client sees the first frame at or after their time,
-so in lock-step they land a few ticks late: the analysis segments by what the
-controller reports it used (ControllerStatus carries the gain and the
-reference of every tick), never by the plan's times. Setpoints are shaped by
+Lock-step by default (as fast as the machine allows, and deterministic): an
+action's time is rounded to a tick, and the session holds the simulator at that
+tick (hexapole_control.lockstep_actions) until the action is acknowledged (the
+parameter service's answer, the controller's echo of the setpoint), so every
+action lands at its planned tick and a seeded run gives the same messages on a
+quiet or a busy machine. In real time the actions are taken when the client
+sees the first frame at or after their time (a few ticks late). Either way the
+analysis segments by what the controller reports it used (ControllerStatus
+carries the gain and the reference of every tick). Setpoints are shaped by
 the controller's reference rate limit (controller parameter
 setpoint_max_speed_m_per_s), so no move asks more than the force capacity.
 
@@ -42,14 +46,16 @@ from pathlib import Path
 import rclpy
 from rclpy.node import Node
 
+from hexapole_control.lockstep_actions import LockstepActions
 from hexapole_control.parameter_client import set_parameter
-from hexapole_control.parameters_file import write_with_overrides
+from hexapole_control.parameters_file import node_parameters, write_with_overrides
 from hexapole_control.ros_conventions import (
     CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_IMAGE, TOPIC_SETPOINT,
     TOPIC_TRUE_POSITION, msg_to_time,
 )
 from hexapole_control.setpoint_publisher import SetpointPublisher
 from hexapole_sim.graph import CONTROLLER, SIMULATOR, TRACKER, Graph, NodeProcess
+from hexapole_sim.simulator_parameters import DEFAULTS as SIMULATOR_DEFAULTS
 from hexapole_sim.topic_collector import TopicCollector
 
 REPO = Path(__file__).resolve().parents[2]
@@ -94,8 +100,10 @@ class RunInterrupted(Exception):
 
 
 def _subscribers(options: SessionOptions) -> dict:
-    """How many readers the simulator must see before it starts: the loop's nodes, the recorder and this client."""
-    positions = 3 + 1  # controller, coil output, recorder, client
+    """How many readers the simulator must see before it starts in lock-step: the loop's nodes and the recorder.
+
+    This client follows /clock, not the positions, and the simulator waits for its first hold (lockstep_sessions)."""
+    positions = 3  # controller, coil output, recorder
     counts = {"min_position_subscribers": positions, "min_applied_subscribers": 2}  # simulator itself + recorder
     if options.measurement == "camera":
         counts["min_image_subscribers"] = 1 + int(options.record_images)
@@ -121,9 +129,11 @@ def run_plan(plan: Plan, out_dir: str | Path, options: SessionOptions = SessionO
         overrides[TRACKER]["min_position_subscribers"] = _subscribers(options)["min_position_subscribers"]
     elif options.measurement != "position":
         raise ValueError(f"measurement must be 'position' or 'camera', got {options.measurement!r}")
-    if options.time_mode == "lockstep":
-        simulator.update(_subscribers(options))
+    lockstep = options.time_mode == "lockstep"
+    if lockstep:
+        simulator.update(_subscribers(options), lockstep_sessions=1)
     params = write_with_overrides(options.params_file, overrides, out / "graph.yaml")
+    start_s = node_parameters(params, SIMULATOR, SIMULATOR_DEFAULTS)["start_time_s"]
     record = {"plan": asdict(plan), "time_mode": options.time_mode, "measurement": options.measurement,
               "z_model_file": options.z_model_file, "seed": options.seed, "sample_time_s": SAMPLE_TIME_S,
               "started": datetime.datetime.now().isoformat(timespec="seconds"), "complete": False}
@@ -140,28 +150,27 @@ def run_plan(plan: Plan, out_dir: str | Path, options: SessionOptions = SessionO
     if owns_rclpy:
         rclpy.init()
     collector = TopicCollector("hexapole_experiment")
-    clock = _LoopClock(collector)
     sender = SetpointPublisher(collector.node)
     param_node = Node("hexapole_experiment_parameters")  # not spun by the collector: the parameter client spins it
+    if lockstep:
+        driver = _LockstepDriver(collector, start_s, options.stall_timeout_s)
+        driver.announce(plan.actions)  # before the simulator starts: its first tick waits for it (lockstep_sessions)
+    else:
+        driver = _RealtimeDriver(collector, options.stall_timeout_s, out / "logs")
     wall_start = time.monotonic()
     interrupted = False
     try:
         graph.start()
-        if not sender.wait_for_controller(60):
-            raise RuntimeError(f"the controller did not appear; see {out / 'logs'}")
-        pending = sorted(plan.actions, key=lambda a: a.at_s)
-        while clock.frames < ticks:
-            now = clock.wait_for_progress(options.stall_timeout_s, out / "logs")
-            while pending and now >= pending[0].at_s:
-                _carry_out(pending.pop(0), sender, param_node)
-            if progress is not None:
-                progress(now)
+        if not sender.wait_for_controller(60, subscribers=2):  # the controller and the recorder: no setpoint goes unrecorded
+            raise RuntimeError(f"the controller or the recorder did not appear; see {out / 'logs'}")
+        driver.run(plan.actions, ticks, lambda action, at_s: _carry_out(action, sender, param_node, at_s, options.stall_timeout_s),
+                   progress)
         record["wall_s"] = time.monotonic() - wall_start
-        record["frames"] = clock.frames
+        record["frames"] = driver.frames
         record["complete"] = True
     except KeyboardInterrupt:
         interrupted = True
-        record["interrupted_at_s"] = clock.time_s
+        record["interrupted_at_s"] = driver.time_s
     finally:
         codes = graph.stop()
         record["exit_codes"] = codes
@@ -175,13 +184,95 @@ def run_plan(plan: Plan, out_dir: str | Path, options: SessionOptions = SessionO
     return out
 
 
-def _carry_out(action: Action, sender: SetpointPublisher, param_node: Node) -> None:
+def _carry_out(action: Action, sender: SetpointPublisher, param_node: Node, stamp_s: float | None, timeout_s: float) -> None:
+    """Set the action's parameters (the service answers once they are in force), then send its setpoint and wait for the echo."""
     for name, value in action.parameters.items():
         ok, reason, _ = set_parameter(param_node, CONTROLLER, name, json.dumps(value) if not isinstance(value, str) else value)
         if not ok:
             raise RuntimeError(f"the controller refused {name} = {value!r}: {reason}")
     if action.setpoint_m is not None:
-        sender.send(action.setpoint_m)
+        stamp = sender.send(action.setpoint_m, stamp_s)
+        sender.wait_for_ack(stamp, action.setpoint_m, timeout_s)
+
+
+def action_ticks(actions: list[Action], sample_time_s: float = SAMPLE_TIME_S) -> list[tuple[int, list[Action]]]:
+    """The plan's actions grouped by the tick they land at (at_s rounded to a tick), in time order."""
+    by_tick: dict[int, list[Action]] = {}
+    for action in sorted(actions, key=lambda a: a.at_s):
+        by_tick.setdefault(int(round(action.at_s / sample_time_s)), []).append(action)
+    return sorted(by_tick.items())
+
+
+class _LockstepDriver:
+    """Carries out each action at its exact tick by holding the simulator there (lockstep_actions)."""
+
+    def __init__(self, collector: TopicCollector, start_s: float, stall_timeout_s: float) -> None:
+        self.start_s, self.stall_timeout_s = start_s, stall_timeout_s
+        self.holds = LockstepActions(collector.node)
+
+    @property
+    def time_s(self) -> float:
+        """The loop's simulated time, s after tick 0 (0 before the first /clock)."""
+        return 0.0 if self.holds.time_s is None else self.holds.time_s - self.start_s
+
+    @property
+    def frames(self) -> int:
+        return int(round(self.time_s / SAMPLE_TIME_S))
+
+    def _tick_time(self, tick: int) -> float:
+        return self.start_s + tick * SAMPLE_TIME_S
+
+    def announce(self, actions: list[Action]) -> None:
+        due = action_ticks(actions)
+        if due:
+            self.holds.hold(self._tick_time(due[0][0]))
+        else:
+            self.holds.done()
+
+    def _advance(self, t_s: float, progress) -> None:
+        self.holds.wait_until(t_s, self.stall_timeout_s)
+        if progress is not None:
+            progress(self.time_s)
+
+    def run(self, actions, ticks: int, carry_out, progress) -> None:
+        due = action_ticks(actions)
+        for i, (tick, group) in enumerate(due):
+            at_s = self._tick_time(tick)
+            self._advance(at_s, progress)  # the simulator now waits before this tick's frame
+            for action in group:
+                carry_out(action, at_s)
+            if i + 1 < len(due):
+                self.holds.hold(self._tick_time(due[i + 1][0]))  # releases this tick
+            else:
+                self.holds.done()
+        end_s = self._tick_time(ticks)
+        while self.time_s < end_s - self.start_s - 1e-7:  # progress about once a simulated second
+            self._advance(min(end_s, self.start_s + self.time_s + 1.0), progress)
+
+
+class _RealtimeDriver:
+    """Carries out each action when the first frame at or after its time arrives (a few ticks late)."""
+
+    def __init__(self, collector: TopicCollector, stall_timeout_s: float, logs: Path) -> None:
+        self.clock = _LoopClock(collector)
+        self.stall_timeout_s, self.logs = stall_timeout_s, logs
+
+    @property
+    def frames(self) -> int:
+        return self.clock.frames
+
+    @property
+    def time_s(self) -> float:
+        return self.clock.time_s
+
+    def run(self, actions, ticks: int, carry_out, progress) -> None:
+        pending = sorted(actions, key=lambda a: a.at_s)
+        while self.clock.frames < ticks:
+            now = self.clock.wait_for_progress(self.stall_timeout_s, self.logs)
+            while pending and now >= pending[0].at_s:
+                carry_out(pending.pop(0), None)
+            if progress is not None:
+                progress(now)
 
 
 class _LoopClock:

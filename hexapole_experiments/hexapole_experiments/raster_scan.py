@@ -5,7 +5,9 @@ shaped by the controller's reference rate limit (half the force capacity's
 speed). The inverse model is linearised at the centre, so its force error
 grows off-centre (docs/inverse-model.md), which the per-point std shows if
 feedback does not absorb it. Judged: the spread (coefficient of variation)
-of the per-point std, against 10 % and against what sampling alone gives.
+of the per-point std, against 10 % or, when the sample is too short to
+support that, what sampling alone gives at a 1e-3 false-alarm rate
+(spread_limit).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import chi2
 
 from hexapole_control.trajectory import raster_grid
 from hexapole_sim.graph import CONTROLLER
@@ -64,11 +67,28 @@ def analyse(runs, out: Path) -> Result:
     result.rows.append(Row("per-point std, mean (x, y, z)", "alike at every point", ", ".join(f"{v * 1e9:.1f}" for v in expect.measured_std_m) + " nm",
                            ", ".join(f"{v * 1e9:.1f}" for v in std.mean(axis=0)) + " nm", f"5 % or 4 SE (SE {se_mean.mean() * 1e9:.1f} nm)",
                            all(within(m, t, max(0.05 * t, 4 * e)) for m, t, e in zip(std.mean(axis=0), expect.measured_std_m, se_mean))))
+    limit = spread_limit(sampling_cv, len(table))
     result.rows.append(Row("per-point std spread (coefficient of variation x, y, z)", "", f"{sampling_cv:.1%} from sampling alone",
-                           ", ".join(f"{v:.1%}" for v in cv), "under 10 %", bool(np.all(cv < 0.10))))
+                           ", ".join(f"{v:.1%}" for v in cv), f"under {limit:.1%}", bool(np.all(cv < limit))))
     (out / "raster_table.md").write_text(_markdown(table))
     result.figures.append(_figure(out, run, table))
     return result
+
+
+def spread_limit(sampling_cv: float, points: int, paper_limit: float = 0.10, false_alarm: float = 1e-3) -> float:
+    """The largest per-point std spread (coefficient of variation) that counts as "alike at every point".
+
+    The paper's level is 10 %. But each point's std is itself an estimate with
+    relative standard error sampling_cv, so with `points` points sampling alone
+    gives a spread of about sampling_cv * sqrt(chi2_{points-1} / (points - 1)); a
+    short run (the quick mode: 8 points of 250 frames, sampling_cv ~ 7 %) reaches
+    10 % by chance. The limit is the larger of the paper's level and that spread's
+    1 - false_alarm quantile, so only a spread beyond what sampling explains fails.
+    """
+    if points < 2:
+        return paper_limit
+    dof = points - 1
+    return max(paper_limit, float(sampling_cv * np.sqrt(chi2.ppf(1.0 - false_alarm, dof) / dof)))
 
 
 def _markdown(table) -> str:

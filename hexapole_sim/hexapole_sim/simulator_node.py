@@ -13,10 +13,15 @@ every frame it publishes /hexapole/stage/state, the stage offset added to that
 frame, with the frame's stamp (a reader selects frames taken after a stage
 move by it, e.g. the z calibration).
 
-Lock-step: tick k publishes /clock = start + k t_s and frame k - d, waits (up
-to answer_timeout_s of wall time) for the applied current that answers that
-frame, then advances the plant one sample. Real time: a wall-clock timer at
-t_s advances the plant with the newest applied current and publishes the
+Lock-step: tick k publishes /clock = start + k t_s, waits while a session holds
+the loop at that time (hexapole_msgs/LockstepHold on /hexapole/lockstep/hold: a
+session carries out its actions due at that tick, then moves its hold on; at
+most hold_timeout_s of wall time, then the hold is dropped and counted as a
+missed action), publishes frame k - d, waits (up to answer_timeout_s of wall
+time) for the applied current that answers that frame, then advances the
+plant one sample. Every input of the loop then arrives at a fixed tick, so a
+seeded run is the same message for message at any machine load. Real time: a
+wall-clock timer at t_s advances the plant with the newest applied current and publishes the
 next frame; an answer that has not arrived by then is a missed deadline.
 Either way, applied currents older than input_timeout_s count as zero, as an
 amplifier with no input would give.
@@ -31,16 +36,17 @@ from collections import deque
 import numpy as np
 import rclpy
 from geometry_msgs.msg import PointStamped
-from hexapole_msgs.msg import BeadPosition, CoilCurrents
+from hexapole_msgs.msg import BeadPosition, CoilCurrents, LockstepHold
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image
 
 from hexapole_control.ros_conventions import (
-    CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_COMMAND, TOPIC_IMAGE, TOPIC_STAGE_COMMAND, TOPIC_STAGE_STATE, TOPIC_TRUE_POSITION,
+    CONTROL_QOS, LATCHED_QOS, TOPIC_APPLIED, TOPIC_LOCKSTEP_HOLD, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_COMMAND, TOPIC_IMAGE, TOPIC_STAGE_COMMAND, TOPIC_STAGE_STATE, TOPIC_TRUE_POSITION,
     declare_parameters, fill_xyz, msg_to_time, point_to_array, stamp_key, time_to_msg,
 )
 
+from hexapole_control.lockstep_actions import TICK_TOLERANCE_S
 from hexapole_control.ros_diagnostics import WARN, OK, NodeDiagnostics
 from hexapole_tracker.image_messages import IMAGE_QOS, camera_info_message, image_message
 
@@ -72,6 +78,9 @@ class SimulatorNode(Node):
         self._applied = np.zeros(6)
         self._applied_time_s = -np.inf  # simulated time when the newest applied current arrived
         self._answered: set[tuple[int, int]] = set()
+        self._holds: dict[str, float] = {}  # session -> simulated time of its next action, s
+        self._sessions_seen: set[str] = set()
+        self.missed_actions = 0
         self._stopping = threading.Event()
         if self.camera is None:
             self.position_pub = self.create_publisher(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
@@ -84,6 +93,7 @@ class SimulatorNode(Node):
         self.create_subscription(PointStamped, TOPIC_STAGE_COMMAND, self._on_stage, CONTROL_QOS)
         if p["time_mode"] == LOCKSTEP:
             self.clock_pub = self.create_publisher(Clock, "/clock", CONTROL_QOS)
+            self.create_subscription(LockstepHold, TOPIC_LOCKSTEP_HOLD, self._on_hold, LATCHED_QOS)
             self._thread = threading.Thread(target=self._lockstep_loop, name="lockstep", daemon=True)
             self._thread.start()
         else:
@@ -92,8 +102,10 @@ class SimulatorNode(Node):
             self.create_timer(self.ts, self._realtime_tick)
         self.diagnostics = NodeDiagnostics(
             self, lambda: {"time_mode": p["time_mode"], "tick": self.plant.tick, "missed_deadlines": self.missed_deadlines,
+                           "missed_actions": self.missed_actions, "holding_sessions": len(self._holds),
                            "coil_input": "fresh" if self._inputs_fresh() else "stale: zero current"},
-            lambda: (WARN, f"{self.missed_deadlines} missed deadlines") if self.missed_deadlines else (OK, "running"),
+            lambda: ((WARN, f"{self.missed_deadlines} missed deadlines, {self.missed_actions} missed actions")
+                     if self.missed_deadlines or self.missed_actions else (OK, "running")),
         )
         self.get_logger().info(f"{p['time_mode']} simulation, seed {p['seed']}, t_s = {self.ts} s, delay {p['measurement_delay_steps']} frames, "
                                f"{p['measurement_backend']} backend")
@@ -112,6 +124,15 @@ class SimulatorNode(Node):
         with self._lock:
             self._applied, self._applied_time_s = currents, self._sim_time()
             self._answered.add(stamp_key(msg.measurement_stamp))
+            self._lock.notify_all()
+
+    def _on_hold(self, msg: LockstepHold) -> None:
+        with self._lock:
+            if msg.done:
+                self._holds.pop(msg.session, None)
+            else:
+                self._holds[msg.session] = msg_to_time(msg.until)
+            self._sessions_seen.add(msg.session)
             self._lock.notify_all()
 
     def _on_stage(self, msg: PointStamped) -> None:
@@ -171,8 +192,8 @@ class SimulatorNode(Node):
             if (self.count_subscribers(TOPIC_BEAD_POSITION) >= wanted and self.count_publishers(TOPIC_COMMAND) >= 1
                     and self.count_subscribers(TOPIC_COMMAND) >= 1 and self.count_publishers(TOPIC_APPLIED) >= 1
                     and self.count_subscribers(TOPIC_APPLIED) >= self.params["min_applied_subscribers"]
-                    and measurement and self.clock_pub.get_subscription_count() >= 1):
-                time.sleep(0.5)  # the others see each other as we see them, give or take discovery
+                    and measurement and self.clock_pub.get_subscription_count() >= 1
+                    and len(self._sessions_seen) >= self.params["lockstep_sessions"]):
                 return True
             time.sleep(0.05)
         return False
@@ -186,8 +207,11 @@ class SimulatorNode(Node):
         while not self._stopping.is_set() and rclpy.ok() and not self._done():
             now = start + self.plant.tick * self.ts
             self.clock_pub.publish(Clock(clock=time_to_msg(now)))
+            if self.plant.tick == 0:  # the others see each other as we see them, give or take discovery; and their clocks show tick 0
+                time.sleep(0.5)
             frame_stamp = time_to_msg(start + self.plant.measurement.frame_index * self.ts)
             key = stamp_key(frame_stamp)
+            self._wait_for_holds(now)
             try:
                 self._publish_frame(frame_stamp, time_to_msg(now))
             except Exception:  # shut down while publishing (the camera backend renders for tens of ms): stop quietly
@@ -196,7 +220,7 @@ class SimulatorNode(Node):
                 raise
             with self._lock:
                 answered = self._lock.wait_for(lambda: key in self._answered or self._stopping.is_set(), self.params["answer_timeout_s"])
-                self._answered.discard(key)
+                self._answered.clear()  # this frame's answer, and any late answers to earlier frames (no later frame is out yet)
             if not answered and not self._stopping.is_set():
                 self.missed_deadlines += 1
                 self.get_logger().warning(f"missed deadline at t = {now:.3f} s ({self.missed_deadlines} so far)", throttle_duration_sec=1.0)
@@ -204,6 +228,23 @@ class SimulatorNode(Node):
         if self._done():
             self.clock_pub.publish(Clock(clock=time_to_msg(start + self.plant.tick * self.ts)))
             self.get_logger().info(f"max_ticks reached: {self.plant.tick} ticks, {self.missed_deadlines} missed deadlines")
+
+    def _wait_for_holds(self, now: float) -> None:
+        """Wait while a session holds the loop at or before `now` (s), at most hold_timeout_s of wall time per hold."""
+        def blocking() -> list[str]:
+            return [s for s, until in self._holds.items() if until <= now + TICK_TOLERANCE_S]
+        deadline = time.monotonic() + self.params["hold_timeout_s"]
+        with self._lock:
+            while blocking() and not self._stopping.is_set():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    for session in blocking():
+                        del self._holds[session]
+                        self.missed_actions += 1
+                        self.get_logger().error(f"session {session!r} held t = {now:.3f} s for {self.params['hold_timeout_s']} s "
+                                                f"without moving on: hold dropped, {self.missed_actions} missed actions so far")
+                    break
+                self._lock.wait(left)
 
     # --- real time ----------------------------------------------------------
     def _realtime_tick(self) -> None:

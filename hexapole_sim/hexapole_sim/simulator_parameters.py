@@ -35,6 +35,8 @@ DEFAULTS = {
     "input_timeout_s": 0.05,
     "max_ticks": 0,
     "graph_wait_s": 60.0,
+    "lockstep_sessions": 0,
+    "hold_timeout_s": 30.0,
     "min_position_subscribers": 2,
     "min_applied_subscribers": 1,
     "frame_id": MEASUREMENT_FRAME_ID,
@@ -70,6 +72,10 @@ DESCRIPTIONS = {
     "input_timeout_s": "applied currents older than this (simulated time) count as zero, s",
     "max_ticks": "stop after this many ticks (0: run until shut down)",
     "graph_wait_s": "lock-step: wall time to wait for the controller and output node to appear, s",
+    "lockstep_sessions": "lock-step starts only once this many sessions have announced their first hold on "
+                         "/hexapole/lockstep/hold (an experiment session: 1), so that their first action is exact too",
+    "hold_timeout_s": "lock-step: wall time one tick may wait for a session's hold to move on (the session carries out its "
+                      "actions meanwhile); then the hold is dropped, logged and counted as a missed action, s",
     "min_position_subscribers": "lock-step starts once this many subscribers see the bead position (controller, output node, plus any recorder)",
     "min_applied_subscribers": "lock-step also waits for this many subscribers of the applied currents (this node, plus any recorder)",
     "frame_id": "frame of the published positions",

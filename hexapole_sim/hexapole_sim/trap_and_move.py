@@ -2,7 +2,9 @@
 
 Starts the graph in lock-step (simulator, controller, coil output as separate
 processes on real DDS), holds the bead at the origin, sends a sequence of
-setpoints through /hexapole/setpoint, and writes to the output folder:
+setpoints through /hexapole/setpoint, each at its planned tick (it holds the
+simulator there until the controller acknowledged it, lockstep_actions), so a
+seed gives the same run on any machine, and writes to the output folder:
 trajectory.png (measured, true and set positions), summary.md (per hold: the
 mean error and Brownian std against the exact theory, the settling time, the
 loop's frames per second) and run.npz (the raw data).
@@ -23,6 +25,7 @@ from geometry_msgs.msg import PointStamped
 from hexapole_msgs.msg import BeadPosition, CoilCurrents, ControllerStatus
 
 from hexapole_control import controller_parameters
+from hexapole_control.lockstep_actions import LockstepActions
 from hexapole_control.parameters_file import node_parameters, write_with_overrides
 from hexapole_control.ros_conventions import (
     CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CONTROLLER_STATUS, TOPIC_TRUE_POSITION, msg_to_time, point_to_array,
@@ -52,7 +55,8 @@ def run(args) -> Path:
     ticks = int(round(DURATION_S / 0.005))
     work = Path(tempfile.mkdtemp(prefix="hexapole-run-sim-"))
     params = write_with_overrides(args.params, {
-        SIMULATOR: {"seed": args.seed, "max_ticks": ticks, "min_position_subscribers": 3, "min_applied_subscribers": 2},
+        SIMULATOR: {"seed": args.seed, "max_ticks": ticks, "min_position_subscribers": 3, "min_applied_subscribers": 2,
+                    "lockstep_sessions": 1},
         CONTROLLER: {"mode": args.mode},
     }, work / "graph.yaml")
     p_ctrl0 = node_parameters(params, CONTROLLER, controller_parameters.DEFAULTS)
@@ -61,6 +65,7 @@ def run(args) -> Path:
     p_sim = node_parameters(params, SIMULATOR, simulator_parameters.DEFAULTS)
     p_ctrl = node_parameters(params, CONTROLLER, controller_parameters.DEFAULTS)
     start_s = p_sim["start_time_s"]
+    delay_s = p_sim["measurement_delay_steps"] * p_sim["sample_time_s"]
 
     rclpy.init()
     collector = TopicCollector("hexapole_run_sim")
@@ -69,28 +74,24 @@ def run(args) -> Path:
     status = collector.collect(ControllerStatus, TOPIC_CONTROLLER_STATUS, CONTROL_QOS)
     applied = collector.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
     sender = SetpointPublisher(collector.node)
+    holds = LockstepActions(collector.node)  # each setpoint at its exact tick (the simulator waits for this session)
+    holds.hold(start_s + SCHEDULE_UM[0][0])
     graph = Graph(params, out / "logs")
     print(f"starting the graph (lock-step, {args.mode}, seed {args.seed}); logs in {out / 'logs'}", flush=True)
     graph.start()
     try:
         if not sender.wait_for_controller(60):
             raise RuntimeError("the controller did not appear; see the logs")
-        collector.wait_for(lambda: len(positions) > 0, 120, "the first frame")
         wall_start = time.monotonic()
-        pending = list(SCHEDULE_UM)  # the controller shapes each move (setpoint_max_speed_m_per_s: half the capacity's speed)
-        seen, last_new = 0, time.monotonic()
-        delay_s = p_sim["measurement_delay_steps"] * p_sim["sample_time_s"]
-        while len(positions) < ticks:  # the simulator waits for this subscription, so no frame is missed
-            now = msg_to_time(positions[-1].header.stamp) + delay_s - start_s
-            while pending and now >= pending[0][0]:
-                at, point = pending.pop(0)
-                sender.send(np.array(point) * 1e-6)
-                print(f"  t = {now:5.2f} s  setpoint {list(point)} um", flush=True)
-            if len(positions) != seen:
-                seen, last_new = len(positions), time.monotonic()
-            elif time.monotonic() - last_new > 10.0:
-                raise RuntimeError(f"no new frame for 10 s after {seen} of {ticks}; see the logs in {out / 'logs'}")
-            time.sleep(0.001)
+        for i, (at_s, point) in enumerate(SCHEDULE_UM):  # the controller shapes each move (setpoint_max_speed_m_per_s)
+            holds.wait_until(start_s + at_s, 60)
+            sender.wait_for_ack(sender.send(np.array(point) * 1e-6, start_s + at_s), np.array(point) * 1e-6, 30)
+            print(f"  t = {at_s:5.2f} s  setpoint {list(point)} um", flush=True)
+            if i + 1 < len(SCHEDULE_UM):
+                holds.hold(start_s + SCHEDULE_UM[i + 1][0])
+            else:
+                holds.done()
+        collector.wait_for(lambda: len(positions) >= ticks, 120, f"all {ticks} frames")  # the simulator waits for this subscription
         wall = time.monotonic() - wall_start
         time.sleep(0.3)
     finally:

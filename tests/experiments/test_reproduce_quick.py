@@ -22,7 +22,11 @@ import pytest
 from hexapole_bag.bag_writer import BagWriter
 from hexapole_control.ros_conventions import TOPIC_BEAD_POSITION, TOPIC_CONTROLLER_STATUS
 from hexapole_experiments import reproduce
+from hexapole_experiments.graph_session import RECORDED_TOPICS
+from hexapole_experiments.run_comparison import differences
 from hexapole_experiments.run_data import MissingTopics, load_run
+
+pytestmark = [pytest.mark.graph, pytest.mark.slow]
 
 FIGURES = ("fig07_p_gain_psd.png", "fig08_p_gain_std.png", "fig09_force_gain_saturation.png", "fig10_mv_gain_std.png",
            "fig11_raster_scan.png", "fig12_stepping.png", "fig13_cube_outline.png")
@@ -49,11 +53,32 @@ def test_quick_reproduction_writes_every_figure_and_matches(quick_run):
 
 def test_reanalysis_from_the_saved_bags_gives_the_same_numbers(quick_run):
     out, _ = quick_run
-    rows = lambda: [line for line in (out / "report.md").read_text().splitlines() if line.startswith("| ") and line.count("|") == 7]
-    first = rows()  # the quantity tables (the timing table has 5 columns)
+    first = _quantity_rows(out / "report.md")  # the quantity tables (the timing table has 5 columns)
     assert reproduce.main(["--from", str(out)]) == 0
-    assert len(first) > 20 and rows() == first
+    assert len(first) > 20 and _quantity_rows(out / "report.md") == first
     assert "(re-analysed; as recorded)" in (out / "report.md").read_text()
+
+
+def _quantity_rows(report: Path) -> list[str]:
+    return [line for line in report.read_text().splitlines() if line.startswith("| ") and line.count("|") == 7]
+
+
+def test_the_same_seed_on_a_busy_machine_records_the_same_messages_and_report(quick_run, tmp_path):
+    """Lock-step is deterministic: a second run beside two CPU-bound processes equals the first message for message."""
+    quiet, _ = quick_run
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        code = reproduce.main(["--quick", "--out", str(tmp_path), "--seed", "1"])
+    finally:
+        for hog in hogs:
+            hog.kill()
+            hog.wait()
+    assert code == 0
+    bags = sorted(quiet.glob("*/*/bag"))
+    assert len(bags) >= 6  # every experiment's runs
+    for bag in bags:
+        assert differences(bag, tmp_path / bag.relative_to(quiet), RECORDED_TOPICS) == [], bag
+    assert _quantity_rows(tmp_path / "report.md") == _quantity_rows(quiet / "report.md")
 
 
 def test_reanalysis_of_a_folder_without_runs_says_so(tmp_path, capsys):

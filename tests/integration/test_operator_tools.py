@@ -8,7 +8,8 @@ import sys
 import numpy as np
 from hexapole_msgs.msg import BeadPosition, ControllerStatus
 
-from hexapole_control.ros_conventions import CONTROL_QOS, TOPIC_BEAD_POSITION, TOPIC_CONTROLLER_STATUS, point_to_array
+from hexapole_control.ros_conventions import CONTROL_QOS, TOPIC_BEAD_POSITION, TOPIC_CONTROLLER_STATUS, msg_to_ns, point_to_array
+from hexapole_control import trajectory_publisher
 from hexapole_sim.graph import SIMULATOR, Graph
 
 
@@ -22,10 +23,16 @@ def test_steps_trajectory_and_live_gain_change(probe, params_file, tmp_path):
     status = probe.collect(ControllerStatus, TOPIC_CONTROLLER_STATUS, CONTROL_QOS)
     with Graph(path, tmp_path / "logs"):
         probe.wait_for(lambda: len(positions) >= 20, 120, "the loop running")
-        played = run("hexapole_control.trajectory_publisher", "steps", "--step", "1e-7", "--count", "3", "--dwell", "0.3", "--use-sim-time")
+        steps = ("steps", "--step", "1e-7", "--count", "3", "--dwell", "0.3", "--use-sim-time")
+        played = run("hexapole_control.trajectory_publisher", *steps)
         assert played.returncode == 0, played.stderr
         seen = {tuple(np.round(point_to_array(s.setpoint_m) * 1e9)) for s in status}
         assert {(100.0, 0.0, 0.0), (200.0, 0.0, 0.0), (300.0, 0.0, 0.0)} <= seen
+        # in lock-step each step lands at its planned tick: the references change exactly as far apart as planned
+        first_ns = [next(msg_to_ns(s.header.stamp) for s in list(status) if round(s.setpoint_m.x * 1e9) == step) for step in (100, 200, 300)]
+        planned = trajectory_publisher.change_points(trajectory_publisher.build(trajectory_publisher.parse_args(steps)))
+        planned_s = [next(t for t, point in planned if round(point[0] * 1e9) == step) for step in (100, 200, 300)]
+        assert np.diff(first_ns).tolist() == [round(d * 1e9) for d in np.diff(planned_s)]
 
         refused = run("hexapole_control.parameter_client", "hexapole_controller", "minimum_variance_gain_n_per_m", "9e-6")
         assert refused.returncode == 1 and "stability bound" in refused.stdout

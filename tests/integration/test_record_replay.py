@@ -32,6 +32,8 @@ import json
 import os
 import signal
 import subprocess
+import threading
+import time
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -239,16 +241,47 @@ def robust_slope(recorded_s: np.ndarray, received_s: np.ndarray) -> float:
     return float(np.median((received_s[half:2 * half] - received_s[:half]) / (recorded_s[half:2 * half] - recorded_s[:half])))
 
 
+class SchedulingJitter:
+    """The machine's scheduling delay, measured while a test runs: how late a thread wakes from 2.5 ms sleeps (s)."""
+
+    def __init__(self, period_s: float = 2.5e-3) -> None:
+        self.period_s, self.late_s = period_s, []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            start = time.perf_counter()
+            time.sleep(self.period_s)
+            self.late_s.append(time.perf_counter() - start - self.period_s)
+
+    def __enter__(self) -> "SchedulingJitter":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+@pytest.mark.realtime
 @pytest.mark.parametrize("rate", [1.0, 2.0])
 def test_replay_keeps_the_timing(run, probe, rate):
+    """Replay at `rate`: every message once, in order; the timing judged against this machine's scheduling jitter.
+
+    The bounds are 1 % in rate and 1.5 ms median interval error on a quiet machine, widened by what the
+    machine's scheduler does meanwhile (SchedulingJitter): a wake-up late by w moves every later message by
+    up to w, so the rate estimated over half the run may be off by w / (half its span).
+    """
     replay = {TOPIC_BEAD_POSITION: "/replay/bead/position", TOPIC_APPLIED: "/replay/coil_currents/applied"}
     positions = probe.collect(BeadPosition, replay[TOPIC_BEAD_POSITION], CONTROL_QOS)
     applied = probe.collect(CoilCurrents, replay[TOPIC_APPLIED], CONTROL_QOS)
     clock = probe.collect(Clock, "/clock", CONTROL_QOS)
-    player = subprocess.run(
-        [sys.executable, "-m", "hexapole_bag.player_node", str(run.bag), "--rate", str(rate), "--clock", "100",
-         "--topics", TOPIC_BEAD_POSITION, TOPIC_APPLIED, "--wait-for-subscribers", "20",
-         "--remap", *(f"{old}:={new}" for old, new in replay.items())], capture_output=True, text=True, timeout=60)
+    with SchedulingJitter() as jitter:
+        player = subprocess.run(
+            [sys.executable, "-m", "hexapole_bag.player_node", str(run.bag), "--rate", str(rate), "--clock", "100",
+             "--topics", TOPIC_BEAD_POSITION, TOPIC_APPLIED, "--wait-for-subscribers", "20",
+             "--remap", *(f"{old}:={new}" for old, new in replay.items())], capture_output=True, text=True, timeout=60)
     assert player.returncode == 0, player.stderr
     probe.wait_for(lambda: len(positions) >= TICKS and len(applied) >= TICKS, 10, "the replayed messages")
     assert len(applied) == open_info(run.bag).topics[TOPIC_APPLIED].count
@@ -261,11 +294,17 @@ def test_replay_keeps_the_timing(run, probe, rate):
     recorded_s = np.array([t for t, _ in recorded]) * 1e-9
     received_s = np.array(probe.receive_times[replay[TOPIC_BEAD_POSITION]])
     slope = robust_slope(recorded_s, received_s)
-    assert abs(slope * rate - 1) < 0.01, f"replay rate {1 / slope:.3f}, wanted {rate}"
+    late_s = np.array(jitter.late_s)
+    half_span_s = (received_s[-1] - received_s[0]) / 2
+    rate_bound = 0.01 + late_s.max() / half_span_s
+    assert abs(slope * rate - 1) < rate_bound, (f"replay rate {1 / slope:.3f}, wanted {rate} within {rate_bound:.2%} "
+                                                f"(the machine woke up to {late_s.max() * 1e3:.1f} ms late meanwhile)")
     interval_error_s = np.abs(np.diff(received_s) - np.diff(recorded_s) / rate)
-    assert np.median(interval_error_s) <= 1.5e-3, f"median interval error {np.median(interval_error_s) * 1e3:.2f} ms"
-    within = np.mean(interval_error_s <= 5e-3)
-    assert within >= 0.75, f"only {within:.1%} of the intervals within 5 ms"
+    median_bound_s = 1.5e-3 + np.median(late_s)
+    assert np.median(interval_error_s) <= median_bound_s, (f"median interval error {np.median(interval_error_s) * 1e3:.2f} ms "
+                                                           f"(bound {median_bound_s * 1e3:.2f} ms)")
+    within = np.mean(interval_error_s <= 5e-3 + np.quantile(late_s, 0.75))
+    assert within >= 0.75, f"only {within:.1%} of the intervals within 5 ms plus the machine's upper-quartile wake-up delay"
 
     # --clock: the playback's bag time, within the bag's time span, never backwards
     times_ns = np.array([m.clock.sec * 1_000_000_000 + m.clock.nanosec for m in clock])
