@@ -29,6 +29,10 @@ with segment A = [k, k + E/2], B the middle, C = [k + 1 - E/2, k + 1]. The
 measured position is a linear filter of six independent-in-time noise
 channels; its stationary variance and autocovariance follow from the impulse
 responses of that recursion, which runs the project's own controller classes.
+The same recursion with a constant external force from k = 0 on (and no
+noise) gives the mean response to a force step: the steady offset a constant
+force leaves (f / K under the plain laws, zero with the disturbance observer
+of controllers.py) and the time it takes to go.
 """
 
 from __future__ import annotations
@@ -37,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controllers import make_controller
+from .controllers import make_controller, observer_gain
 from .stability import spectral_radius
 
 CHANNELS = ("h_A", "g_A", "h_B", "h_C", "g_C", "nu")
@@ -56,6 +60,7 @@ class LoopModel:
     exposure_time_s: float = 0.005
     measurement_noise_m: float = 0.0
     anti_spring_n_per_m: float = 0.0
+    observer_time_constant_s: float = 0.0  # > 0: the law plus the disturbance observer of controllers.py
 
     def noise_covariance(self) -> np.ndarray:
         """Covariance (6, 6) of the channels (h_A, g_A, h_B, h_C, g_C, nu) of one step."""
@@ -70,29 +75,70 @@ class LoopModel:
         q[5, 5] = self.measurement_noise_m**2
         return q
 
+    @property
+    def observer_gain(self) -> float:
+        """alpha of the disturbance observer per tick (0: none)."""
+        return observer_gain(self.sample_time_s, self.observer_time_constant_s) if self.observer_time_constant_s > 0 else 0.0
+
     def is_stable(self) -> bool:
-        return spectral_radius(self.law, self.gain_n_per_m, self.delay_steps, self.sample_time_s, self.drag_n_s_per_m, self.exposure_time_s) < 1.0
+        return spectral_radius(self.law, self.gain_n_per_m, self.delay_steps, self.sample_time_s, self.drag_n_s_per_m, self.exposure_time_s,
+                               self.observer_gain) < 1.0
+
+    def controller(self):
+        """The project's controller object this model describes."""
+        return make_controller(self.law, self.gain_n_per_m, self.delay_steps, self.observer_time_constant_s, self.drag_n_s_per_m, self.sample_time_s)
 
 
 def impulse_responses(model: LoopModel, n_lags: int) -> tuple[np.ndarray, np.ndarray]:
     """Responses (n_lags, 6) of the measured m(k) and the true x(k) to a unit impulse in each channel at k = 0."""
+    return _responses(model, n_lags, np.eye(len(CHANNELS)), 0.0)
+
+
+def force_step_response(model: LoopModel, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Mean measured and true position (n_steps,), metres per newton, for a constant force of 1 N
+    on the bead from tick 0 on (along the axis, no noise): the plain laws settle at 1 / K."""
+    measured, true = _responses(model, n_steps, np.zeros((len(CHANNELS), 1)), 1.0)
+    return measured[:, 0], true[:, 0]
+
+
+def constant_force_offset_m(model: LoopModel, force_n: float, n_steps: int = 8192) -> float:
+    """Steady mean offset of the measured position (m) that a constant force (N) leaves."""
+    measured, _ = force_step_response(model, n_steps)
+    tail = measured[-n_steps // 8:]
+    if np.ptp(tail) > 1e-9 * max(np.abs(measured).max(), 1e-300):
+        raise ValueError("the force step response has not settled: increase n_steps")
+    return float(force_n * tail[-1])
+
+
+def settling_time_s(model: LoopModel, fraction: float = 0.02, n_steps: int = 8192) -> float:
+    """Time (s) after a force step from which the mean measured offset stays within `fraction`
+    of the offset the plain law would leave (f / K) about its own final value."""
+    measured, _ = force_step_response(model, n_steps)
+    outside = np.flatnonzero(np.abs(measured - measured[-1]) > fraction / model.gain_n_per_m)
+    return float((outside[-1] + 1) * model.sample_time_s) if outside.size else 0.0
+
+
+def _responses(model: LoopModel, n_lags: int, impulse: np.ndarray, step_force_n: float) -> tuple[np.ndarray, np.ndarray]:
+    """The loop's recursion, one column per input: channel impulses at k = 0 (impulse[channel, column])
+    and a constant external force step_force_n from k = 0 on in every column."""
     if not model.is_stable():
         raise ValueError(f"the loop is unstable at gain {model.gain_n_per_m!r} N/m; no stationary statistics")
     ts, drag, e, d = model.sample_time_s, model.drag_n_s_per_m, model.exposure_time_s, model.delay_steps
-    controller = make_controller(model.law, model.gain_n_per_m, d)
-    n = len(CHANNELS)
-    x = np.zeros(n)  # one column per channel, run side by side
+    controller = model.controller()
+    n = impulse.shape[1]
+    x = np.zeros(n)  # one column per input, run side by side
     force_prev = np.zeros(n)
     g_c_prev = np.zeros(n)
     frames: list[np.ndarray] = [np.zeros(n)] * d  # a(k-d) ... a(k-1)
     measured = np.zeros((n_lags, n))
     true = np.zeros((n_lags, n))
+    quiet = np.zeros_like(impulse)
     for k in range(n_lags):
-        noise = np.eye(n) if k == 0 else np.zeros((n, n))  # noise[channel_value, column]
+        noise = impulse if k == 0 else quiet  # noise[channel_value, column]
         m = frames[0] + noise[5]
-        applied = controller.desired_force(-m)
+        applied = controller.desired_force(-m, m)
         controller.commit(applied)
-        force = applied + model.anti_spring_n_per_m * (x - m)
+        force = applied + model.anti_spring_n_per_m * (x - m) + step_force_n
         if e > 0:
             frame = x + (e / (8.0 * drag)) * (force - force_prev) + (noise[1] - g_c_prev) / e
         else:

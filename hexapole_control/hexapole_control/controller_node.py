@@ -38,6 +38,7 @@ class ControllerNode(Node):
         self.shaper = ReferenceShaper(self.params["setpoint_max_speed_m_per_s"], self.params["sample_time_s"], self.gate.setpoint_m)
         self.rejected_measurements = 0
         self.stale_measurements = 0
+        self.inverse_fallbacks = 0
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.command_pub = self.create_publisher(CoilCurrents, TOPIC_COMMAND, CONTROL_QOS)
         self.status_pub = self.create_publisher(ControllerStatus, TOPIC_CONTROLLER_STATUS, CONTROL_QOS)
@@ -45,7 +46,8 @@ class ControllerNode(Node):
         self.create_subscription(PointStamped, TOPIC_SETPOINT, self._on_setpoint, CONTROL_QOS)
         self.diagnostics = NodeDiagnostics(self, lambda: {
             "mode": self.servo.mode, "rejected_setpoints": self.gate.rejected, "rejected_measurements": self.rejected_measurements,
-            "stale_measurements": self.stale_measurements,
+            "stale_measurements": self.stale_measurements, "inverse_model": self.params["inverse_model"],
+            "inverse_fallbacks": self.inverse_fallbacks,
             "setpoint_m": self.gate.setpoint_m.tolist(),
         })
         self.get_logger().info(f"mode {self.servo.mode}, P stability bound {cp.stability_bound(PROPORTIONAL, self.params) * 1e6:.3f} uN/m")
@@ -61,6 +63,7 @@ class ControllerNode(Node):
             self.get_logger().warning(f"parameter change refused: {problem}")
             return SetParametersResult(successful=False, reason=problem)
         self.params = proposed
+        self.inverse_model = cp.make_inverse_model(proposed)
         self.servo = cp.make_servo(proposed, self.inverse_model)
         self.shaper.set_speed(proposed["setpoint_max_speed_m_per_s"])
         self.get_logger().info(f"now mode {proposed['mode']}, gains P {proposed['proportional_gain_n_per_m']:.4g}, MV {proposed['minimum_variance_gain_n_per_m']:.4g} N/m")
@@ -110,6 +113,12 @@ class ControllerNode(Node):
         status.rejected_setpoints = self.gate.rejected
         status.rejected_measurements = self.rejected_measurements
         status.stale_measurements = self.stale_measurements
+        status.inverse_fallback = int(command.allocation.fallback)
+        if status.inverse_fallback:
+            self.inverse_fallbacks += 1
+            self.get_logger().warning(f"inverse model fell back (code {status.inverse_fallback}, ControllerStatus.msg); {self.inverse_fallbacks} so far", throttle_duration_sec=1.0)
+        status.inverse_fallbacks = self.inverse_fallbacks
+        fill_xyz(status.disturbance_force_n, np.broadcast_to(command.disturbance_force_n, (3,)))
         self.status_pub.publish(status)
 
 

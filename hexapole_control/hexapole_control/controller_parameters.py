@@ -11,6 +11,7 @@ import numpy as np
 from .actuator_geometry import MEASUREMENT_FRAME_ID
 from .bead import BeadProperties
 from .controllers import MinimumVarianceController, paper_stability_bound_n_per_m
+from .exact_inverse_force_model import EXACT, INVERSE_MODELS, make_inverse_model as make_named_inverse_model
 from .inverse_force_model import DEFAULT_BIAS, InverseForceModel
 from .servo import DEFAULT_PULL_DOWN_FORCE_N, LATERAL, LATERAL_LAWS, MODES, VisualServo
 from .setpoint_gate import DEFAULT_WORKSPACE_HALF_WIDTH_M
@@ -35,6 +36,9 @@ DEFAULTS = {
     "max_measurement_age_s": 0.05,
     "lateral_law": MINIMUM_VARIANCE,
     "pull_down_force_n": DEFAULT_PULL_DOWN_FORCE_N,
+    "inverse_model": EXACT,
+    "disturbance_rejection": False,
+    "disturbance_observer_time_constant_s": 0.2,
 }
 DESCRIPTIONS = {
     "mode": "control law: 'proportional', 'minimum_variance', 'off' (zero current) or 'lateral' (x, y by lateral_law, "
@@ -55,9 +59,14 @@ DESCRIPTIONS = {
     "setpoint_max_speed_m_per_s": "the reference follows a new setpoint in a straight line at most this fast, m/s (reference_shaper); .inf: jumps",
     "lateral_law": "mode 'lateral': the law of x and y, 'proportional' or 'minimum_variance' (with its gain above)",
     "pull_down_force_n": "mode 'lateral': constant force along -z of the measurement frame, N (at most half the capacity along -z)",
+    "inverse_model": "force to currents: 'exact' (the six-pole model inverted by Newton's method, the whole workspace; "
+                     "eq. 9 outside it, flagged) or 'linearised' (the paper's eq. 9 about the centre)",
+    "disturbance_rejection": "modes proportional and minimum_variance: add the disturbance observer, so that a constant force "
+                             "(buoyant weight, drift) leaves no steady offset (std +1.5 % at the default time constant)",
+    "disturbance_observer_time_constant_s": "time constant tau of the disturbance observer's filter, s (settling about 4 tau)",
 }
 LIVE_PARAMETERS = {"mode", "proportional_gain_n_per_m", "minimum_variance_gain_n_per_m", "allow_unstable_gain", "setpoint_max_speed_m_per_s",
-                   "lateral_law", "pull_down_force_n"}
+                   "lateral_law", "pull_down_force_n", "inverse_model", "disturbance_rejection", "disturbance_observer_time_constant_s"}
 
 
 
@@ -86,13 +95,20 @@ def check(params: dict) -> str | None:
     pull = params["pull_down_force_n"]
     if not (isinstance(pull, (int, float)) and np.isfinite(pull) and pull >= 0):
         return f"pull_down_force_n must be finite and >= 0, got {pull!r}"
+    if params["inverse_model"] not in INVERSE_MODELS:
+        return f"inverse_model {params['inverse_model']!r} is not one of {INVERSE_MODELS}"
+    tau = params["disturbance_observer_time_constant_s"]
+    if not (isinstance(tau, (int, float)) and np.isfinite(tau) and tau >= params["sample_time_s"]):
+        return f"disturbance_observer_time_constant_s must be finite and at least sample_time_s, got {tau!r}"
     if params["mode"] == LATERAL and make_inverse_model(params).allocate(np.array([0.0, 0.0, -2.0 * pull]), np.zeros(3)).saturated:
         return f"pull_down_force_n = {pull:.3g} N leaves less than half the force capacity along -z at the centre"
     return None
 
 
 def make_inverse_model(params: dict) -> InverseForceModel:
-    return InverseForceModel(params["force_gain_n"], params["max_current_a"], tuple(params["bias"]))
+    """The inverse model named by `inverse_model` (exact or linearised) with these gains and this workspace."""
+    return make_named_inverse_model(params["inverse_model"], params["force_gain_n"], params["max_current_a"], tuple(params["bias"]),
+                                    tuple(params["workspace_half_width_m"]))
 
 
 def make_servo(params: dict, inverse_model: InverseForceModel | None = None) -> VisualServo:
@@ -102,5 +118,8 @@ def make_servo(params: dict, inverse_model: InverseForceModel | None = None) -> 
         raise ValueError(problem)
     law = params["lateral_law"] if params["mode"] == LATERAL else params["mode"]
     gain = params["proportional_gain_n_per_m"] if law == PROPORTIONAL else params["minimum_variance_gain_n_per_m"]
+    observer = float(params["disturbance_observer_time_constant_s"]) if params["disturbance_rejection"] else 0.0
     return VisualServo(params["mode"], gain, inverse_model or make_inverse_model(params), int(params["delay_steps"]),
-                       lateral_law=params["lateral_law"], pull_down_force_n=float(params["pull_down_force_n"]))
+                       lateral_law=params["lateral_law"], pull_down_force_n=float(params["pull_down_force_n"]),
+                       observer_time_constant_s=observer, drag_n_s_per_m=float(params["drag_n_s_per_m"]),
+                       sample_time_s=float(params["sample_time_s"]))

@@ -14,6 +14,23 @@ in N/m that may be arrays broadcasting against the error.
 The history of the minimum-variance law holds the forces *applied* (after
 scaling to the actuator's capacity), not the ones asked for, so that
 saturation cannot wind it up.
+
+Beyond the paper, disturbance rejection (`DisturbanceRejectingController`):
+either law plus a disturbance observer. A constant force f (the buoyant
+weight, a flow, a force-gain error) leaves the plain laws a steady offset
+f / C(1) = f / K. The observer inverts the plant of eq. (17) on the measured
+positions and the forces applied, d + 1 ticks apart,
+
+    r(k)     = (gamma / t_s) (m(k) - m(k-1)) - F(k-1-d)      (= f + eps(k-d) gamma / t_s)
+    f_hat(k) = f_hat(k-1) + alpha (r(k) - f_hat(k-1)),        alpha = 1 - exp(-t_s / tau)
+
+and the law commands F(k) = F_law(k) - f_hat(k). The minimum-variance law's
+history holds F + f_hat (the force that moves the bead once f is cancelled),
+so its prediction of the forces in flight stays right. The observer reads
+the measured position, not the error, so setpoint moves do not disturb it;
+it reads the forces applied (after scaling), so saturation cannot wind it
+up. Its exact theory (std, step response, offset) is closed_loop_theory's,
+which runs these classes.
 """
 
 from __future__ import annotations
@@ -37,8 +54,8 @@ class ProportionalController:
         self.gain_n_per_m = np.asarray(gain_n_per_m, dtype=float)
         self.delay_steps = int(delay_steps)
 
-    def desired_force(self, error_m: np.ndarray) -> np.ndarray:
-        """Force (N) asked for the position error e = x_d - x_m (m)."""
+    def desired_force(self, error_m: np.ndarray, measured_m: np.ndarray | None = None) -> np.ndarray:
+        """Force (N) asked for the position error e = x_d - x_m (m); the measured position is not used."""
         return _gain_against(self.gain_n_per_m, error_m) * np.asarray(error_m, dtype=float)
 
     def commit(self, applied_force_n: np.ndarray) -> None:
@@ -70,7 +87,8 @@ class MinimumVarianceController:
         """gamma / ((d+1) t_s): 1.76e-6 N/m for the paper's bead and d = 2."""
         return drag_n_s_per_m / ((delay_steps + 1) * sample_time_s)
 
-    def desired_force(self, error_m: np.ndarray) -> np.ndarray:
+    def desired_force(self, error_m: np.ndarray, measured_m: np.ndarray | None = None) -> np.ndarray:
+        """Force (N) for the error e = x_d - x_m (m), minus the forces in flight; the measured position is not used."""
         force = _gain_against(self.gain_n_per_m, error_m) * (self.delay_steps + 1) * np.asarray(error_m, dtype=float)
         for past in self._history:
             force = force - past
@@ -89,13 +107,98 @@ class MinimumVarianceController:
         return self.gain_n_per_m
 
 
-def make_controller(law: str, gain_n_per_m, delay_steps: int = 2):
-    """The controller for a law name ('proportional' or 'minimum_variance')."""
+def observer_gain(sample_time_s: float, time_constant_s: float) -> float:
+    """alpha = 1 - exp(-t_s / tau) of the disturbance observer's first-order filter (0 for tau = inf)."""
+    return float(-np.expm1(-sample_time_s / time_constant_s))
+
+
+class DisturbanceObserver:
+    """Estimate f_hat (N) of a slowly varying force on the bead from measured positions and applied forces."""
+
+    def __init__(self, drag_n_s_per_m: float, sample_time_s: float, time_constant_s: float, delay_steps: int = 2) -> None:
+        for name, value in (("drag_n_s_per_m", drag_n_s_per_m), ("sample_time_s", sample_time_s), ("time_constant_s", time_constant_s)):
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be finite and positive, got {value!r}")
+        self.mobility_inverse = drag_n_s_per_m / sample_time_s  # gamma / t_s, N s/m per s
+        self.alpha = observer_gain(sample_time_s, time_constant_s)
+        self.delay_steps = int(delay_steps)
+        self.estimate_n: np.ndarray | float = 0.0
+        self._previous_m: np.ndarray | None = None
+        self._applied: list[np.ndarray] = []  # applied forces, newest first (d + 1 kept)
+
+    def update(self, measured_m: np.ndarray) -> np.ndarray:
+        """Take the newest measured position (m); returns f_hat (N)."""
+        measured_m = np.array(measured_m, dtype=float)
+        if self._previous_m is not None and len(self._applied) > self.delay_steps:
+            raw = self.mobility_inverse * (measured_m - self._previous_m) - self._applied[self.delay_steps]
+            self.estimate_n = self.estimate_n + self.alpha * (raw - self.estimate_n)
+        self._previous_m = measured_m
+        return np.broadcast_to(self.estimate_n, measured_m.shape).copy()
+
+    def commit(self, applied_force_n: np.ndarray) -> None:
+        self._applied.insert(0, np.array(applied_force_n, dtype=float))
+        del self._applied[self.delay_steps + 1:]
+
+    def reset(self) -> None:
+        self.estimate_n, self._previous_m = 0.0, None
+        self._applied.clear()
+
+
+class DisturbanceRejectingController:
+    """A plain law plus a disturbance observer: F = F_law(e) - f_hat (see the module doc)."""
+
+    def __init__(self, law, observer: DisturbanceObserver) -> None:
+        self.law, self.observer = law, observer
+        self._estimate: np.ndarray | float = 0.0
+
+    @property
+    def gain_n_per_m(self) -> np.ndarray:
+        return self.law.gain_n_per_m
+
+    @property
+    def delay_steps(self) -> int:
+        return self.law.delay_steps
+
+    def desired_force(self, error_m: np.ndarray, measured_m: np.ndarray | None = None) -> np.ndarray:
+        if measured_m is None:
+            raise ValueError("the disturbance observer needs the measured position")
+        self._estimate = self.observer.update(measured_m)
+        return self.law.desired_force(error_m) - self._estimate
+
+    def commit(self, applied_force_n: np.ndarray) -> None:
+        applied = np.asarray(applied_force_n, dtype=float)
+        self.observer.commit(applied)
+        self.law.commit(applied + self._estimate)
+
+    def reset(self) -> None:
+        self.law.reset()
+        self.observer.reset()
+        self._estimate = 0.0
+
+    @property
+    def disturbance_estimate_n(self) -> np.ndarray | float:
+        """f_hat of the last tick, N."""
+        return self._estimate
+
+    @property
+    def static_stiffness_n_per_m(self) -> float:
+        """Infinite: a constant force leaves no steady offset."""
+        return float("inf")
+
+
+def make_controller(law: str, gain_n_per_m, delay_steps: int = 2, observer_time_constant_s: float = 0.0,
+                    drag_n_s_per_m: float = 0.0, sample_time_s: float = 0.0):
+    """The controller for a law name ('proportional' or 'minimum_variance'); with a disturbance
+    observer when observer_time_constant_s > 0 (then drag and sample time are needed)."""
     if law == PROPORTIONAL:
-        return ProportionalController(gain_n_per_m, delay_steps)
-    if law == MINIMUM_VARIANCE:
-        return MinimumVarianceController(gain_n_per_m, delay_steps)
-    raise ValueError(f"unknown control law {law!r}: use {PROPORTIONAL!r} or {MINIMUM_VARIANCE!r}")
+        plain = ProportionalController(gain_n_per_m, delay_steps)
+    elif law == MINIMUM_VARIANCE:
+        plain = MinimumVarianceController(gain_n_per_m, delay_steps)
+    else:
+        raise ValueError(f"unknown control law {law!r}: use {PROPORTIONAL!r} or {MINIMUM_VARIANCE!r}")
+    if observer_time_constant_s > 0:
+        return DisturbanceRejectingController(plain, DisturbanceObserver(drag_n_s_per_m, sample_time_s, observer_time_constant_s, delay_steps))
+    return plain
 
 
 def paper_stability_bound_n_per_m(law: str, delay_steps: int, sample_time_s: float, drag_n_s_per_m: float) -> float:

@@ -17,11 +17,17 @@ centre (2.1 pN and 4.2 pN at k_Ihat = 0.53 pN). Among biases with this ratio
 it maximises the smallest capacity. Desired forces beyond capacity are scaled
 down along their own direction to the largest feasible one and flagged, so
 |I_hat_j| <= 1 always holds.
+
+Bad input never gives a non-finite current: a non-finite position gives zero
+current in every coil (zero force), a non-finite desired force is replaced by
+zero desired force; both are flagged in Allocation.fallback (codes below,
+carried by ControllerStatus.inverse_fallback). The exact inverse
+(exact_inverse_force_model.py) adds its own codes and falls back to this model.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -29,6 +35,17 @@ from .actuator_geometry import POLE_DISTANCE_M, to_actuation, to_measurement
 
 DEFAULT_BIAS = (1.0, 1.0, -1.0)
 """Common parts (c_x, c_y, c_z) of the normalised pair currents; our choice, see module doc."""
+
+FALLBACK_NONE = 0
+"""Allocation.fallback: the model named by the controller's inverse_model was used as asked."""
+FALLBACK_OUTSIDE_DOMAIN = 1
+"""The position was outside the exact inverse's domain: eq. (9) was used instead."""
+FALLBACK_NONFINITE_POSITION = 2
+"""The position was not finite: zero current in every coil (zero force)."""
+FALLBACK_NONFINITE_FORCE = 3
+"""The desired force was not finite: zero desired force was allocated instead."""
+FALLBACK_NOT_CONVERGED = 4
+"""The exact inverse's Newton iteration did not converge: eq. (9) was used instead."""
 
 
 def force_jacobian_currents(bias: np.ndarray) -> np.ndarray:
@@ -51,10 +68,13 @@ class Allocation:
     applied_force_n: np.ndarray  # (..., 3) desired force after scaling, newtons, measurement frame
     scale: np.ndarray  # (...,) factor in [0, 1] applied to the desired force
     saturated: np.ndarray  # (...,) bool, the desired force was beyond capacity
+    fallback: np.ndarray = field(default_factory=lambda: np.uint8(FALLBACK_NONE))  # (...,) uint8, FALLBACK_* code
 
 
 class InverseForceModel:
-    """Currents for a desired force at a position, eq. (10): I = Inverse(F_d, p)."""
+    """Currents for a desired force at a position, eq. (10): I = Inverse(F_d, p), by the linearised model (eq. 9)."""
+
+    name = "linearised"
 
     def __init__(
         self,
@@ -91,11 +111,36 @@ class InverseForceModel:
 
     def allocate(self, desired_force_n: np.ndarray, position_m: np.ndarray) -> Allocation:
         """Currents for desired forces (..., 3) at positions (..., 3), both in the measurement frame."""
-        force = np.asarray(desired_force_n, dtype=float)
+        force, position = np.broadcast_arrays(np.asarray(desired_force_n, dtype=float), np.asarray(position_m, dtype=float))
+        shape = force.shape[:-1]
+        force, position = force.reshape(-1, 3), position.reshape(-1, 3)
+        finite = np.isfinite(force).all(axis=-1) & np.isfinite(position).all(axis=-1)
+        if finite.all():  # the usual case, kept short (the controller calls this every tick)
+            result = self._allocate_finite(force, position)
+            return Allocation(result.currents_a.reshape(shape + (6,)), result.i_hat.reshape(shape + (6,)),
+                              result.applied_force_n.reshape(shape + (3,)), result.scale.reshape(shape),
+                              result.saturated.reshape(shape), result.fallback.reshape(shape))
+        bad_position = ~np.all(np.isfinite(position), axis=-1)
+        bad_force = ~finite & ~bad_position
+        force = np.where((bad_force | bad_position)[:, None], 0.0, force)
+        position = np.where(bad_position[:, None], 0.0, position)
+        result = self._allocate_finite(force, position)
+        fallback = np.where(bad_force, FALLBACK_NONFINITE_FORCE, np.where(bad_position, FALLBACK_NONFINITE_POSITION, result.fallback)).astype(np.uint8)
+        zero = bad_position[:, None]
+        currents = np.where(zero, 0.0, result.currents_a)
+        i_hat = np.where(zero, 0.0, result.i_hat)
+        applied = np.where(zero, 0.0, result.applied_force_n)
+        scale = np.where(bad_position | bad_force, 0.0, result.scale)
+        saturated = result.saturated & ~bad_position & ~bad_force
+        return Allocation(currents.reshape(shape + (6,)), i_hat.reshape(shape + (6,)), applied.reshape(shape + (3,)),
+                          scale.reshape(shape), saturated.reshape(shape), fallback.reshape(shape))
+
+    def _allocate_finite(self, force: np.ndarray, position: np.ndarray) -> Allocation:
+        """Eq. (9) for rows (n, 3) of finite desired forces and positions (measurement frame)."""
         # direction and length separately, so that no finite force overflows: F = t u with max |u_i| = 1
         length = np.max(np.abs(force), axis=-1)
         direction = force / np.where(length > 0, length, 1.0)[..., None]
-        p_hat = to_actuation(position_m) / self.pole_distance_m
+        p_hat = to_actuation(position) / self.pole_distance_m
         gain = 1.0 / self.j_di
         offset = -gain * self.j_p * p_hat  # dI at zero desired force (eq. 9, second term)
         slope = gain * to_actuation(direction) / self.force_gain_n  # dI per newton along the direction
@@ -108,11 +153,16 @@ class InverseForceModel:
         scale = np.where(length > 0, applied_length / np.where(length > 0, length, 1.0), 1.0)
         saturated = applied_length < length
         d_i = np.clip(applied_length[..., None] * slope + offset, -self.di_limit, self.di_limit)
-        c = np.broadcast_to(self.bias, d_i.shape)
-        i_hat = np.stack([(c + d_i) / 2.0, (c - d_i) / 2.0], axis=-1).reshape(d_i.shape[:-1] + (6,))
-        i_hat = np.clip(i_hat, -1.0, 1.0)  # rounding guard only; the allocation keeps it within
+        i_hat = self._currents_from_differences(d_i)
         applied = applied_length[..., None] * direction
-        return Allocation(i_hat * self.max_current_a, i_hat, applied, scale, saturated)
+        return Allocation(i_hat * self.max_current_a, i_hat, applied, scale, saturated, np.zeros(length.shape, dtype=np.uint8))
+
+    def _currents_from_differences(self, d_i: np.ndarray) -> np.ndarray:
+        """Normalised currents (..., 6) for difference currents dI (..., 3) about the bias (eq. 5)."""
+        i_hat = np.empty(d_i.shape[:-1] + (6,))
+        i_hat[..., 0::2] = (self.bias + d_i) / 2.0
+        i_hat[..., 1::2] = (self.bias - d_i) / 2.0
+        return np.clip(i_hat, -1.0, 1.0)  # rounding guard only; the allocation keeps it within
 
     def linear_force_n(self, i_hat: np.ndarray, position_m: np.ndarray) -> np.ndarray:
         """The linearised model's force (eq. 7), newtons, measurement frame: for checks."""

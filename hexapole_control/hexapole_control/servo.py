@@ -12,6 +12,11 @@ feedback: a constant force pull_down_force_n along -z of the measurement frame
 holds the bead on the coverslip, and the law's history keeps only the x, y
 parts of the applied force. The measured z is used only to place the inverse
 model (a tracker without a z model reports the last valid z, 0 before any).
+
+Disturbance rejection (beyond the paper, controllers.py): in the 3-D modes
+the law may carry a disturbance observer (observer_time_constant_s > 0), which
+reads the measured position and subtracts its estimate of a constant force
+from the law's; mode 'lateral' always runs the plain law.
 """
 
 from __future__ import annotations
@@ -39,13 +44,15 @@ class ServoCommand:
     error_m: np.ndarray
     desired_force_n: np.ndarray
     allocation: Allocation
+    disturbance_force_n: np.ndarray | float = 0.0  # the observer's f_hat, subtracted in desired_force_n, N
 
 
 class VisualServo:
     """Control law plus inverse model for one bead (or a batch of independent beads)."""
 
     def __init__(self, mode: str, gain_n_per_m, inverse_model: InverseForceModel, delay_steps: int = 2,
-                 lateral_law: str = MINIMUM_VARIANCE, pull_down_force_n: float = DEFAULT_PULL_DOWN_FORCE_N) -> None:
+                 lateral_law: str = MINIMUM_VARIANCE, pull_down_force_n: float = DEFAULT_PULL_DOWN_FORCE_N,
+                 observer_time_constant_s: float = 0.0, drag_n_s_per_m: float = 0.0, sample_time_s: float = 0.0) -> None:
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}: use one of {MODES}")
         if mode == LATERAL and lateral_law not in LATERAL_LAWS:
@@ -57,7 +64,8 @@ class VisualServo:
         self.delay_steps = int(delay_steps)
         self.pull_down_force_n = float(pull_down_force_n)
         law = lateral_law if mode == LATERAL else mode
-        self.controller = None if mode == OFF else make_controller(law, gain_n_per_m, delay_steps)
+        observer = observer_time_constant_s if mode in (PROPORTIONAL, MINIMUM_VARIANCE) else 0.0
+        self.controller = None if mode == OFF else make_controller(law, gain_n_per_m, delay_steps, observer, drag_n_s_per_m, sample_time_s)
 
     @property
     def needs_z(self) -> bool:
@@ -76,13 +84,13 @@ class VisualServo:
             )
             return ServoCommand(error, zero, allocation)
         if self.mode == LATERAL:
-            lateral = self.controller.desired_force(error[..., :2])
+            lateral = self.controller.desired_force(error[..., :2], measured_m[..., :2])
             pull = np.full(lateral.shape[:-1] + (1,), -self.pull_down_force_n)
             desired = np.concatenate([lateral, pull], axis=-1)
             allocation = self.inverse_model.allocate(desired, measured_m)
             self.controller.commit(allocation.applied_force_n[..., :2])
             return ServoCommand(error, desired, allocation)
-        desired = self.controller.desired_force(error)
+        desired = self.controller.desired_force(error, measured_m)
         allocation = self.inverse_model.allocate(desired, measured_m)
         self.controller.commit(allocation.applied_force_n)
-        return ServoCommand(error, desired, allocation)
+        return ServoCommand(error, desired, allocation, getattr(self.controller, "disturbance_estimate_n", 0.0))

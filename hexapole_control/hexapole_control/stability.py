@@ -10,6 +10,16 @@ with c = E / (8 gamma) for an exposure E centred on the frame's tick
 proportional, F = K e, and minimum variance (eq. 18 generalised to d steps),
 F = K (d+1) e / (1 + q + ... + q^d). The loop is stable when every root of
 the characteristic polynomial, in z, lies inside the unit circle.
+
+With the disturbance observer of controllers.py (gain alpha per tick,
+H(q) = alpha / (1 - (1 - alpha) q), the law's history holding F + f_hat):
+F = C e - H r with r = (1 - q) M / (t_s / gamma) - q^(d+1) F, and
+(1 - q) M / (t_s / gamma) - q^(d+1) = q^d (E / 8 t_s) (1 - q)^2 per unit F, so
+
+    (1 - (1 - alpha) q) [C_d (1 - q) + C_n G_n] + alpha C_d q^d (E / 8 t_s) (1 - q)^3 = 0,
+
+G_n the plant's numerator above: the plain law's polynomial times the
+observer's own pole, plus a term that vanishes for a point sample (E = 0).
 """
 
 from __future__ import annotations
@@ -21,7 +31,8 @@ PROPORTIONAL = "proportional"
 MINIMUM_VARIANCE = "minimum_variance"
 
 
-def _characteristic_q(law: str, gain: float, delay_steps: int, sample_time_s: float, drag: float, exposure_time_s: float) -> np.ndarray:
+def _characteristic_q(law: str, gain: float, delay_steps: int, sample_time_s: float, drag: float, exposure_time_s: float,
+                      observer_gain: float = 0.0) -> np.ndarray:
     """Coefficients (ascending powers of q) of the closed-loop characteristic polynomial."""
     d = int(delay_steps)
     c = exposure_time_s / (8.0 * drag)
@@ -33,19 +44,26 @@ def _characteristic_q(law: str, gain: float, delay_steps: int, sample_time_s: fl
         ctrl_num, ctrl_den = np.array([gain * (d + 1)]), np.ones(d + 1)
     else:
         raise ValueError(f"unknown control law {law!r}")
-    return P.polyadd(P.polymul(plant_den, ctrl_den), P.polymul(plant_num, ctrl_num))
+    plain = P.polyadd(P.polymul(plant_den, ctrl_den), P.polymul(plant_num, ctrl_num))
+    if observer_gain == 0.0:
+        return plain
+    observer_den = np.array([1.0, -(1.0 - observer_gain)])
+    blur = P.polymul(np.r_[np.zeros(d), observer_gain * exposure_time_s / (8.0 * sample_time_s)], P.polypow([1.0, -1.0], 3))
+    return P.polyadd(P.polymul(observer_den, plain), P.polymul(ctrl_den, blur))
 
 
-def characteristic_roots(law: str, gain_n_per_m: float, delay_steps: int, sample_time_s: float, drag_n_s_per_m: float, exposure_time_s: float = 0.0) -> np.ndarray:
-    """Closed-loop poles in z for the given law and gain (N/m)."""
-    coeffs = np.trim_zeros(_characteristic_q(law, gain_n_per_m, delay_steps, sample_time_s, drag_n_s_per_m, exposure_time_s), "b")
+def characteristic_roots(law: str, gain_n_per_m: float, delay_steps: int, sample_time_s: float, drag_n_s_per_m: float, exposure_time_s: float = 0.0,
+                         observer_gain: float = 0.0) -> np.ndarray:
+    """Closed-loop poles in z for the given law and gain (N/m), with the disturbance observer when observer_gain > 0."""
+    coeffs = np.trim_zeros(_characteristic_q(law, gain_n_per_m, delay_steps, sample_time_s, drag_n_s_per_m, exposure_time_s, observer_gain), "b")
     # a0 + a1 q + ... + an q^n = 0  <=>  a0 z^n + a1 z^(n-1) + ... + an = 0
     return np.roots(coeffs)
 
 
-def spectral_radius(law: str, gain_n_per_m: float, delay_steps: int, sample_time_s: float, drag_n_s_per_m: float, exposure_time_s: float = 0.0) -> float:
+def spectral_radius(law: str, gain_n_per_m: float, delay_steps: int, sample_time_s: float, drag_n_s_per_m: float, exposure_time_s: float = 0.0,
+                    observer_gain: float = 0.0) -> float:
     """Largest |pole|; below 1 means stable."""
-    roots = characteristic_roots(law, gain_n_per_m, delay_steps, sample_time_s, drag_n_s_per_m, exposure_time_s)
+    roots = characteristic_roots(law, gain_n_per_m, delay_steps, sample_time_s, drag_n_s_per_m, exposure_time_s, observer_gain)
     return float(np.max(np.abs(roots))) if roots.size else 0.0  # no roots: every pole at z = 0 (dead-beat)
 
 

@@ -13,3 +13,11 @@ float64 measurement_age_s                 # seconds from the measurement's stamp
 uint64 rejected_setpoints                 # setpoints refused so far (non-finite, outside workspace, wrong frame)
 uint64 rejected_measurements              # measurements refused so far
 uint64 stale_measurements                 # valid measurements dropped so far because older than max_measurement_age_s
+uint8 INVERSE_OK=0                        # inverse_fallback codes (hexapole_control/inverse_force_model.py FALLBACK_*)
+uint8 INVERSE_OUTSIDE_DOMAIN=1            # position outside the exact inverse's domain: eq. (9) used
+uint8 INVERSE_NONFINITE_POSITION=2        # position not finite: zero current in every coil
+uint8 INVERSE_NONFINITE_FORCE=3           # desired force not finite: zero force allocated
+uint8 INVERSE_NOT_CONVERGED=4             # the exact inverse did not converge: eq. (9) used
+uint8 inverse_fallback                    # this tick's code (INVERSE_OK when the configured inverse_model ran)
+uint64 inverse_fallbacks                  # ticks so far whose inverse_fallback was not INVERSE_OK
+geometry_msgs/Vector3 disturbance_force_n # the disturbance observer's estimate, subtracted from the law's force, newtons (0 without disturbance_rejection)
