@@ -118,6 +118,17 @@ def settling_time_s(model: LoopModel, fraction: float = 0.02, n_steps: int = 819
     return float((outside[-1] + 1) * model.sample_time_s) if outside.size else 0.0
 
 
+def measurement_frame_step_response(model: LoopModel, anti_spring_a_n_per_m, rotation: np.ndarray, force_m_n: np.ndarray, n_steps: int) -> np.ndarray:
+    """Mean measured position (n_steps, 3), measurement frame, metres, after a constant force force_m_n (3,)
+    (newtons, measurement frame) starts at tick 0: per actuation axis with its own kappa, rotated back."""
+    force_a = rotation.T @ np.asarray(force_m_n, dtype=float)
+    per_axis = np.column_stack([
+        force_step_response(LoopModel(**{**model.__dict__, "anti_spring_n_per_m": float(kappa)}), n_steps)[0] * f
+        for kappa, f in zip(np.asarray(anti_spring_a_n_per_m, dtype=float), force_a)
+    ])
+    return per_axis @ rotation.T
+
+
 def _responses(model: LoopModel, n_lags: int, impulse: np.ndarray, step_force_n: float) -> tuple[np.ndarray, np.ndarray]:
     """The loop's recursion, one column per input: channel impulses at k = 0 (impulse[channel, column])
     and a constant external force step_force_n from k = 0 on in every column."""

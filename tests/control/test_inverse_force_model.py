@@ -7,7 +7,7 @@ import pytest
 from hexapole_control.actuator_geometry import POLE_DISTANCE_M, to_actuation, to_measurement
 from hexapole_control.force_model import force_n
 from hexapole_control.inverse_force_model import InverseForceModel
-from hexapole_control.inverse_model_error import off_centre_force_error
+from hexapole_control.inverse_model_error import off_centre_force_error, sphere_models
 
 rng = np.random.default_rng(7)
 model = InverseForceModel()
@@ -54,11 +54,17 @@ def test_linearised_model_matches_eq7():
 
 
 def test_documented_off_centre_error_table_is_current():
-    """docs/inverse-model.md holds the table of the force error off centre; it must match the code."""
+    """docs/inverse-model.md holds the table of the force error off centre for both models; it must match the code,
+    and the exact inverse's worst error must stay below 0.01 % (the issue's goal)."""
     text = (Path(__file__).parents[2] / "docs" / "inverse-model.md").read_text()
-    rows = re.findall(r"^\|\s*([\d.]+)\s*\|\s*([\d.]+)\s*\|\s*([\d.]+)\s*\|", text, flags=re.M)
+    number = r"\s*(\d[\d.e+-]*)\s*\|"
+    rows = re.findall(r"^\|" + number * 6, text, flags=re.M)
     assert len(rows) >= 5
-    for radius_um, median_pct, max_pct in rows:
-        median, worst = off_centre_force_error(float(radius_um) * 1e-6, model)
+    linear, exact = sphere_models()
+    for radius_um, median_pct, max_pct, exact_median_pct, exact_max_pct, not_converged_pct in rows:
+        median, worst, _ = off_centre_force_error(float(radius_um) * 1e-6, linear)
         assert float(median_pct) == pytest.approx(100 * median, abs=0.006)
         assert float(max_pct) == pytest.approx(100 * worst, abs=0.006)
+        _, exact_worst, fell_back = off_centre_force_error(float(radius_um) * 1e-6, exact)
+        assert float(exact_max_pct) < 0.01 and 100 * exact_worst < 0.01
+        assert float(not_converged_pct) == pytest.approx(100 * fell_back, abs=0.006)
