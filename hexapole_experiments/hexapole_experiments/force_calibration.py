@@ -15,6 +15,7 @@ import numpy as np
 
 from hexapole_control import controller_parameters
 from hexapole_control.actuator_geometry import ROTATION_ACTUATION_TO_MEASUREMENT
+from hexapole_control.stability import PROPORTIONAL
 from hexapole_sim import simulator_parameters
 
 from .psd import blocked_psd
@@ -35,12 +36,19 @@ class ForceGainCalibration:
     continuous_force_gain_n: np.ndarray  # (3,) the same from eq. (15)
 
 
-def sampled_loop(p_sim: dict, p_ctrl: dict, axis: int) -> SampledLoop:
+def sampled_loop(p_sim: dict, p_ctrl: dict, axis: int, law: str = PROPORTIONAL) -> SampledLoop:
+    """The loop these parameters describe along one measurement axis, under `law` (P for the calibration)."""
     plant = simulator_parameters.make_plant(p_sim)
     kappa = controller_parameters.make_inverse_model(p_ctrl).anti_spring_n_per_m()
     return SampledLoop(plant.drag, plant.bead.diffusion_m2_per_s, p_sim["sample_time_s"], int(p_sim["measurement_delay_steps"]),
                        p_sim["exposure_time_s"], tuple(float(k) for k in kappa), tuple(p_sim["measurement_noise_m"]),
-                       ROTATION_ACTUATION_TO_MEASUREMENT, axis)
+                       ROTATION_ACTUATION_TO_MEASUREMENT, axis, law)
+
+
+def inverse_variance_mean(values: np.ndarray, standard_errors: np.ndarray) -> tuple[float, float]:
+    """The inverse-variance weighted mean of independent estimates and its standard error."""
+    weights = 1.0 / np.asarray(standard_errors, dtype=float) ** 2
+    return float(np.sum(weights * np.asarray(values)) / np.sum(weights)), float(1.0 / np.sqrt(np.sum(weights)))
 
 
 def calibrate(deviation_m: np.ndarray, commanded_gain_n_per_m: float, p_sim: dict, p_ctrl: dict,
@@ -62,6 +70,4 @@ def calibrate(deviation_m: np.ndarray, commanded_gain_n_per_m: float, p_sim: dic
         se.append(error)
         kc.append(force_gain_n(eq15, commanded_gain_n_per_m, model_gain)[0])
     k, se = np.array(k), np.array(se)
-    weights = 1.0 / se**2
-    return ForceGainCalibration(discrete, continuous, k, se, float(np.sum(weights * k) / np.sum(weights)),
-                                float(1.0 / np.sqrt(np.sum(weights))), np.array(kc))
+    return ForceGainCalibration(discrete, continuous, k, se, *inverse_variance_mean(k, se), np.array(kc))
