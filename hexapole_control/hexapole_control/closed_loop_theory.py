@@ -180,6 +180,14 @@ class LoopStatistics:
         var_of_var = 2.0 * sum_sq / n_samples
         return 0.5 * np.sqrt(var_of_var) / acov[0] * self.measured_std_m
 
+    def mean_standard_error(self, n_samples: int) -> float:
+        """Standard error (m) of the mean of n_samples consecutive measured samples:
+        var = (1 / N) sum_{|tau| < N} (1 - |tau| / N) gamma(tau)."""
+        acov = self.measured_autocovariance_m2[:n_samples]
+        lags = np.arange(acov.size)
+        weights = np.where(lags == 0, 1.0, 2.0) * (1.0 - lags / n_samples)
+        return float(np.sqrt(max(np.sum(weights * acov), 0.0) / n_samples))
+
 
 def loop_statistics(model: LoopModel, n_lags: int = 4096, max_lag: int = 1024) -> LoopStatistics:
     """Exact stationary std of the measured and true positions, and the measured autocovariance."""

@@ -61,6 +61,28 @@ def off_centre_force_error(radius_m: float, model: InverseForceModel, force_n_ma
     return float(np.median(kept)), float(np.max(kept)), float(np.mean(fell_back))
 
 
+def steady_offset_m(model: InverseForceModel, setpoint_m: np.ndarray, stiffness_n_per_m: float) -> np.ndarray:
+    """Mean offset (3,) of the measured position from the setpoint, metres, that a law of static stiffness
+    K (F = K e at rest, e.g. minimum variance) leaves when the forces go through `model` and the bead feels
+    the six-pole model's force: the solution d of forward(allocate(-K d, x_d + d), x_d + d) = 0.
+    Zero for the exact inverse; eq. (9) leaves the bias force it does not cancel (second order in x_d)."""
+    from scipy.optimize import root
+
+    setpoint_m = np.asarray(setpoint_m, dtype=float)
+
+    def residual_pn(offset_nm):  # scaled: nanometres in, piconewtons out
+        position = setpoint_m + 1e-9 * offset_nm
+        allocation = model.allocate(-stiffness_n_per_m * 1e-9 * offset_nm, position)
+        return 1e12 * to_measurement(force_n(to_actuation(position), allocation.i_hat, model.force_gain_n, model.pole_distance_m))
+
+    if np.max(np.abs(residual_pn(np.zeros(3)))) < 1e-12:  # already at rest (the exact inverse)
+        return np.zeros(3)
+    solution = root(residual_pn, np.zeros(3), tol=1e-10)
+    if np.max(np.abs(residual_pn(solution.x))) > 1e-9:  # 1e-21 N: rounding-level, whatever the solver's own verdict
+        raise RuntimeError(f"no steady offset found at {setpoint_m} m: {solution.message}")
+    return 1e-9 * solution.x
+
+
 def box_grid_m(half_width_m=DEFAULT_WORKSPACE_HALF_WIDTH_M, points=(11, 11, 5)) -> np.ndarray:
     """Grid positions (n, 3) spanning the workspace box, edges included."""
     axes = [np.linspace(-h, h, n) for h, n in zip(half_width_m, points)]
