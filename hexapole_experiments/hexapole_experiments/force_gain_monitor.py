@@ -76,7 +76,7 @@ class ForceGainEstimate:
 class ForceGainMonitor:
     """Feed one tick at a time (`add`); every update_period_s of a full window it returns a ForceGainEstimate.
 
-    The window and the update period are rounded to whole PSD blocks (60 s -> 46 blocks, 58.9 s; 5 s -> 4 blocks, 5.12 s).
+    The window and the update period are rounded to whole PSD blocks (60 s -> 47 blocks, 60.2 s; 5 s -> 4 blocks, 5.12 s).
     """
 
     def __init__(self, p_sim: dict, p_ctrl: dict, window_s: float = DEFAULT_WINDOW_S, update_period_s: float = DEFAULT_UPDATE_PERIOD_S,

@@ -67,7 +67,7 @@ def predicted_offsets_m(inverse) -> np.ndarray:
 
 def table_markdown(n_steps: int = 2000, seed: int = 81) -> str:
     rows = ["| inverse model | disturbance observer | buoyancy | largest mean offset (nm) | predicted (nm) | SE of one point's mean (nm) "
-            "| std over the points, z_m (nm) | theory z_m (nm) |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+            "| largest deviation from the prediction (SE) | std over the points, z_m (nm) | theory z_m (nm) |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for name, inverse in (("eq. 9", InverseForceModel()), ("exact", ExactInverseForceModel())):
         for tau, buoyancy in ((0.0, False), (0.0, True), (OBSERVER_TIME_CONSTANT_S, True)):
             deviation = raster_deviation_m(inverse, n_steps, seed, buoyancy, tau)
@@ -79,7 +79,7 @@ def table_markdown(n_steps: int = 2000, seed: int = 81) -> str:
             std_z = deviation.std(axis=0)[:, 2]
             rows.append(f"| {name} | {'tau = %g s' % tau if tau else 'off'} | {'on' if buoyancy else 'off'} | "
                         f"{np.linalg.norm(mean, axis=1).max() * 1e9:.1f} | {np.linalg.norm(predicted, axis=1).max() * 1e9:.1f} | "
-                        f"{mean_se.max() * 1e9:.2f} | {std_z.min() * 1e9:.1f} - {std_z.max() * 1e9:.1f} | {std_expected[2] * 1e9:.1f} |")
+                        f"{mean_se.max() * 1e9:.2f} | {np.max(np.abs(mean - predicted) / mean_se):.1f} | {std_z.min() * 1e9:.1f} - {std_z.max() * 1e9:.1f} | {std_expected[2] * 1e9:.1f} |")
     return "\n".join(rows)
 
 
