@@ -1,0 +1,62 @@
+"""The force-gain monitor node beside a lock-step graph whose simulated actuator is 10 % stronger than the
+controller's calibration: after its first full (20 s) window the monitor warns on /diagnostics and its
+estimate is the simulator's true k_Ihat. (No alarm at the true gain: tests/experiments/test_force_gain_monitor.py.)"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+from hexapole_control import controller_parameters
+from hexapole_control.ros_diagnostics import TOPIC_DIAGNOSTICS
+from hexapole_sim.graph import SIMULATOR, Graph
+
+CONFIGURED_GAIN_N = controller_parameters.DEFAULTS["force_gain_n"]
+
+
+def start_monitor(name: str, force_gain_n: float, logs) -> subprocess.Popen:
+    log = open(logs / f"{name}.log", "w")
+    return subprocess.Popen([sys.executable, "-m", "hexapole_experiments.force_gain_monitor_node", "--ros-args", "-r", f"__node:={name}",
+                             "-p", "window_s:=20.0", "-p", "update_period_s:=5.0", "-p", f"force_gain_n:={force_gain_n!r}"],
+                            stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
+
+
+def estimates(messages, name):
+    """(level, values) of the monitor `name`'s diagnostics once it has an estimate."""
+    out = []
+    for array in list(messages):
+        for status in array.status:
+            values = {kv.key: kv.value for kv in status.values}
+            if status.name == name and values.get("force_gain_n"):
+                out.append((status.level, values))
+    return out
+
+
+@pytest.mark.graph
+def test_monitor_node_flags_an_actuator_stronger_than_calibrated(probe, params_file, tmp_path):
+    true_gain_n = 1.1 * CONFIGURED_GAIN_N
+    path = params_file({SIMULATOR: {"seed": 99, "force_gain_n": true_gain_n}})
+    diagnostics = probe.collect(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    monitor = start_monitor("hexapole_force_gain_monitor", CONFIGURED_GAIN_N, logs)
+    try:
+        with Graph(path, logs):
+            probe.wait_for(lambda: estimates(diagnostics, "hexapole_force_gain_monitor"), 240, "an estimate from the monitor")
+    finally:
+        monitor.send_signal(signal.SIGINT)
+        try:
+            monitor.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            monitor.kill()
+            monitor.wait()
+    level, values = estimates(diagnostics, "hexapole_force_gain_monitor")[0]
+    assert level == DiagnosticStatus.WARN and float(values["deviation_se"]) > 3, values
+    estimate, se = float(values["force_gain_n"]), float(values["force_gain_se_n"])
+    assert abs(float(values["configured_force_gain_n"]) - CONFIGURED_GAIN_N) < 1e-6 * CONFIGURED_GAIN_N
+    assert abs(estimate - true_gain_n) <= 4 * se, values
