@@ -18,8 +18,8 @@ it maximises the smallest capacity. Desired forces beyond capacity are scaled
 down along their own direction to the largest feasible one and flagged, so
 |I_hat_j| <= 1 always holds.
 
-Bad input never gives a non-finite current: a non-finite position gives zero
-current in every coil (zero force), a non-finite desired force is replaced by
+Bad input never gives a non-finite current: a position that is not finite or
+not inside the pole tips gives zero current in every coil (zero force), a non-finite desired force is replaced by
 zero desired force; both are flagged in Allocation.fallback (codes below,
 carried by ControllerStatus.inverse_fallback). The exact inverse
 (exact_inverse_force_model.py) adds its own codes and falls back to this model.
@@ -40,8 +40,8 @@ FALLBACK_NONE = 0
 """Allocation.fallback: the model named by the controller's inverse_model was used as asked."""
 FALLBACK_OUTSIDE_DOMAIN = 1
 """The position was outside the exact inverse's domain: eq. (9) was used instead."""
-FALLBACK_NONFINITE_POSITION = 2
-"""The position was not finite: zero current in every coil (zero force)."""
+FALLBACK_INVALID_POSITION = 2
+"""The position was not finite, or not inside the pole tips (|p_i| >= l: no bead can be there): zero current in every coil (zero force)."""
 FALLBACK_NONFINITE_FORCE = 3
 """The desired force was not finite: zero desired force was allocated instead."""
 FALLBACK_NOT_CONVERGED = 4
@@ -114,18 +114,19 @@ class InverseForceModel:
         force, position = np.broadcast_arrays(np.asarray(desired_force_n, dtype=float), np.asarray(position_m, dtype=float))
         shape = force.shape[:-1]
         force, position = force.reshape(-1, 3), position.reshape(-1, 3)
-        finite = np.isfinite(force).all(axis=-1) & np.isfinite(position).all(axis=-1)
+        valid_position = (np.abs(position) < self.pole_distance_m).all(axis=-1)  # False for NaN too
+        finite = np.isfinite(force).all(axis=-1) & valid_position
         if finite.all():  # the usual case, kept short (the controller calls this every tick)
             result = self._allocate_finite(force, position)
             return Allocation(result.currents_a.reshape(shape + (6,)), result.i_hat.reshape(shape + (6,)),
                               result.applied_force_n.reshape(shape + (3,)), result.scale.reshape(shape),
                               result.saturated.reshape(shape), result.fallback.reshape(shape))
-        bad_position = ~np.all(np.isfinite(position), axis=-1)
+        bad_position = ~valid_position
         bad_force = ~finite & ~bad_position
         force = np.where((bad_force | bad_position)[:, None], 0.0, force)
         position = np.where(bad_position[:, None], 0.0, position)
         result = self._allocate_finite(force, position)
-        fallback = np.where(bad_force, FALLBACK_NONFINITE_FORCE, np.where(bad_position, FALLBACK_NONFINITE_POSITION, result.fallback)).astype(np.uint8)
+        fallback = np.where(bad_force, FALLBACK_NONFINITE_FORCE, np.where(bad_position, FALLBACK_INVALID_POSITION, result.fallback)).astype(np.uint8)
         zero = bad_position[:, None]
         currents = np.where(zero, 0.0, result.currents_a)
         i_hat = np.where(zero, 0.0, result.i_hat)

@@ -15,7 +15,7 @@ uint64 rejected_measurements              # measurements refused so far
 uint64 stale_measurements                 # valid measurements dropped so far because older than max_measurement_age_s
 uint8 INVERSE_OK=0                        # inverse_fallback codes (hexapole_control/inverse_force_model.py FALLBACK_*)
 uint8 INVERSE_OUTSIDE_DOMAIN=1            # position outside the exact inverse's domain: eq. (9) used
-uint8 INVERSE_NONFINITE_POSITION=2        # position not finite: zero current in every coil
+uint8 INVERSE_INVALID_POSITION=2          # position not finite, or not inside the pole tips: zero current in every coil
 uint8 INVERSE_NONFINITE_FORCE=3           # desired force not finite: zero force allocated
 uint8 INVERSE_NOT_CONVERGED=4             # the exact inverse did not converge: eq. (9) used
 uint8 inverse_fallback                    # this tick's code (INVERSE_OK when the configured inverse_model ran)

@@ -10,7 +10,7 @@ from hexapole_control.actuator_geometry import POLE_DISTANCE_M, to_actuation, to
 from hexapole_control.exact_inverse_force_model import EXACT_DOMAIN_MARGIN_M, ExactInverseForceModel, quadratic_force_terms
 from hexapole_control.force_model import force_n
 from hexapole_control.inverse_force_model import (
-    FALLBACK_NONE, FALLBACK_NONFINITE_FORCE, FALLBACK_NONFINITE_POSITION, FALLBACK_NOT_CONVERGED, FALLBACK_OUTSIDE_DOMAIN, InverseForceModel,
+    FALLBACK_NONE, FALLBACK_NONFINITE_FORCE, FALLBACK_INVALID_POSITION, FALLBACK_NOT_CONVERGED, FALLBACK_OUTSIDE_DOMAIN, InverseForceModel,
 )
 from hexapole_control.setpoint_gate import DEFAULT_WORKSPACE_HALF_WIDTH_M
 from hexapole_sim.actuator_truth import ActuatorTruth
@@ -127,8 +127,8 @@ def test_any_input_gives_finite_currents_within_the_limit_and_says_why(force, po
     allocation = MODEL.allocate(force, position)
     assert np.all(np.isfinite(allocation.currents_a)) and np.all(np.abs(allocation.currents_a) <= MODEL.max_current_a)
     assert np.all(np.isfinite(allocation.applied_force_n))
-    if not np.all(np.isfinite(position)):
-        assert allocation.fallback == FALLBACK_NONFINITE_POSITION and np.all(allocation.currents_a == 0)
+    if not np.all(np.abs(position) < POLE_DISTANCE_M):  # NaN included
+        assert allocation.fallback == FALLBACK_INVALID_POSITION and np.all(allocation.currents_a == 0)
     elif not np.all(np.isfinite(force)):
         assert allocation.fallback in (FALLBACK_NONFINITE_FORCE,)
         assert np.all(allocation.applied_force_n == 0)
@@ -160,6 +160,6 @@ def test_batches_mix_good_and_bad_rows():
     forces = np.array([[0.1e-12, 0, 0], [np.nan, 0, 0], [0.1e-12, 0, 0], [30e-12, 0, 0]])
     positions = np.array([[10e-6, 0, 0], [0, 0, 0], [np.inf, 0, 0], [0, 0, 70e-6]])
     allocation = MODEL.allocate(forces, positions)
-    assert allocation.fallback.tolist() == [FALLBACK_NONE, FALLBACK_NONFINITE_FORCE, FALLBACK_NONFINITE_POSITION, FALLBACK_OUTSIDE_DOMAIN]
+    assert allocation.fallback.tolist() == [FALLBACK_NONE, FALLBACK_NONFINITE_FORCE, FALLBACK_INVALID_POSITION, FALLBACK_OUTSIDE_DOMAIN]
     assert allocation.currents_a.shape == (4, 6) and np.all(np.isfinite(allocation.currents_a))
     assert allocation.saturated.tolist() == [False, False, False, True]
