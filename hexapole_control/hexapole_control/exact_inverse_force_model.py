@@ -182,10 +182,10 @@ class ExactInverseForceModel(InverseForceModel):
             per_axis = np.where(np.abs(slope) > 0, headroom / np.abs(slope), np.inf)
         return np.clip(np.min(per_axis, axis=-1), 0.0, None)
 
-    def _newton(self, terms, target: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _newton(self, terms, target: np.ndarray, start: np.ndarray, steps: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         d_i = start
         tolerance = RESIDUAL_TOLERANCE * (1.0 + np.abs(target).max(axis=-1))
-        for _ in range(MAX_NEWTON_STEPS):
+        for _ in range(MAX_NEWTON_STEPS if steps is None else min(steps, MAX_NEWTON_STEPS)):
             force, jacobian = _force_and_jacobian(terms, d_i)
             residual = force - target
             done = np.abs(residual).max(axis=-1) <= tolerance
@@ -198,34 +198,35 @@ class ExactInverseForceModel(InverseForceModel):
         return d_i, np.abs(residual).max(axis=-1) <= tolerance
 
     def _capacity(self, terms, direction: np.ndarray, p_hat: np.ndarray, linear_capacity: np.ndarray):
-        """Largest t with F_hat(dI) = t direction and |dI| <= limit: Newton on (dI, t) with one dI at its bound."""
+        """Largest t with F_hat(dI) = t direction and |dI| <= limit: Newton on (dI, t) with one dI held at its bound."""
         n = direction.shape[0]
         t = linear_capacity.copy()
-        # start on the right branch: the exact solution for eq. (9)'s capacity, and the axis it pushes hardest
-        start, _ = self._newton(terms, t[:, None] * direction, (t[:, None] * direction - self.j_p * p_hat) / self.j_di)
+        # start on the right branch: two Newton steps towards the exact solution for eq. (9)'s capacity
+        # (enough to tell which axis it pushes hardest; the bounded solve below converges from there)
+        start, _ = self._newton(terms, t[:, None] * direction, (t[:, None] * direction - self.j_p * p_hat) / self.j_di, steps=2)
         active = np.argmax(np.abs(start) / self.di_limit, axis=-1)
         d_i = start.copy()
         ok = np.zeros(n, dtype=bool)
         rows = np.arange(n)
         for _ in range(3):  # the active bound may move to another axis
             sign = np.sign(d_i[rows, active])
-            sign = np.where(sign == 0, 1.0, sign)
-            bound = sign * self.di_limit[active]
-            x = np.concatenate([d_i, t[:, None]], axis=-1)
+            bound = np.where(sign == 0, 1.0, sign) * self.di_limit[active]
+            d_i = d_i.copy()
+            d_i[rows, active] = bound
             tolerance = RESIDUAL_TOLERANCE * (1.0 + t * np.max(np.abs(direction), axis=-1))
+            # unknowns: the two free difference currents and t; the Jacobian is J with the active column replaced by -u
             for _ in range(MAX_NEWTON_STEPS):
-                residual = np.concatenate([_force(terms, x[:, :3]) - x[:, 3:] * direction, (x[rows, active] - bound)[:, None]], axis=-1)
-                converged = np.max(np.abs(residual), axis=-1) <= tolerance
-                if np.all(converged):
+                force, jacobian = _force_and_jacobian(terms, d_i)
+                residual = force - t[:, None] * direction
+                if (np.abs(residual).max(axis=-1) <= tolerance).all():
                     break
-                jac = np.zeros((n, 4, 4))
-                jac[:, :3, :3] = _force_and_jacobian(terms, x[:, :3])[1]
-                jac[:, :3, 3] = -direction
-                jac[rows, 3, active] = 1.0
-                x = x - np.linalg.solve(jac, residual[..., None])[..., 0]
-            d_i, t = x[:, :3], x[:, 3]
-            residual = np.concatenate([_force(terms, d_i) - t[:, None] * direction, (d_i[rows, active] - bound)[:, None]], axis=-1)
-            converged = np.all(np.isfinite(x), axis=-1) & (np.max(np.abs(residual), axis=-1) <= tolerance) & (t >= 0)
+                jacobian[rows, :, active] = -direction
+                step = np.linalg.solve(jacobian, residual[..., None])[..., 0]
+                t = t - step[rows, active]
+                step[rows, active] = 0.0
+                d_i = d_i - step
+            residual = _force(terms, d_i) - t[:, None] * direction
+            converged = np.isfinite(d_i).all(axis=-1) & np.isfinite(t) & (np.abs(residual).max(axis=-1) <= tolerance) & (t >= 0)
             worst = np.argmax(np.abs(d_i) / self.di_limit, axis=-1)
             within = np.max(np.abs(d_i) / self.di_limit, axis=-1) <= 1 + 1e-12
             ok = converged & within
