@@ -45,3 +45,30 @@ def z_model_file(tmp_path_factory):
     model = calibrate_offline(BeadCamera(), stage_steps_m(3e-6), frames_per_step=6, positions=2, seed=11)
     model.save(path, {"source": "tests/integration/conftest.py"})
     return path
+
+
+@pytest.fixture
+def lockstep_answers(probe, tmp_path):
+    """Run a lock-step graph from a params file for `ticks` frames; return the measured positions (ticks, 3)
+    and the applied currents (ticks, 6) that answered them, frame by frame (KeyError: an answer missed)."""
+    import numpy as np
+    from hexapole_msgs.msg import BeadPosition, CoilCurrents
+
+    from hexapole_control.ros_conventions import CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, point_to_array, stamp_key
+    from hexapole_sim.graph import Graph
+
+    def run(path: Path, ticks: int):
+        applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
+        with Graph(path, tmp_path / "logs"):
+            # The simulator starts once its readers see the positions. Subscribing to them only after our subscription
+            # to the applied currents has matched the output node means we cannot miss an answer to discovery.
+            probe.wait_for(lambda: probe.matched_publishers(TOPIC_APPLIED) >= 1, 60, "the output node's applied currents")
+            positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
+            probe.wait_for(lambda: len(positions) >= ticks, 120, f"{ticks} bead positions")
+            last = stamp_key(positions[ticks - 1].header.stamp)
+            probe.wait_for(lambda: any(stamp_key(m.measurement_stamp) == last for m in list(applied)), 30, "the answer to the last frame")
+        measured = np.array([point_to_array(m.position) for m in positions[:ticks]])
+        answers = {stamp_key(m.measurement_stamp): list(m.currents_a) for m in applied}
+        return measured, np.array([answers[stamp_key(m.header.stamp)] for m in positions[:ticks]])
+
+    return run

@@ -11,7 +11,7 @@ from hexapole_msgs.msg import BeadPosition, CoilCurrents, ControllerStatus
 from hexapole_control import controller_parameters
 from hexapole_control.parameters_file import node_parameters
 from hexapole_control.ros_conventions import (
-    CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CONTROLLER_STATUS, TOPIC_TRUE_POSITION, msg_to_time, point_to_array, stamp_key,
+    CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CONTROLLER_STATUS, TOPIC_TRUE_POSITION, msg_to_time, point_to_array,
 )
 from hexapole_control.setpoint_publisher import SetpointPublisher
 from hexapole_sim import simulator_parameters
@@ -21,21 +21,10 @@ from hexapole_sim.graph import CONTROLLER, COIL_OUTPUT, SIMULATOR, Graph
 TS = 0.005
 
 
-def test_lockstep_graph_equals_offline_loop(probe, params_file, tmp_path):
+def test_lockstep_graph_equals_offline_loop(params_file, lockstep_answers):
     ticks = 400
     path = params_file({SIMULATOR: {"seed": 1234, "max_ticks": ticks, "min_position_subscribers": 3}})
-    applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
-    with Graph(path, tmp_path / "logs"):
-        # The simulator starts once 3 readers see the positions. Subscribing to them only after our subscription
-        # to the applied currents has matched the output node means we cannot miss an answer to discovery.
-        probe.wait_for(lambda: probe.matched_publishers(TOPIC_APPLIED) >= 1, 60, "the output node's applied currents")
-        positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
-        probe.wait_for(lambda: len(positions) >= ticks, 120, f"{ticks} bead positions")
-        last = stamp_key(positions[ticks - 1].header.stamp)
-        probe.wait_for(lambda: any(stamp_key(m.measurement_stamp) == last for m in list(applied)), 30, "the answer to the last frame")
-    graph_measured = np.array([point_to_array(m.position) for m in positions[:ticks]])
-    answers = {stamp_key(m.measurement_stamp): list(m.currents_a) for m in applied}
-    graph_currents = np.array([answers[stamp_key(m.header.stamp)] for m in positions[:ticks]])  # KeyError: an answer missed
+    graph_measured, graph_currents = lockstep_answers(path, ticks)
 
     plant = simulator_parameters.make_plant(node_parameters(path, SIMULATOR, simulator_parameters.DEFAULTS))
     ctrl = node_parameters(path, CONTROLLER, controller_parameters.DEFAULTS)
