@@ -4,6 +4,7 @@
     scripts/reproduce-paper --quick              # fewer points, shorter dwell (the test suite runs this)
     scripts/reproduce-paper --only p_gain_sweep stepping
     scripts/reproduce-paper --from results/paper # re-analyse saved runs (their bags) without simulating
+    scripts/reproduce-paper --quick --beyond-paper   # plus the section "beyond the paper" (offline whole-box raster, ~30 s)
 
 Each experiment's runs go to OUT/<experiment>/<run>/ (bag/, graph.yaml,
 run.json, logs/); figures and report.md to OUT. Ctrl-C stops the running
@@ -70,6 +71,9 @@ def main(argv=None) -> int:
     parser.add_argument("--time-mode", choices=("lockstep", "realtime"), default="lockstep")
     parser.add_argument("--camera", metavar="Z_MODEL", help="measure through images and the tracker with this z model (slower)")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--beyond-paper", action="store_true",
+                        help="append the section 'beyond the paper': the whole-box raster with both inverse models and the "
+                             "buoyancy offset with and without disturbance rejection (offline loop, about 30 s)")
     args = parser.parse_args(argv)
     out = args.from_dir or args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -104,6 +108,10 @@ def main(argv=None) -> int:
     if interrupted:
         header += ["", f"**{interrupted}**"]
     write_report(out / "report.md", results, header)
+    if args.beyond_paper and not interrupted:
+        from .whole_box_raster import beyond_the_paper_markdown
+        with open(out / "report.md", "a") as report:
+            report.write("\n" + beyond_the_paper_markdown(seed=args.seed) + "\n")
     print(f"report: {out / 'report.md'}")
     failed = [r.quantity for _, res in results.values() for r in res.rows if r.ok is False]
     if failed:

@@ -83,6 +83,21 @@ def table_markdown(n_steps: int = 2000, seed: int = 81) -> str:
     return "\n".join(rows)
 
 
+def beyond_the_paper_markdown(n_steps: int = 2000, seed: int = 81) -> str:
+    """The report section 'beyond the paper' (scripts/reproduce-paper --beyond-paper)."""
+    return "\n".join([
+        "## Beyond the paper: the whole workspace, and disturbances rejected",
+        "",
+        f"Offline loop (hexapole_sim.closed_loop, not through the graph), one bead per point of a 5 x 5 x 3 raster across "
+        f"+-50 um lateral and +-9 um axial, minimum variance at gamma / (3 t_s), {n_steps} ticks per point, seed {seed}. "
+        "'predicted': the steady offset of eq. 9's uncancelled bias force (inverse_model_error.steady_offset_m) plus "
+        "the buoyant weight's f / K along -z_m where buoyancy is on; zero with the exact inverse and with the disturbance "
+        "observer. Details: docs/inverse-model.md, docs/theory.md.",
+        "",
+        table_markdown(n_steps, seed),
+    ])
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m hexapole_experiments.whole_box_raster", description=__doc__.split("\n\n")[0])
     parser.add_argument("--steps", type=int, default=2000, help="ticks per point after settling (default 2000: 10 s)")

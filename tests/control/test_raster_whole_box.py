@@ -54,3 +54,14 @@ def test_eq9_leaves_the_predicted_offsets_at_the_far_points(exact_run):
     assert eq9_chi2 > dof + 10 * np.sqrt(2 * dof)  # the degradation is real: far from zero
     assert abs(exact_chi2 - dof) < 4 * np.sqrt(2 * dof)  # and the exact inverse has none
     assert np.max(np.linalg.norm(predicted, axis=1)) > 20e-9
+
+
+def test_the_report_section_beyond_the_paper_lists_every_configuration():
+    """scripts/reproduce-paper --beyond-paper appends this section; six rows, exact-inverse offsets zero where predicted."""
+    from hexapole_experiments.whole_box_raster import beyond_the_paper_markdown
+
+    text = beyond_the_paper_markdown(n_steps=400)
+    rows = [line for line in text.splitlines() if line.startswith("| eq. 9") or line.startswith("| exact")]
+    assert len(rows) == 6
+    predicted = [float(row.split("|")[5]) for row in rows]
+    assert predicted[3] == 0.0 and predicted[5] == 0.0 and predicted[0] > 20.0  # exact/no buoyancy, observer; eq. 9's corner
