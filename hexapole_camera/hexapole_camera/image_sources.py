@@ -20,13 +20,14 @@ from __future__ import annotations
 
 import glob
 import os
-from dataclasses import dataclass
 from typing import Protocol
 
 import cv2
 import numpy as np
 
+from hexapole_tracker.bead_search import find_bead_rc
 from hexapole_tracker.image_format import encoding_format
+from hexapole_tracker.sensor_geometry import Roi
 
 BACKENDS = ("opencv", "video_file", "tiff_stack", "harvesters")
 GREY_PIXEL_FORMATS = {b"Y800", b"Y1\x00\x10"}
@@ -70,69 +71,6 @@ def to_mono(frame: np.ndarray) -> np.ndarray:
 
 
 # --- ROI ----------------------------------------------------------------------
-@dataclass(frozen=True)
-class Roi:
-    """Region of interest in pixels: top-left column x, row y, width and height."""
-
-    x_px: int
-    y_px: int
-    width_px: int
-    height_px: int
-
-    @classmethod
-    def from_values(cls, values) -> "Roi | None":
-        """[x, y, width, height]; all zero: the whole frame (None)."""
-        values = list(values)
-        if len(values) != 4 or any(int(v) != v for v in values):
-            raise ImageSourceError(f"roi_px must be four integers [x, y, width, height], got {values!r}")
-        x, y, width, height = (int(v) for v in values)
-        if (x, y, width, height) == (0, 0, 0, 0):
-            return None
-        if x < 0 or y < 0 or width < 1 or height < 1:
-            raise ImageSourceError(f"roi_px {values!r}: x and y must be >= 0, width and height >= 1")
-        return cls(x, y, width, height)
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        return self.height_px, self.width_px
-
-    def check_inside(self, size_px) -> None:
-        rows, cols = size_px
-        if self.x_px + self.width_px > cols or self.y_px + self.height_px > rows:
-            raise ImageSourceError(f"ROI x {self.x_px}, y {self.y_px}, {self.width_px} x {self.height_px} px reaches outside "
-                                   f"the {cols} x {rows} px frame (width x height)")
-
-    def crop(self, frame: np.ndarray) -> np.ndarray:
-        return frame[self.y_px:self.y_px + self.height_px, self.x_px:self.x_px + self.width_px]
-
-
-def find_bead_rc(frame: np.ndarray, window_px: int) -> tuple[float, float]:
-    """(row, col) of the bead: the most contrasted spot of the frame.
-
-    Contrast = |frame - median|, less its own median (the noise floor): a
-    bright-field bead is a dark disc in focus and a bright centre with rings
-    out of focus, and the absolute deviation catches both. Start at the
-    maximum of the contrast averaged over a window_px / 4 box, then move to
-    the contrast centroid of the window_px square around it, three times
-    (the centroid of a symmetric pattern is its centre).
-    """
-    contrast = np.abs(frame.astype(np.float32) - np.float32(np.median(frame)))
-    contrast = np.maximum(contrast - np.median(contrast), 0.0)
-    box = max(3, int(window_px) // 4)
-    row, col = np.unravel_index(int(np.argmax(cv2.blur(contrast, (box, box)))), contrast.shape)
-    row, col = float(row), float(col)
-    half = max(1, int(window_px) // 2)
-    for _ in range(3):
-        r0, c0 = max(0, int(round(row)) - half), max(0, int(round(col)) - half)
-        patch = contrast[r0:int(round(row)) + half + 1, c0:int(round(col)) + half + 1]
-        total = float(patch.sum())
-        if total <= 0:
-            break
-        rows, cols = np.indices(patch.shape)
-        row, col = r0 + float((rows * patch).sum()) / total, c0 + float((cols * patch).sum()) / total
-    return row, col
-
-
 def roi_centred_on_bead(frame: np.ndarray, width_px: int, height_px: int) -> Roi:
     """A width x height ROI centred on the bead of `frame` (find_bead_rc); refused when it does not fit."""
     row, col = find_bead_rc(frame, min(width_px, height_px))
@@ -391,8 +329,11 @@ class CameraFrames:
             self.frame_size_px = first.shape
             if self.centre_on_bead:
                 self.roi = roi_centred_on_bead(first, self.roi.width_px, self.roi.height_px)
-            elif self.roi is not None:
-                self.roi.check_inside(first.shape)
+            elif self.roi is not None and not self.roi.is_inside(first.shape):
+                try:
+                    self.roi.check_inside(first.shape)
+                except ValueError as error:
+                    raise ImageSourceError(str(error)) from None
             self.frame_rate_hz = self.requested_rate_hz or self.source.frame_rate_hz
             if self.source.is_file and not self.frame_rate_hz > 0:
                 raise ImageSourceError(f"{self.source.description} has no frame rate: set frame_rate_hz")

@@ -22,55 +22,58 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hexapole_tracker.image_format import mono_format
+from hexapole_tracker.sensor_geometry import SensorGeometry
 
 from .optics import BeadOptics
+from .pixel_profile_table import PixelProfileTable, pixel_profile_table
 
 
 @dataclass(frozen=True)
 class CameraConfig:
-    """sCMOS camera and illumination, SI units (docs/tracking.md "Camera" justifies the defaults)."""
+    """sCMOS camera and illumination, SI units (docs/tracking.md "Camera" justifies the defaults).
 
-    roi_px: tuple = (128, 128)  # rows, columns: 12.8 um, holds the rings out to |z| = 9 um
-    pixel_size_m: float = 100e-9  # at the sample (6.5 um sCMOS pixel behind 60x is 108 nm)
+    The sensor (size, pixel size, tracking ROI, bit depth, gain, offset, read noise, full well) is the
+    SensorGeometry shared with the camera node and the tracker; its fields read through here too
+    (config.roi_px, config.pixel_size_m, ...).
+    """
+
+    sensor: SensorGeometry = SensorGeometry()
     supersampling: int = 3  # s x s point samples per pixel
     background_e: float = 7000.0  # photoelectrons per pixel per frame away from the bead
-    full_well_e: float = 30000.0
-    read_noise_e: float = 1.6  # rms
-    gain_e_per_adu: float = 0.5
-    offset_adu: float = 100.0
-    bit_depth: int = 16  # 16: mono16; 8: mono8 (then choose gain ~ full_well / 255)
     frame_rate_hz: float = 200.0
     exposure_time_s: float = 0.005
+    poisson_below_e: float = 1000.0  # shot noise: Poisson draws below this mean, Gaussian N(mu, mu) at and above (inf: always Poisson)
+    table_half_range_m: float = 16e-6  # the fast renderer's precomputed |z| range; beyond it the reference renderer
 
     def __post_init__(self) -> None:
-        rows, cols = self.roi_px
-        if int(rows) != rows or int(cols) != cols or rows < 16 or cols < 16:
-            raise ValueError(f"roi_px must be two integers >= 16, got {self.roi_px!r}")
-        for name in ("pixel_size_m", "background_e", "full_well_e", "gain_e_per_adu", "frame_rate_hz"):
+        if not isinstance(self.sensor, SensorGeometry):
+            raise ValueError(f"CameraConfig.sensor must be a SensorGeometry, got {self.sensor!r}")
+        for name in ("background_e", "frame_rate_hz", "table_half_range_m"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"CameraConfig.{name} must be finite and positive, got {value!r}")
-        if not (self.read_noise_e >= 0 and self.offset_adu >= 0):
-            raise ValueError("read_noise_e and offset_adu must be non-negative")
-        mono_format(self.bit_depth)  # ValueError unless 8 or 16
+        if not self.poisson_below_e >= 0:
+            raise ValueError("poisson_below_e must be >= 0")
         if self.supersampling < 1:
             raise ValueError(f"supersampling must be >= 1, got {self.supersampling!r}")
         if not 0 < self.exposure_time_s <= 1.0 / self.frame_rate_hz:
             raise ValueError("exposure_time_s must be in (0, 1 / frame_rate_hz]")
 
-    @property
-    def max_adu(self) -> int:
-        return 2**self.bit_depth - 1
+    roi_px = property(lambda self: self.sensor.roi_px, doc="rows, columns of the tracking ROI (12.8 um: the rings out to |z| = 9 um)")
+    pixel_size_m = property(lambda self: self.sensor.pixel_size_m, doc="pixel size at the sample, m")
+    full_well_e = property(lambda self: self.sensor.full_well_e)
+    read_noise_e = property(lambda self: self.sensor.read_noise_e, doc="rms, e-")
+    gain_e_per_adu = property(lambda self: self.sensor.gain_e_per_adu)
+    offset_adu = property(lambda self: self.sensor.offset_adu)
+    bit_depth = property(lambda self: self.sensor.bit_depth, doc="16: mono16; 8: mono8 (then choose gain ~ full_well / 255)")
+    max_adu = property(lambda self: self.sensor.max_adu)
+    dtype = property(lambda self: self.sensor.dtype)
+    encoding = property(lambda self: self.sensor.encoding, doc="the sensor_msgs/Image encoding of the frames")
 
-    @property
-    def dtype(self) -> type:
-        return mono_format(self.bit_depth)[1]
 
-    @property
-    def encoding(self) -> str:
-        """The sensor_msgs/Image encoding of the frames."""
-        return mono_format(self.bit_depth)[0]
+def camera_config(supersampling: int = 3, background_e: float = 7000.0, **sensor) -> CameraConfig:
+    """CameraConfig(SensorGeometry(**sensor), ...): e.g. camera_config(roi_px=(96, 112)) or camera_config(bit_depth=8, gain_e_per_adu=118.0)."""
+    return CameraConfig(SensorGeometry(**sensor), supersampling=supersampling, background_e=background_e)
 
 
 def defocus_position_m(bead_position_m, stage_offset_m=(0.0, 0.0, 0.0), focus_m=(0.0, 0.0, 0.0)) -> np.ndarray:
@@ -113,47 +116,124 @@ def interpolate_uniform(values: np.ndarray, index: np.ndarray) -> np.ndarray:
 
 
 class BeadCamera:
-    """Expected images and noisy frames of one bead in the ROI."""
+    """Expected images and noisy frames of one bead in a ROI.
+
+    expected_image_e renders from the precomputed pixel-averaged profile table
+    (hexapole_sim.pixel_profile_table: about 0.1 ms per sub-step of a 128 px ROI),
+    and with the reference renderer expected_image_supersampled_e (the optics'
+    I(r; z) at every call, s x s samples per pixel: about 1.7 ms per sub-step) when
+    a z lies outside the table; the two agree to 1e-4 of the background
+    (tests/sim/test_fast_renderer.py).
+    """
 
     def __init__(self, optics: BeadOptics | None = None, config: CameraConfig = CameraConfig()) -> None:
         self.optics = optics if optics is not None else BeadOptics()
         self.config = c = config
-        rows, cols = int(c.roi_px[0]), int(c.roi_px[1])
-        s = c.supersampling
-        sub = ((np.arange(s) + 0.5) / s - 0.5) * c.pixel_size_m
-        y = (np.arange(rows) - (rows - 1) / 2) * c.pixel_size_m
-        x = (np.arange(cols) - (cols - 1) / 2) * c.pixel_size_m
-        self._y = (y[:, None] + sub[None, :]).ravel()  # rows * s sample rows
-        self._x = (x[:, None] + sub[None, :]).ravel()
-        half_diagonal = np.hypot(rows, cols) / 2 * c.pixel_size_m + c.pixel_size_m
-        if half_diagonal > self.optics.radii_m[-1]:
-            raise ValueError("the ROI's half diagonal exceeds the optics' max_radius_m")
         radii = self.optics.radii_m
         self._radial_step_m = step = float(radii[1] - radii[0])
         if not np.allclose(np.diff(radii), step, rtol=1e-9, atol=0.0):
             raise ValueError("the optics' radial grid must be uniform")
-        # Sample coordinates in radial steps, so that r / step - (radii[0] / step) is the profile index.
-        self._y_steps, self._x_steps = self._y / step, self._x / step
         self._first_radius_steps = float(radii[0] / step)
+        self._sample_grids: dict = {}
+        self._supersampled_grid(tuple(int(v) for v in c.roi_px))  # ValueError now for a ROI beyond the optics' reach
+        self._table: PixelProfileTable | None = None
 
-    def expected_image_e(self, position_m, illumination_scale: float = 1.0) -> np.ndarray:
-        """mu: mean photoelectrons per pixel, float (rows, cols).
+    @property
+    def table(self) -> PixelProfileTable:
+        """The pixel-averaged profile table of these optics and pixels (built on first use, shared per process)."""
+        if self._table is None:
+            c = self.config
+            self._table = pixel_profile_table(self.optics, c.pixel_size_m, c.supersampling, c.table_half_range_m)
+        return self._table
 
-        position_m: (3,) bead position relative to ROI centre and focus, or (S, 3)
-        sub-step positions within the exposure (the image is their average).
-        """
+    def _checked_positions(self, position_m, illumination_scale: float) -> np.ndarray:
         positions = np.atleast_2d(np.asarray(position_m, dtype=float))
         if positions.ndim != 2 or positions.shape[1] != 3 or not np.all(np.isfinite(positions)):
             raise ValueError("position_m must be finite, shape (3,) or (S, 3)")
         if not (np.isfinite(illumination_scale) and illumination_scale >= 0):
             raise ValueError("illumination_scale must be finite and non-negative")
+        return positions
+
+    def _shape(self, shape_px) -> tuple[int, int]:
+        rows, cols = self.config.roi_px if shape_px is None else shape_px
+        if int(rows) != rows or int(cols) != cols or rows < 1 or cols < 1:
+            raise ValueError(f"shape_px must be two positive integers, got {shape_px!r}")
+        return int(rows), int(cols)
+
+    def expected_image_e(self, position_m, illumination_scale: float = 1.0, shape_px=None) -> np.ndarray:
+        """mu: mean photoelectrons per pixel, float (rows, cols).
+
+        position_m: (3,) bead position relative to the image centre ((n - 1) / 2 pixels) and focus, or
+        (S, 3) sub-step positions within the exposure (the image is their average). shape_px: (rows,
+        cols) of the image, default the config's roi_px. Pixels farther from the bead than the optics'
+        max_radius_m get the profile's last value (the background to 2 %).
+        """
+        positions = self._checked_positions(position_m, illumination_scale)
+        rows, cols = self._shape(shape_px)
+        table = self.table if self.table.covers(positions[:, 2]) else None
+        if table is None:
+            return self.expected_image_supersampled_e(positions, illumination_scale, (rows, cols))
+        step = self._radial_step_m
+        pixel_steps = self.config.pixel_size_m / step
+        y_steps = (np.arange(rows) - (rows - 1) / 2) * pixel_steps
+        x_steps = (np.arange(cols) - (cols - 1) / 2) * pixel_steps
+        total = None
+        for x, y, z in positions:
+            dy, dx = y_steps - y / step, x_steps - x / step
+            reach = np.sqrt(max(dy[0] ** 2, dy[-1] ** 2) + max(dx[0] ** 2, dx[-1] ** 2))  # the farthest corner, radial steps
+            n = int(reach - self._first_radius_steps) + 3
+            profile = table.profile(float(z), n)
+            if profile.size < n:  # beyond the optics' reach: the last value
+                profile = np.concatenate((profile, np.full(n - profile.size, profile[-1])))
+            # One sample before the first radius so that index = r - first + 1 >= 0 needs no clipping.
+            padded = np.concatenate((profile[:1], profile, profile[-1:]))
+            slope = np.diff(padded)
+            index = np.add.outer(dy * dy, dx * dx)
+            np.sqrt(index, out=index)
+            index += 1.0 - self._first_radius_steps
+            lower = index.astype(np.intp)  # floor: index >= 0
+            index -= lower
+            value = padded.take(lower)
+            index *= slope.take(lower)
+            value += index
+            if total is None:
+                total = value
+            else:
+                total += value
+        total *= self.config.background_e * illumination_scale / len(positions)
+        return total
+
+    def _supersampled_grid(self, shape_px: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """Sample coordinates (rows * s, cols * s) of the reference renderer, in radial steps."""
+        if shape_px not in self._sample_grids:
+            c, (rows, cols) = self.config, shape_px
+            s = c.supersampling
+            sub = ((np.arange(s) + 0.5) / s - 0.5) * c.pixel_size_m
+            y = (np.arange(rows) - (rows - 1) / 2) * c.pixel_size_m
+            x = (np.arange(cols) - (cols - 1) / 2) * c.pixel_size_m
+            half_diagonal = np.hypot(rows, cols) / 2 * c.pixel_size_m + c.pixel_size_m
+            if half_diagonal > self.optics.radii_m[-1]:
+                raise ValueError("the ROI's half diagonal exceeds the optics' max_radius_m")
+            step = self._radial_step_m
+            self._sample_grids[shape_px] = ((y[:, None] + sub[None, :]).ravel() / step, (x[:, None] + sub[None, :]).ravel() / step)
+        return self._sample_grids[shape_px]
+
+    def expected_image_supersampled_e(self, position_m, illumination_scale: float = 1.0, shape_px=None) -> np.ndarray:
+        """mu by the reference renderer: the optics' I(r; z) for every sub-step, averaged over s x s samples per pixel.
+
+        The same model as expected_image_e without its precomputation (the midpoint rule over each
+        pixel: the intensity is band-limited to 2 NA / lambda = 2.3 cycles/um, far below the 10 per um
+        of the 100 nm pixels); ValueError for an image whose half diagonal exceeds the optics' reach.
+        """
+        positions = self._checked_positions(position_m, illumination_scale)
+        rows, cols = self._shape(shape_px)
+        y_steps, x_steps = self._supersampled_grid((rows, cols))
         c, s = self.config, self.config.supersampling
-        rows, cols = int(c.roi_px[0]), int(c.roi_px[1])
         profiles = self.optics.intensity(positions[:, 2])
         step = self._radial_step_m
         total = np.zeros((rows * s, cols * s))
         for (x, y, _), profile in zip(positions, profiles):
-            dy2, dx2 = (self._y_steps - y / step) ** 2, (self._x_steps - x / step) ** 2
+            dy2, dx2 = (y_steps - y / step) ** 2, (x_steps - x / step) ** 2
             index = np.sqrt(dy2[:, None] + dx2[None, :])  # r in radial steps
             index -= self._first_radius_steps
             total += interpolate_uniform(profile, index)
@@ -162,12 +242,28 @@ class BeadCamera:
         return pixel_sum * (c.background_e * illumination_scale / (s * s * len(positions)))
 
     def sample_frame(self, mu_e: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """One camera frame (uint16 or uint8, ADU) drawn from the expected image mu_e."""
+        """One camera frame (uint16 or uint8, ADU) drawn from the expected image mu_e.
+
+        Shot noise: Poisson(mu) where mu < poisson_below_e, else N(mu, mu) (the same mean and
+        variance; the Poisson skewness 1 / sqrt(mu) is below 0.032 there), then read noise
+        N(0, read^2), the full well, gain, offset, rounding and the bit depth's range.
+        """
         c = self.config
-        electrons = rng.poisson(np.maximum(mu_e, 0.0)) + rng.standard_normal(mu_e.shape) * c.read_noise_e
-        electrons = np.minimum(electrons, c.full_well_e)
-        adu = np.rint(electrons / c.gain_e_per_adu + c.offset_adu)
-        return np.clip(adu, 0, c.max_adu).astype(c.dtype)
+        mu = np.maximum(mu_e, 0.0)
+        noise = rng.standard_normal(mu.shape)
+        low = mu < c.poisson_below_e
+        if low.all():
+            electrons = rng.poisson(mu) + noise * c.read_noise_e
+        else:
+            electrons = mu + noise * np.sqrt(mu + c.read_noise_e**2)
+            if low.any():
+                electrons[low] = rng.poisson(mu[low]) + noise[low] * c.read_noise_e
+        np.minimum(electrons, c.full_well_e, out=electrons)
+        electrons *= 1.0 / c.gain_e_per_adu
+        electrons += c.offset_adu
+        np.rint(electrons, out=electrons)
+        np.clip(electrons, 0, c.max_adu, out=electrons)
+        return electrons.astype(c.dtype)
 
     def sample_frames(self, mu_e: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
         """count independent frames of a static expected image, shape (count, rows, cols)."""

@@ -45,7 +45,7 @@ from hexapole_control.ros_diagnostics import WARN, OK, NodeDiagnostics
 from hexapole_tracker.image_messages import IMAGE_QOS, camera_info_message, image_message
 
 from .simulator_parameters import (
-    CAMERA_BACKEND, DEFAULTS, DESCRIPTIONS, LOCKSTEP, POSITION_BACKEND, REALTIME, make_camera_backend, make_plant,
+    CAMERA_BACKEND, DEFAULTS, DESCRIPTIONS, LOCKSTEP, POSITION_BACKEND, REALTIME, make_camera_backend, make_plant, make_roi_follower,
 )
 
 STAGE_RANGE_M = 10e-6  # the piezo stage moves +-10 um (20 um range)
@@ -63,9 +63,7 @@ class SimulatorNode(Node):
             raise ValueError(f"measurement_backend {p['measurement_backend']!r}: use {POSITION_BACKEND!r} or {CAMERA_BACKEND!r}")
         self.plant = make_plant(p)
         self.camera = make_camera_backend(p) if p["measurement_backend"] == CAMERA_BACKEND else None
-        if self.camera is not None and p["time_mode"] == REALTIME:
-            self.get_logger().warning("camera backend in real time: rendering takes 15-30 ms per frame, more than t_s; "
-                                      "expect missed deadlines (use time_mode lockstep, docs/tracking.md)")
+        self.roi_follower = make_roi_follower(p) if self.camera is not None and p["camera_roi_follows_bead"] else None
         self.ts = p["sample_time_s"]
         self.missed_deadlines = 0
         self._lock = threading.Condition()
@@ -78,6 +76,7 @@ class SimulatorNode(Node):
         else:
             self.image_pub = self.create_publisher(Image, TOPIC_IMAGE, IMAGE_QOS)
             self.info_pub = self.create_publisher(CameraInfo, TOPIC_CAMERA_INFO, IMAGE_QOS)
+            self._setup_roi_follower()
         self.truth_pub = self.create_publisher(PointStamped, TOPIC_TRUE_POSITION, CONTROL_QOS)
         self.stage_pub = self.create_publisher(PointStamped, TOPIC_STAGE_STATE, CONTROL_QOS)
         self.create_subscription(CoilCurrents, TOPIC_APPLIED, self._on_applied, CONTROL_QOS)
@@ -128,6 +127,38 @@ class SimulatorNode(Node):
         with self._lock:
             return self._applied.copy() if self._inputs_fresh() else np.zeros(6)
 
+    # --- the camera's ROI (hexapole_tracker.roi_follower) -------------------
+    def _setup_roi_follower(self) -> None:
+        """Follow the tracker's positions; this node is one more reader of them, so the lock-step start waits for one more."""
+        self._roi_lock = threading.Condition()
+        self._tracked_keys: deque = deque(maxlen=16)  # stamps of the frames the tracker has answered
+        self._previous_frame_key = None
+        if self.roi_follower is None:
+            return
+        self.create_subscription(BeadPosition, TOPIC_BEAD_POSITION, self._on_tracked_position, CONTROL_QOS)
+        self.params["min_position_subscribers"] += 1
+        self.get_logger().info(f"camera ROI {self.roi_follower.sensor.roi_px} px follows the tracked bead on a "
+                               f"{self.roi_follower.sensor.sensor_px} px sensor; search ROI {self.roi_follower.search_roi_px} px")
+
+    def _on_tracked_position(self, msg: BeadPosition) -> None:
+        fresh = msg.status in (BeadPosition.STATUS_TRACKING, BeadPosition.STATUS_LATERAL_ONLY)
+        with self._roi_lock:
+            note = self.roi_follower.update(fresh, point_to_array(msg.position))
+            self._tracked_keys.append(stamp_key(msg.header.stamp))
+            self._roi_lock.notify_all()
+        if note:
+            self.get_logger().warning(note) if self.roi_follower.searching else self.get_logger().info(note)
+
+    def _next_roi(self, frame_key):
+        """The ROI of this frame; in lock-step after the tracker's answer to the previous frame (so a run is reproducible)."""
+        if self.roi_follower is None:
+            return self.camera.config.sensor.centred_roi()
+        with self._roi_lock:
+            previous, self._previous_frame_key = self._previous_frame_key, frame_key
+            if self.params["time_mode"] == LOCKSTEP and previous is not None and previous != frame_key:
+                self._roi_lock.wait_for(lambda: previous in self._tracked_keys or self._stopping.is_set(), 0.05)
+            return self.roi_follower.roi()
+
     # --- outputs ------------------------------------------------------------
     def _publish_frame(self, frame_stamp, now_stamp) -> None:
         self.diagnostics.tick()
@@ -140,10 +171,11 @@ class SimulatorNode(Node):
         fill_xyz(stage.point, m.stage_offset_m)
         self.stage_pub.publish(stage)  # before the frame: a reader has the offset when the frame arrives
         if self.camera is not None:
-            frame = self.camera.frame(m.substep_means_m[:, 0], m.exposure_centre_s)
-            camera_frame = self.params["camera_frame_id"]
+            roi = self._next_roi(stamp_key(frame_stamp))
+            frame = self.camera.frame(m.substep_means_m[:, 0], m.exposure_centre_s, roi)
+            camera_frame, sensor = self.params["camera_frame_id"], self.camera.config.sensor
             self.truth_pub.publish(truth)
-            self.info_pub.publish(camera_info_message(self.camera.config.roi_px, self.camera.config.pixel_size_m, frame_stamp, camera_frame))
+            self.info_pub.publish(camera_info_message(sensor.sensor_px, sensor.pixel_size_m, frame_stamp, camera_frame, roi))
             self.image_pub.publish(image_message(frame, self.camera.config.encoding, frame_stamp, camera_frame))
             return
         msg = BeadPosition()

@@ -5,11 +5,16 @@ from __future__ import annotations
 from hexapole_control.actuator_geometry import MEASUREMENT_FRAME_ID
 from hexapole_control.bead import BeadProperties
 
+from hexapole_tracker.roi_follower import RoiFollower
+from hexapole_tracker.sensor_geometry import SensorGeometry, sensor_from_parameters, sensor_parameter_defaults
+
 from .actuator_truth import ActuatorTruth
 from .plant import DEFAULT_COVERSLIP_Z_M, BeadPlant, PlantConfig
 
 LOCKSTEP, REALTIME = "lockstep", "realtime"
 POSITION_BACKEND, CAMERA_BACKEND = "position", "camera"
+CAMERA_PREFIX = "camera_"
+SENSOR_DEFAULTS, SENSOR_DESCRIPTIONS = sensor_parameter_defaults(CAMERA_PREFIX)
 
 DEFAULTS = {
     "time_mode": LOCKSTEP,
@@ -41,9 +46,11 @@ DEFAULTS = {
     "measurement_backend": POSITION_BACKEND,
     "min_image_subscribers": 1,
     "camera_frame_id": "hexapole_camera",
-    "camera_roi_px": (128, 128),
-    "camera_pixel_size_m": 100e-9,
+    **SENSOR_DEFAULTS,
     "camera_background_e": 7000.0,
+    "camera_roi_follows_bead": True,
+    "camera_search_roi_px": (384, 384),
+    "camera_search_after_lost_frames": 2,
 }
 DESCRIPTIONS = {
     "time_mode": "'lockstep' (this node owns /clock, one sample per answered frame) or 'realtime' (wall clock)",
@@ -76,10 +83,23 @@ DESCRIPTIONS = {
     "measurement_backend": "'position' (exposure average plus Gaussian noise as BeadPosition) or 'camera' (sensor_msgs/Image for the tracker)",
     "min_image_subscribers": "camera backend, lock-step: also wait for this many image subscribers (the tracker, plus any recorder)",
     "camera_frame_id": "camera backend: frame_id of the images and camera info",
-    "camera_roi_px": "camera backend: ROI rows, columns (centred on the image of the workspace origin)",
-    "camera_pixel_size_m": "camera backend: pixel size at the sample, m",
+    **{name: f"camera backend: {text}" for name, text in SENSOR_DESCRIPTIONS.items()},
     "camera_background_e": "camera backend: photoelectrons per pixel per frame away from the bead",
+    "camera_roi_follows_bead": "camera backend: centre each frame's ROI on the tracker's last position (false: fixed about the origin)",
+    "camera_search_roi_px": "camera backend: rows, columns of the wider ROI that searches for a lost bead",
+    "camera_search_after_lost_frames": "camera backend: frames in a row without a tracked position before the search starts",
 }
+
+
+def camera_sensor(params: dict) -> SensorGeometry:
+    """The simulated camera's sensor from the camera_* parameters (ValueError for refused values)."""
+    return sensor_from_parameters(params, CAMERA_PREFIX)
+
+
+def make_roi_follower(params: dict) -> RoiFollower:
+    """The ROI placement of the simulated camera: starts about the workspace origin (the frame's origin, not the bead's truth)."""
+    return RoiFollower(camera_sensor(params), tuple(int(v) for v in params["camera_search_roi_px"]),
+                       int(params["camera_search_after_lost_frames"]))
 
 
 def make_camera_backend(params: dict):
@@ -87,9 +107,7 @@ def make_camera_backend(params: dict):
     from .camera import CameraConfig
     from .image_backend import CameraBackend
 
-    rows, cols = (int(v) for v in params["camera_roi_px"])
-    config = CameraConfig(roi_px=(rows, cols), pixel_size_m=float(params["camera_pixel_size_m"]),
-                          background_e=float(params["camera_background_e"]), frame_rate_hz=1.0 / params["sample_time_s"],
+    config = CameraConfig(camera_sensor(params), background_e=float(params["camera_background_e"]), frame_rate_hz=1.0 / params["sample_time_s"],
                           exposure_time_s=params["exposure_time_s"] if params["exposure_time_s"] > 0 else params["sample_time_s"])
     return CameraBackend(seed=int(params["seed"]), config=config)
 

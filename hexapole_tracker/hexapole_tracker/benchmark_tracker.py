@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hexapole_sim.camera import BeadCamera, CameraConfig
+from hexapole_sim.camera import BeadCamera, camera_config
 from .calibration import build_z_model
 from .cramer_rao import cramer_rao_std, fisher_information
 from .tracker import Tracker, TrackerConfig, TrackStatus
@@ -248,7 +248,7 @@ def time_renders(camera: BeadCamera, count: int, rng) -> dict:
 
 
 def run_roi(roi: int, args, magtrack, trackpy, rng) -> RoiResult:
-    camera = BeadCamera(config=CameraConfig(roi_px=(roi, roi)))
+    camera = BeadCamera(config=camera_config(roi_px=(roi, roi)))
     config = TrackerConfig(roi_px=(roi, roi))
     t0 = time.perf_counter()
     stacks = calibration_stacks(camera, args.calibration_frames, rng)

@@ -40,15 +40,19 @@ import numpy as np  # noqa: E402
 from hexapole_msgs.msg import BeadPosition  # noqa: E402
 from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402
-from sensor_msgs.msg import Image  # noqa: E402
+from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
 
 from hexapole_control.actuator_geometry import MEASUREMENT_FRAME_ID  # noqa: E402
 from hexapole_control.ros_conventions import (  # noqa: E402
-    CONTROL_QOS, SENSOR_QOS, TOPIC_BEAD_POSITION, TOPIC_IMAGE, declare_parameters, fill_xyz,
+    CONTROL_QOS, SENSOR_QOS, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_IMAGE, declare_parameters, fill_xyz, stamp_key,
 )
 from hexapole_control.ros_diagnostics import OK, WARN, NodeDiagnostics  # noqa: E402
 
-from .tracker import LateralResult, TrackResult, TrackStatus, Tracker, TrackerConfig  # noqa: E402
+from .bead_search import find_bead_rc  # noqa: E402
+from .image_messages import ImageWindow, image_window  # noqa: E402
+from .sensor_geometry import Roi, sensor_from_parameters, sensor_parameter_defaults  # noqa: E402
+from .tracker import LateralResult, TrackResult, TrackStatus, Tracker  # noqa: E402
+from .tracker_geometry import tracker_config  # noqa: E402
 from .z_model import ZModel  # noqa: E402
 
 IMAGE_TO_MEASUREMENT = np.eye(3)  # the camera's x (columns), y (rows), z (above focus) are the measurement frame's axes
@@ -56,55 +60,44 @@ STATUS = {TrackStatus.TRACKING: BeadPosition.STATUS_TRACKING, TrackStatus.LOST: 
           TrackStatus.OUT_OF_RANGE: BeadPosition.STATUS_OUT_OF_RANGE}
 ENCODINGS = {"mono16": np.dtype("<u2"), "mono8": np.dtype("u1")}
 
+SENSOR_DEFAULTS, SENSOR_DESCRIPTIONS = sensor_parameter_defaults()
 DEFAULTS = {
     "z_model_file": "",
     "lateral_only": False,
-    "roi_px": (128, 128),
+    **SENSOR_DEFAULTS,
     "frame_id": MEASUREMENT_FRAME_ID,
-    "pixel_size_m": 100e-9,
-    "bit_depth": 16,
-    "gain_e_per_adu": 0.5,
-    "offset_adu": 100.0,
-    "read_noise_e": 1.6,
-    "saturation_adu": 60100.0,
     "position_std_m": (1e-9, 1e-9, 5e-9),
     "min_position_subscribers": 2,
+    "camera_info_wait_s": 0.02,
 }
 DESCRIPTIONS = {
     "z_model_file": "z model (.npz from scripts/calibrate-z); required unless lateral_only",
     "lateral_only": "x, y only, status LATERAL_ONLY, no z model (the z calibration, controller in 'lateral' mode)",
-    "roi_px": "image rows, columns without a z model (lateral_only); a z model carries its own",
+    **SENSOR_DESCRIPTIONS,
+    "roi_px": "tracking ROI rows, columns without a z model (lateral_only); a z model carries its own",
+    "pixel_size_m": "pixel size at the sample, m (must equal the z model's and the camera_info's)",
     "frame_id": "frame of the published positions (the measurement frame)",
-    "pixel_size_m": "pixel size at the sample, m (must equal the z model's)",
-    "bit_depth": "camera bit depth: 16 (mono16) or 8 (mono8)",
-    "gain_e_per_adu": "camera gain, photoelectrons per ADU",
-    "offset_adu": "camera offset, ADU",
-    "read_noise_e": "camera read noise, e- rms",
-    "saturation_adu": "pixels at or above this are saturated (the frame is LOST)",
     "position_std_m": "1-sigma uncertainty reported per axis, m (docs/tracking.md: well below these in simulation)",
     "min_position_subscribers": "subscribe to images only once this many readers see the positions (controller, output node, recorders)",
+    "camera_info_wait_s": "wall time an image waits for its camera_info (same stamp) before it is LOST for want of one, s",
 }
 
 
 def load_tracker(params: dict) -> Tracker:
-    """The tracker these parameters describe; ValueError with the reason when the z model is missing or does not fit."""
+    """The tracker these parameters describe; ValueError with the reason when the z model is missing or does not fit
+    (another pixel size, another ROI than the sensor parameters' roi_px, other bins)."""
     path = params["z_model_file"]
+    sensor = sensor_from_parameters(params)  # ValueError for refused values
     if params["lateral_only"]:  # no z model: the geometry comes from the parameters
-        return Tracker(camera_config(params, tuple(int(v) for v in params["roi_px"])))
+        return Tracker(tracker_config(sensor))
     if not path:
         raise ValueError("z_model_file is not set (make one with scripts/calibrate-z)")
     if not os.path.isfile(path):
         raise ValueError(f"z_model_file {path!r} does not exist (make one with scripts/calibrate-z)")
     model = ZModel.load(path)  # ValueError for corrupt files
-    return Tracker(camera_config(params, model.roi_px, model.bin_width_px), model)  # ValueError for a model of another geometry
-
-
-def camera_config(params: dict, roi_px: tuple, bin_width_px: float | None = None) -> TrackerConfig:
-    """The tracker's camera description from the node parameters (bins: the z model's, else the default)."""
-    bins = {} if bin_width_px is None else {"bin_width_px": bin_width_px}
-    return TrackerConfig(roi_px=roi_px, pixel_size_m=float(params["pixel_size_m"]), bit_depth=int(params["bit_depth"]),
-                         gain_e_per_adu=float(params["gain_e_per_adu"]), offset_adu=float(params["offset_adu"]),
-                         read_noise_e=float(params["read_noise_e"]), saturation_adu=float(params["saturation_adu"]), **bins)
+    if model.roi_px != sensor.roi_px and tuple(params["roi_px"]) != tuple(SENSOR_DEFAULTS["roi_px"]):
+        raise ValueError(f"z model of a {model.roi_px} px ROI, but roi_px is {sensor.roi_px}")
+    return Tracker(tracker_config(sensor, model.roi_px, bin_width_px=model.bin_width_px), model)  # ValueError for another pixel size
 
 
 def image_to_array(msg: Image, expected_encoding: str) -> np.ndarray | None:
@@ -120,6 +113,19 @@ def image_to_array(msg: Image, expected_encoding: str) -> np.ndarray | None:
     return np.frombuffer(msg.data, dtype=dtype).reshape(rows, cols).astype(dtype.newbyteorder("="), copy=False)
 
 
+def tracking_crop(frame: np.ndarray, roi_px) -> tuple[np.ndarray, Roi] | None:
+    """A search frame (larger than the tracking ROI) cut to a tracking ROI about its bead (find_bead_rc), kept on the
+    frame: (crop, where it lies in the frame); None when the frame is smaller than the ROI."""
+    rows, cols = (int(v) for v in roi_px)
+    if frame.shape[0] < rows or frame.shape[1] < cols:
+        return None
+    row, col = find_bead_rc(frame, min(rows, cols))
+    x = int(np.clip(round(col - (cols - 1) / 2), 0, frame.shape[1] - cols))
+    y = int(np.clip(round(row - (rows - 1) / 2), 0, frame.shape[0] - rows))
+    crop = Roi(x, y, cols, rows)
+    return np.ascontiguousarray(crop.crop(frame)), crop
+
+
 class TrackerNode(Node):
     def __init__(self) -> None:
         super().__init__("hexapole_tracker")
@@ -133,14 +139,20 @@ class TrackerNode(Node):
         if self.lateral_only:
             self.position_std_m[2] = np.inf  # no z measured
         self.malformed = 0
+        self.bad_camera_info = 0  # images LOST for their camera_info: missing, another pixel size, a ROI off the sensor or of another size
+        self.search_frames = 0  # frames larger than the tracking ROI (a search for a lost bead)
         self.frames_seen = 0
         self.track_ms = 0.0
+        self._infos: dict = {}  # stamp key -> CameraInfo, the newest few
+        self._pending: list = []  # (wall time, Image) waiting for their CameraInfo
         self.position_pub = self.create_publisher(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
         self._subscription = None
-        self._ready_timer = self.create_timer(0.05, self._subscribe_when_connected, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._ready_timer = self.create_timer(0.05, self._subscribe_when_connected, clock=steady)
+        self._pending_timer = self.create_timer(max(float(p["camera_info_wait_s"]) / 2, 0.005), self._flush_pending, clock=steady)
         self.diagnostics = NodeDiagnostics(
             self, lambda: {**{s.name.lower(): n for s, n in self.counts.items()}, "lateral_only": self.lateral_only_count, "malformed": self.malformed,
-                           "last_track_ms": round(self.track_ms, 3)},
+                           "bad_camera_info": self.bad_camera_info, "search_frames": self.search_frames, "last_track_ms": round(self.track_ms, 3)},
             lambda: (WARN, f"{self.counts[TrackStatus.LOST]} lost frames") if self.counts[TrackStatus.LOST] else (OK, "tracking"),
         )
         if self.lateral_only:
@@ -153,15 +165,49 @@ class TrackerNode(Node):
 
     def _subscribe_when_connected(self) -> None:
         if self._subscription is None and self.position_pub.get_subscription_count() >= self.params["min_position_subscribers"]:
+            self.create_subscription(CameraInfo, TOPIC_CAMERA_INFO, self._on_camera_info, SENSOR_QOS)
             self._subscription = self.create_subscription(Image, TOPIC_IMAGE, self._on_image, SENSOR_QOS)
             self._ready_timer.cancel()
             self.get_logger().info(f"{self.position_pub.get_subscription_count()} position readers: subscribed to {TOPIC_IMAGE}")
 
-    def _lateral_only(self, frame: np.ndarray) -> tuple[int, np.ndarray, float]:
+    # --- images and their CameraInfo, matched by stamp ----------------------------------
+    def _on_camera_info(self, msg: CameraInfo) -> None:
+        key = stamp_key(msg.header.stamp)
+        for i, (_, image) in enumerate(self._pending):
+            if stamp_key(image.header.stamp) == key:
+                del self._pending[i]
+                self._process(image, msg)
+                return
+        self._infos[key] = msg
+        while len(self._infos) > 16:
+            self._infos.pop(next(iter(self._infos)))
+
+    def _on_image(self, msg: Image) -> None:
+        info = self._infos.pop(stamp_key(msg.header.stamp), None)
+        if info is not None:
+            self._process(msg, info)
+        else:
+            self._pending.append((time.monotonic(), msg))
+            self._flush_pending(keep_newest=True)
+
+    def _flush_pending(self, keep_newest: bool = False) -> None:
+        """Images whose CameraInfo has not come within camera_info_wait_s: LOST (never tracked without knowing the ROI)."""
+        deadline = time.monotonic() - self.params["camera_info_wait_s"]
+        while self._pending and (self._pending[0][0] < deadline or (keep_newest and len(self._pending) > 1)):
+            self._process(self._pending.pop(0)[1], None)
+
+    # --- tracking ------------------------------------------------------------------------
+    def _reject(self, reason: str, counter: str) -> tuple[int, np.ndarray, float]:
+        setattr(self, counter, getattr(self, counter) + 1)
+        self.counts[TrackStatus.LOST] += 1
+        self.get_logger().warning(f"frame LOST: {reason} ({getattr(self, counter)} {counter.replace('_', ' ')} so far)", throttle_duration_sec=1.0)
+        return BeadPosition.STATUS_LOST, self.last_valid_m, 0.0
+
+    def _lateral_only(self, frame: np.ndarray, window: ImageWindow) -> tuple[int, np.ndarray, float]:
         """Status, position and residual of a frame without z: LATERAL_ONLY (x, y fresh, z the last valid) or LOST."""
         lateral = self.tracker.lateral(frame)
         if isinstance(lateral, LateralResult):
-            xy = (IMAGE_TO_MEASUREMENT @ np.array([lateral.x_m, lateral.y_m, 0.0]))[:2]
+            xy = (IMAGE_TO_MEASUREMENT @ np.array([*window.to_measurement_m(lateral.x_m, lateral.y_m), 0.0]))[:2]
             if np.all(np.isfinite(xy)):
                 self.lateral_only_count += 1
                 self.last_valid_m = np.array([xy[0], xy[1], self.last_valid_m[2]])
@@ -171,30 +217,44 @@ class TrackerNode(Node):
         self.get_logger().warning(f"frame LOST: {reason}", throttle_duration_sec=1.0)
         return BeadPosition.STATUS_LOST, self.last_valid_m, 0.0
 
-    def _on_image(self, msg: Image) -> None:
-        started = time.perf_counter()
+    def _tracked(self, frame: np.ndarray, window: ImageWindow) -> tuple[int, np.ndarray, float]:
+        result = self.tracker.track(frame)
+        self.counts[result.status] += 1
+        status, residual = STATUS[result.status], result.z_chi2 if np.isfinite(result.z_chi2) else 0.0
+        if result.status == TrackStatus.TRACKING:
+            xyz = IMAGE_TO_MEASUREMENT @ np.array([*window.to_measurement_m(result.x_m, result.y_m), result.z_m])
+            if np.all(np.isfinite(xyz)):
+                self.last_valid_m = xyz
+                return status, xyz, residual
+            status = BeadPosition.STATUS_LOST  # the core never does this; keep the promise anyway
+        self.get_logger().warning(f"frame {result.status.name}: {result.reason}", throttle_duration_sec=1.0)
+        return status, self.last_valid_m, residual
+
+    def _measure(self, msg: Image, info: CameraInfo | None) -> tuple[int, np.ndarray, float]:
         frame = image_to_array(msg, self.tracker.config.encoding)
+        if frame is None:
+            return self._reject(f"malformed image or encoding {msg.encoding!r}", "malformed")
+        if info is None:
+            return self._reject("no camera_info with the image's stamp (the ROI's place on the sensor is unknown)", "bad_camera_info")
+        window = image_window(info, frame.shape, self.tracker.config.pixel_size_m)
+        if isinstance(window, str):
+            return self._reject(window, "bad_camera_info")
+        roi_px = tuple(int(v) for v in self.tracker.config.roi_px)
+        if frame.shape != roi_px:
+            cut = tracking_crop(frame, roi_px)
+            if cut is None:
+                return self._reject(f"image {frame.shape} smaller than the tracking ROI {roi_px}", "malformed")
+            self.search_frames += 1
+            frame, crop = cut
+            r = window.roi
+            window = ImageWindow(Roi(r.x_px + crop.x_px, r.y_px + crop.y_px, crop.width_px, crop.height_px), window.centre_px, window.pixel_size_m)
+        return self._lateral_only(frame, window) if self.lateral_only else self._tracked(frame, window)
+
+    def _process(self, msg: Image, info: CameraInfo | None) -> None:
+        started = time.perf_counter()
         out = BeadPosition()
         out.header.stamp, out.header.frame_id = msg.header.stamp, self.params["frame_id"]
-        if frame is None:
-            self.malformed += 1
-            self.get_logger().warning(f"malformed image or encoding {msg.encoding!r} ({self.malformed} so far)", throttle_duration_sec=1.0)
-            status, position, residual = BeadPosition.STATUS_LOST, self.last_valid_m, 0.0
-            self.counts[TrackStatus.LOST] += 1
-        elif self.lateral_only:
-            status, position, residual = self._lateral_only(frame)
-        else:
-            result = self.tracker.track(frame)
-            self.counts[result.status] += 1
-            status, residual = STATUS[result.status], result.z_chi2 if np.isfinite(result.z_chi2) else 0.0
-            xyz = IMAGE_TO_MEASUREMENT @ np.array([result.x_m, result.y_m, result.z_m])
-            if result.status == TrackStatus.TRACKING and np.all(np.isfinite(xyz)):
-                self.last_valid_m = position = xyz
-            else:
-                if result.status == TrackStatus.TRACKING:  # the core never does this; keep the promise anyway
-                    status = BeadPosition.STATUS_LOST
-                position = self.last_valid_m
-                self.get_logger().warning(f"frame {result.status.name}: {result.reason}", throttle_duration_sec=1.0)
+        status, position, residual = self._measure(msg, info)
         fill_xyz(out.position, position)
         fill_xyz(out.position_std_m, self.position_std_m)
         out.status, out.fit_residual = status, float(residual)

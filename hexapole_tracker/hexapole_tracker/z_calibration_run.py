@@ -33,6 +33,7 @@ import numpy as np  # noqa: E402
 
 from .calibration import build_z_model  # noqa: E402
 from .tracker import Tracker, TrackerConfig  # noqa: E402
+from .tracker_geometry import tracker_config  # noqa: E402
 from .z_model import ZModel  # noqa: E402
 
 
@@ -43,10 +44,8 @@ def stage_steps_m(half_range_m: float = 9.4e-6, step_m: float = 200e-9) -> np.nd
 
 
 def tracker_config_for(camera_config) -> TrackerConfig:
-    c = camera_config
-    return TrackerConfig(roi_px=tuple(c.roi_px), pixel_size_m=c.pixel_size_m, bit_depth=c.bit_depth, gain_e_per_adu=c.gain_e_per_adu,
-                         offset_adu=c.offset_adu, read_noise_e=c.read_noise_e,
-                         saturation_adu=min(c.full_well_e / c.gain_e_per_adu + c.offset_adu, float(c.max_adu)))
+    """The tracker's description of a simulated camera (its SensorGeometry)."""
+    return tracker_config(camera_config.sensor)
 
 
 def calibrate_offline(camera, stage_m, frames_per_step: int = 100, positions: int = 4, wander_m: float = 50e-9,

@@ -17,7 +17,7 @@ import pytest
 from hexapole_camera.image_sources import (
     CameraFrames, HarvestersSource, ImageSourceError, Roi, TIFF_CHUNK_PAGES, find_bead_rc, make_source, roi_centred_on_bead, to_mono,
 )
-from hexapole_sim.camera import BeadCamera, CameraConfig
+from hexapole_sim.camera import BeadCamera, camera_config
 
 RATE_HZ = 200.0
 
@@ -25,7 +25,7 @@ RATE_HZ = 200.0
 @pytest.fixture(scope="module")
 def frames16():
     """Simulated mono16 frames of a bead wandering about the ROI centre, 96 x 112 px."""
-    camera = BeadCamera(config=CameraConfig(roi_px=(96, 112)))
+    camera = BeadCamera(config=camera_config(roi_px=(96, 112)))
     rng = np.random.default_rng(6)
     return np.array([camera.sample_frame(camera.expected_image_e([x, y, z]), rng)
                      for x, y, z in zip(rng.uniform(-1e-6, 1e-6, 12), rng.uniform(-1e-6, 1e-6, 12), np.linspace(-3e-6, 3e-6, 12))])
@@ -97,7 +97,7 @@ def test_fixed_roi_crops_every_frame(tmp_path, frames16):
 
 @pytest.mark.parametrize("z_m", [0.0, -4e-6, 4e-6])
 def test_roi_centred_on_the_bead_of_the_first_frame(z_m):
-    config = CameraConfig(roi_px=(144, 176))  # the optics reach 12 um: half diagonal at most 238 px
+    config = camera_config(roi_px=(144, 176))  # the optics reach 12 um: half diagonal at most 238 px
     camera = BeadCamera(config=config)
     bead_xy_m = np.array([2.1e-6, -1.3e-6])
     frame = camera.sample_frame(camera.expected_image_e([*bead_xy_m, z_m]), np.random.default_rng(1))
@@ -154,10 +154,10 @@ def test_roi_outside_the_frame_or_malformed_is_refused(tmp_path, frames16):
     path = str(write_video(tmp_path / "frames.mkv", frames16[:2]))
     refused("reaches outside the 112 x 96 px frame", lambda: CameraFrames(make_source("video_file", path=path), roi=Roi(60, 0, 64, 64)))
     for values in ([1, 2, 3], [0, 0, -5, 10], [0.5, 0, 10, 10], [-1, 0, 10, 10]):
-        with pytest.raises(ImageSourceError, match="roi_px"):
+        with pytest.raises(ValueError, match="roi_px"):  # the shared sensor_geometry.Roi (the node refuses any ValueError)
             Roi.from_values(values)
     refused("needs the ROI's width and height", lambda: CameraFrames(make_source("video_file", path=path), centre_on_bead=True))
-    camera = BeadCamera(config=CameraConfig(roi_px=(96, 112)))
+    camera = BeadCamera(config=camera_config(roi_px=(96, 112)))
     corner = tmp_path / "corner.tif"  # a bead at column 95.5, row 77.5: no 64 x 64 ROI centred on it fits
     cv2.imwritemulti(str(corner), [camera.sample_frame(camera.expected_image_e([4e-6, 3e-6, 0.0]), np.random.default_rng(2))])
     refused("bead found at column 9[456], row 7[678] is too near the edge of the 112 x 96 px frame for a 64 x 64 px ROI",

@@ -28,7 +28,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from hexapole_control.ros_conventions import (
     CONTROL_QOS, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_IMAGE, msg_to_time, point_to_array, time_to_msg,
 )
-from hexapole_sim.camera import BeadCamera, CameraConfig
+from hexapole_sim.camera import BeadCamera, camera_config
 from hexapole_tracker.image_messages import IMAGE_QOS, image_message
 from hexapole_tracker.tracker_node import image_to_array
 
@@ -49,7 +49,7 @@ def roi_offset_m() -> np.ndarray:
 def rendered_frames(seed: int = 42):
     """FRAMES noisy mono16 frames of a bead at known positions relative to the ROI centre and focus."""
     rng = np.random.default_rng(seed)
-    camera = BeadCamera(config=CameraConfig(roi_px=FULL_PX))
+    camera = BeadCamera(config=camera_config(roi_px=FULL_PX))
     truth = np.column_stack([rng.uniform(-1e-6, 1e-6, FRAMES), rng.uniform(-1e-6, 1e-6, FRAMES), np.linspace(-2.5e-6, 2.5e-6, FRAMES)])
     frames = np.array([camera.sample_frame(camera.expected_image_e(p + roi_offset_m()), rng) for p in truth])
     return truth, frames

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.special import j0
 
-from hexapole_sim.camera import BeadCamera, CameraConfig, IlluminationDrift, defocus_position_m, interpolate_uniform
+from hexapole_sim.camera import BeadCamera, CameraConfig, IlluminationDrift, camera_config, defocus_position_m, interpolate_uniform
 from hexapole_sim.optics import BeadOptics, OpticsConfig
 
 
@@ -89,7 +89,7 @@ def test_noise_statistics_of_a_flat_field(camera):
 def test_full_well_and_bit_depth_clip(camera):
     frame = camera.sample_frame(np.full((16, 16), 1e6), np.random.default_rng(0))
     assert np.all(frame == round(camera.config.full_well_e / camera.config.gain_e_per_adu + camera.config.offset_adu))
-    mono8 = BeadCamera(camera.optics, CameraConfig(bit_depth=8, gain_e_per_adu=118.0, offset_adu=0.0))
+    mono8 = BeadCamera(camera.optics, camera_config(bit_depth=8, gain_e_per_adu=118.0, offset_adu=0.0))
     f8 = mono8.sample_frame(np.full((16, 16), 1e6), np.random.default_rng(0))
     assert f8.dtype == np.uint8 and mono8.config.encoding == "mono8"
 
@@ -128,11 +128,14 @@ def test_profiles_with_real_matrix_products_equal_the_complex_transform(optics):
 
 
 def test_camera_image_equals_np_interp_rendering(camera):
-    """expected_image_e samples the profile at every supersample's radius exactly as np.interp on optics.radii_m would."""
+    """The reference renderer samples the profile at every supersample's radius exactly as np.interp on optics.radii_m would."""
     position = np.array([[0.37e-6, -0.81e-6, -2.2e-6], [0.39e-6, -0.80e-6, -2.18e-6]])
     c, s = camera.config, camera.config.supersampling
     profiles = camera.optics.intensity(position[:, 2])
-    total = sum(np.interp(np.hypot(camera._y[:, None] - y, camera._x[None, :] - x), camera.optics.radii_m, p)
+    sub = ((np.arange(s) + 0.5) / s - 0.5) * c.pixel_size_m
+    y_m = ((np.arange(c.roi_px[0]) - (c.roi_px[0] - 1) / 2) * c.pixel_size_m)[:, None] + sub[None, :]
+    x_m = ((np.arange(c.roi_px[1]) - (c.roi_px[1] - 1) / 2) * c.pixel_size_m)[:, None] + sub[None, :]
+    total = sum(np.interp(np.hypot(y_m.ravel()[:, None] - y, x_m.ravel()[None, :] - x), camera.optics.radii_m, p)
                 for (x, y, _), p in zip(position, profiles))
     expected = total.reshape(c.roi_px[0], s, c.roi_px[1], s).mean(axis=(1, 3)) / len(position) * c.background_e
-    np.testing.assert_allclose(camera.expected_image_e(position), expected, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(camera.expected_image_supersampled_e(position), expected, rtol=1e-12, atol=1e-9)

@@ -11,6 +11,16 @@ import pytest
 from builtin_interfaces.msg import Time
 
 from hexapole_sim.simulator_node import image_message
+from hexapole_tracker.image_messages import camera_info_message
+from hexapole_tracker.sensor_geometry import SensorGeometry
+
+SENSOR = SensorGeometry()
+
+
+def send(node, image) -> None:
+    """The image after its CameraInfo (the tracking ROI about the sensor's centre), as the simulator publishes them."""
+    node._on_camera_info(camera_info_message(SENSOR.sensor_px, SENSOR.pixel_size_m, image.header.stamp, "hexapole_camera", SENSOR.centred_roi()))
+    node._on_image(image)
 
 
 @pytest.fixture
@@ -35,11 +45,11 @@ def test_lateral_only_positions(lateral_node, camera):
     truth = [(31e-9, -47e-9, -4e-6), (-12e-9, 25e-9, 0.0), (60e-9, 8e-9, 7e-6)]
     for i, xyz in enumerate(truth):
         frame = camera.sample_frame(camera.expected_image_e(xyz), rng)
-        node._on_image(image_message(frame, "mono16", Time(sec=1, nanosec=5_000_000 * i), "hexapole_camera"))
-    node._on_image(image_message(np.full((128, 128), 100, np.uint16), "mono16", Time(sec=2), "hexapole_camera"))  # dark: LOST
+        send(node, image_message(frame, "mono16", Time(sec=1, nanosec=5_000_000 * i), "hexapole_camera"))
+    send(node, image_message(np.full((128, 128), 100, np.uint16), "mono16", Time(sec=2), "hexapole_camera"))  # dark: LOST
     bad = image_message(frame, "mono16", Time(sec=3), "hexapole_camera")
     bad.encoding = "mono8"
-    node._on_image(bad)  # wrong encoding: LOST
+    send(node, bad)  # wrong encoding: LOST
     statuses = [m.status for m in published]
     assert statuses == [BeadPosition.STATUS_LATERAL_ONLY] * 3 + [BeadPosition.STATUS_LOST] * 2
     for msg, (x, y, _) in zip(published, truth):
