@@ -32,7 +32,8 @@ class ControllerNode(Node):
         self.params = declare_parameters(self, cp.DEFAULTS, cp.DESCRIPTIONS)
         self.inverse_model = cp.make_inverse_model(self.params)
         self.servo = cp.make_servo(self.params, self.inverse_model)
-        self.gate = SetpointGate(tuple(self.params["workspace_half_width_m"]), self.params["frame_id"])
+        self.gate = SetpointGate(tuple(self.params["workspace_half_width_m"]), self.params["frame_id"],
+                                 field_of_view_half_width_m=tuple(self.params["field_of_view_half_width_m"]), z_range_m=tuple(self.params["z_range_m"]))
         if self.gate.offer(self.params["initial_setpoint_m"], self.params["frame_id"]) is not None:
             raise ValueError(f"initial_setpoint_m {self.params['initial_setpoint_m']} is outside the workspace")
         self.shaper = ReferenceShaper(self.params["setpoint_max_speed_m_per_s"], self.params["sample_time_s"], self.gate.setpoint_m)

@@ -1,4 +1,5 @@
-"""Validation of setpoints: finite, inside the workspace box, in the measurement frame."""
+"""Validation of setpoints: finite, inside the workspace box, in the measurement frame, and (through images)
+where the camera can track the bead: inside its field of view and the z model's range."""
 
 from __future__ import annotations
 
@@ -20,6 +21,8 @@ class SetpointGate:
     frame_id: str = MEASUREMENT_FRAME_ID
     setpoint_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
     rejected: int = 0
+    field_of_view_half_width_m: tuple = (0.0, 0.0)  # x, y where the camera tracks the bead; 0: no limit of the camera's
+    z_range_m: tuple = (0.0, 0.0)  # [lo, hi] the z model measures, less a margin; lo == hi: no limit of a z model's
 
     def offer(self, point_m, frame_id: str) -> str | None:
         """Take a new setpoint (metres); returns None when accepted, else the reason it was refused."""
@@ -31,6 +34,12 @@ class SetpointGate:
             reason = f"non-finite setpoint {point.tolist()}"
         elif np.any(np.abs(point) > np.asarray(self.workspace_half_width_m)):
             reason = f"setpoint {point.tolist()} m outside the workspace box +-{list(self.workspace_half_width_m)} m"
+        elif any(0 < h < abs(v) for h, v in zip(self.field_of_view_half_width_m, point[:2])):
+            reason = (f"setpoint {point.tolist()} m outside the camera's field of view: the bead is tracked within "
+                      f"+-{list(self.field_of_view_half_width_m)} m in x, y")
+        elif self.z_range_m[0] < self.z_range_m[1] and not self.z_range_m[0] <= point[2] <= self.z_range_m[1]:
+            reason = (f"setpoint {point.tolist()} m outside the z model's range: z is measured in "
+                      f"[{self.z_range_m[0]:.4g}, {self.z_range_m[1]:.4g}] m")
         if reason is not None:
             self.rejected += 1
             return reason

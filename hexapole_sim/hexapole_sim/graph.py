@@ -51,6 +51,15 @@ class NodeProcess:
     env: dict | None = None  # added to the launcher's environment
 
 
+def measurable_setpoint_limits(z_model_file: str | None) -> dict[str, str]:
+    """The controller's field_of_view_half_width_m and z_range_m for the default sensor and this z model, as -p values."""
+    from hexapole_tracker.sensor_geometry import SensorGeometry
+    from hexapole_tracker.tracker_geometry import measurable_limits
+
+    lateral, z_range = measurable_limits(SensorGeometry(), z_model_file)
+    return {"field_of_view_half_width_m": f"[{lateral[0]!r}, {lateral[1]!r}]", "z_range_m": f"[{z_range[0]!r}, {z_range[1]!r}]"}
+
+
 class Graph:
     """The simulator, controller and coil-output nodes (and with_tracker: the tracker) as child processes.
 
@@ -74,6 +83,8 @@ class Graph:
                 extra["time_mode"] = time_mode
                 if with_tracker:
                     extra["measurement_backend"] = "camera"
+            if name == CONTROLLER and with_tracker:  # refuse setpoints the camera or the z model cannot measure
+                extra.update(measurable_setpoint_limits((overrides or {}).get(TRACKER, {}).get("z_model_file")))
             extra.update((overrides or {}).get(name, {}))
             command = [sys.executable, "-m", modules[name], "--ros-args", "--params-file", str(self.params_file)]
             for key, value in extra.items():
