@@ -18,6 +18,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import yaml
+
 SIMULATOR = "hexapole_simulator"
 CONTROLLER = "hexapole_controller"
 COIL_OUTPUT = "hexapole_coil_output"
@@ -51,12 +53,22 @@ class NodeProcess:
     env: dict | None = None  # added to the launcher's environment
 
 
+def _file_parameter(params_file: Path, node: str, name: str):
+    """One parameter of a node in a --params-file YAML, or None."""
+    sections = yaml.safe_load(params_file.read_text()) or {}
+    return ((sections.get(node) or {}).get("ros__parameters") or {}).get(name)
+
+
 def measurable_setpoint_limits(z_model_file: str | None) -> dict[str, str]:
-    """The controller's field_of_view_half_width_m and z_range_m for the default sensor and this z model, as -p values."""
+    """The controller's field_of_view_half_width_m and z_range_m for the default sensor and this z model, as -p values
+    (a z model that cannot be read sets no z limit here: the tracker node refuses it at start with the reason)."""
     from hexapole_tracker.sensor_geometry import SensorGeometry
     from hexapole_tracker.tracker_geometry import measurable_limits
 
-    lateral, z_range = measurable_limits(SensorGeometry(), z_model_file)
+    try:
+        lateral, z_range = measurable_limits(SensorGeometry(), z_model_file)
+    except (OSError, ValueError):
+        lateral, z_range = measurable_limits(SensorGeometry(), None)
     return {"field_of_view_half_width_m": f"[{lateral[0]!r}, {lateral[1]!r}]", "z_range_m": f"[{z_range[0]!r}, {z_range[1]!r}]"}
 
 
@@ -84,7 +96,9 @@ class Graph:
                 if with_tracker:
                     extra["measurement_backend"] = "camera"
             if name == CONTROLLER and with_tracker:  # refuse setpoints the camera or the z model cannot measure
-                extra.update(measurable_setpoint_limits((overrides or {}).get(TRACKER, {}).get("z_model_file")))
+                z_model_file = (overrides or {}).get(TRACKER, {}).get("z_model_file")
+                z_model_file = z_model_file or _file_parameter(self.params_file, TRACKER, "z_model_file")
+                extra.update(measurable_setpoint_limits(z_model_file))
             extra.update((overrides or {}).get(name, {}))
             command = [sys.executable, "-m", modules[name], "--ros-args", "--params-file", str(self.params_file)]
             for key, value in extra.items():

@@ -28,7 +28,7 @@ from hexapole_sim.graph import CONTROLLER
 from hexapole_sim.loop_theory import defaults, expected_loop
 from hexapole_tracker.z_calibration_run import calibrate_offline, stage_steps_m
 
-pytestmark = [pytest.mark.graph, pytest.mark.slow]
+pytestmark = pytest.mark.graph
 
 HOLD_S = 2.5
 TARGETS_UM = [(20.0, 0.0, 0.0), (-20.0, 15.0, 5.0), (45.0, -45.0, -8.0)]
@@ -42,6 +42,7 @@ def full_range_z_model(tmp_path_factory):
     return path
 
 
+@pytest.mark.slow  # about 90 s: 2700 frames through images and a full-range z model
 def test_the_bead_is_tracked_and_held_anywhere_in_the_field(tmp_path, full_range_z_model):
     speed = shaped_speed_m_per_s()  # the moves at half the force capacity's speed (about 40 um/s), as every experiment
     actions, at, previous = [Action(0.0, {"setpoint_max_speed_m_per_s": speed})], 0.3, np.zeros(3)
@@ -81,3 +82,15 @@ def test_the_bead_is_tracked_and_held_anywhere_in_the_field(tmp_path, full_range
               f"mean error {(segment.deviation_m.mean(axis=0)) * 1e9} nm")
         assert np.all(std > noiseless.measured_std_m - 4 * se) and np.all(std < resolution.measured_std_m + 4 * se)
         assert np.all(rms < 15e-9)
+
+
+@pytest.mark.parametrize("z_m", [4e-6])
+def test_a_setpoint_beyond_the_z_model_is_refused_through_images(tmp_path, z_model_file, z_m):
+    """With the +-3 um z model of conftest.py the launcher limits the controller's z setpoints to +-2.7 um: a setpoint
+    at 4 um, inside the +-9 um workspace box, is refused and the bead stays held at the origin (every frame TRACKING)."""
+    plan = Plan("beyond_the_z_model", 1.5, [Action(0.5, setpoint_m=(0.0, 0.0, z_m))])
+    run = load_run(run_plan(plan, tmp_path / "run", SessionOptions(measurement="camera", z_model_file=str(z_model_file), seed=3)))
+    assert np.all(run.status["reference_m"] == 0.0)
+    assert np.all(run.positions["status"] == 0)
+    log = (tmp_path / "run" / "logs" / "hexapole_controller.log").read_text()
+    assert "outside the z model's range" in log
