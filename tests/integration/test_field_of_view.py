@@ -94,3 +94,61 @@ def test_a_setpoint_beyond_the_z_model_is_refused_through_images(tmp_path, z_mod
     assert np.all(run.positions["status"] == 0)
     log = (tmp_path / "run" / "logs" / "hexapole_controller.log").read_text()
     assert "outside the z model's range" in log
+
+
+def test_a_bead_that_jumps_out_of_the_roi_is_searched_for_and_found(probe, params_file, tmp_path, z_model_file):
+    """A piezo-stage step of 9 um along x moves the bead's image by 9 um between two frames, out of the 12.8 um ROI:
+    the frame is LOST (never a wrong TRACKING position), the simulator's camera widens its ROI after 2 such frames
+    (logged), the tracker finds the bead in the search frame and the ROI follows it again within a few frames (the
+    output node's input timeout is 10 frames; for each LOST frame it applies its safe state at once). The controller then
+    pulls the bead back to its setpoint at up to the force capacity's speed (about 80 um/s); the motion blur of that
+    pull makes some frames LOST (the tracker's z match, not the ROI), and every frame published as TRACKING is
+    where the bead is: within 300 nm of the true position plus the stage offset (the instantaneous truth differs
+    from the exposure mean by up to v t_s / 4 = 100 nm at that speed)."""
+    from geometry_msgs.msg import PointStamped
+    from hexapole_msgs.msg import BeadPosition, CoilCurrents
+
+    from hexapole_control.ros_conventions import (
+        CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_STAGE_COMMAND, TOPIC_STAGE_STATE, TOPIC_TRUE_POSITION, point_to_array, stamp_key,
+    )
+    from hexapole_sim.graph import SIMULATOR, TRACKER, Graph
+
+    path = params_file({SIMULATOR: {"seed": 8, "min_position_subscribers": 3, "min_applied_subscribers": 2},
+                        TRACKER: {"z_model_file": str(z_model_file), "min_position_subscribers": 3}})
+    positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
+    applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
+    truth = probe.collect(PointStamped, TOPIC_TRUE_POSITION, CONTROL_QOS)
+    stage_state = probe.collect(PointStamped, TOPIC_STAGE_STATE, CONTROL_QOS)
+    stage = probe.node.create_publisher(PointStamped, TOPIC_STAGE_COMMAND, CONTROL_QOS)
+    with Graph(path, tmp_path / "logs", with_tracker=True):
+        probe.wait_for(lambda: len(positions) >= 100, 60, "100 tracked frames")
+        mark = len(positions)
+        command = PointStamped()
+        command.header.frame_id, command.point.x = "hexapole_measurement", 9e-6
+        stage.publish(command)
+        probe.wait_for(lambda: len(positions) >= mark + 300, 60, "300 frames after the stage step")
+    log = (tmp_path / "logs" / "hexapole_simulator.log").read_text()
+    assert "searching a (384, 384) px ROI" in log and "bead found again" in log
+    after = positions[mark:]
+    status = np.array([m.status for m in after])
+    offset_at = {stamp_key(m.header.stamp): point_to_array(m.point) for m in stage_state}
+    true_at = {stamp_key(m.header.stamp): point_to_array(m.point) for m in truth}
+    first_lost = int(np.argmax(status != BeadPosition.STATUS_TRACKING))
+    found = first_lost + int(np.argmax(status[first_lost:] == BeadPosition.STATUS_TRACKING))
+    offsets = np.array([offset_at[stamp_key(m.header.stamp)][0] for m in after])
+    print(f"\nafter the stage step: frames {first_lost} .. {found - 1} LOST, then tracked; "
+          f"{np.count_nonzero(status[found:] != BeadPosition.STATUS_TRACKING)} more LOST during the pull back")
+    assert offsets[first_lost] == 9e-6 and np.all(offsets[:first_lost] == 0.0)  # LOST from the first frame after the step
+    assert 1 <= found - first_lost <= 4  # the search found it within a few frames (the safe-state timeout is 10)
+    checked = 0
+    for m, s in zip(after, status):
+        key = stamp_key(m.header.stamp)
+        if s == BeadPosition.STATUS_TRACKING and key in true_at and key in offset_at:
+            assert np.all(np.abs(point_to_array(m.position) - true_at[key] - offset_at[key]) < 300e-9)
+            checked += 1
+    assert checked > 200
+    # The output node answers each LOST frame with its safe state at once (zero current for that frame); the
+    # trap survives: after the pull the bead is held at the setpoint again, every frame TRACKING.
+    tail = np.array([point_to_array(m.position) for m in after[-100:]])
+    assert np.all(status[-100:] == BeadPosition.STATUS_TRACKING) and np.all(np.abs(tail.mean(axis=0)) < 200e-9)
+    print(f"{sum(m.safe_state for m in applied[mark:])} applied currents in the safe state")
