@@ -2,7 +2,11 @@
 
 Publishes /hexapole/camera/image_raw (sensor_msgs/Image, mono8 or mono16) and
 /hexapole/camera/camera_info, the same messages as the simulator's camera
-backend (hexapole_tracker.image_messages). The frames come from
+backend (hexapole_tracker.image_messages): CameraInfo describes the source's
+whole frame (the sensor) and CameraInfo.roi the window published, a fixed
+roi_px, or with roi_follows_bead a tracking ROI cut from each whole frame about
+the tracker's last position (hexapole_tracker.roi_follower; a wider search ROI
+after lost frames). The frames come from
 hexapole_camera.image_sources (backend, device or path, ROI); a
 misconfigured source is refused at start with the reason (exit code 2), and
 a missing driver is never replaced by the simulator.
@@ -28,9 +32,15 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
 
-from hexapole_control.ros_conventions import TOPIC_CAMERA_INFO, TOPIC_IMAGE, declare_parameters, msg_to_time, time_to_msg
+from hexapole_msgs.msg import BeadPosition
+
+from hexapole_control.ros_conventions import (
+    CONTROL_QOS, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_IMAGE, declare_parameters, msg_to_time, point_to_array, time_to_msg,
+)
 from hexapole_control.ros_diagnostics import OK, WARN, NodeDiagnostics
 from hexapole_tracker.image_messages import IMAGE_QOS, camera_info_message, image_message
+from hexapole_tracker.roi_follower import RoiFollower
+from hexapole_tracker.sensor_geometry import SensorGeometry
 
 from .image_sources import BACKENDS, CameraFrames, ImageSourceError, Roi, make_source
 
@@ -42,6 +52,10 @@ DEFAULTS = {
     "cti_file": "",
     "roi_px": (0, 0, 0, 0),
     "roi_centre_on_bead": False,
+    "roi_follows_bead": False,
+    "tracking_roi_px": (128, 128),
+    "search_roi_px": (384, 384),
+    "search_after_lost_frames": 2,
     "pixel_size_m": 100e-9,
     "frame_rate_hz": 0.0,
     "start_time_s": 0.0,
@@ -58,6 +72,11 @@ DESCRIPTIONS = {
     "cti_file": "harvesters: the GenTL producer (.cti); empty: the first one in GENICAM_GENTL64_PATH",
     "roi_px": "ROI [x, y, width, height] in pixels, x, y the top-left column and row; all zero: the whole frame",
     "roi_centre_on_bead": "centre an ROI of roi_px's width and height on the bead of the first frame (x, y ignored)",
+    "roi_follows_bead": "cut each frame to a tracking_roi_px ROI centred on the tracker's last position (/hexapole/bead/position), "
+                        "searching a search_roi_px ROI after search_after_lost_frames frames without one (roi_px must be all zero)",
+    "tracking_roi_px": "roi_follows_bead: rows, columns of the ROI (the z model's)",
+    "search_roi_px": "roi_follows_bead: rows, columns of the ROI that searches for a lost bead",
+    "search_after_lost_frames": "roi_follows_bead: positions in a row without a fresh x, y before the search starts",
     "pixel_size_m": "pixel size at the sample, m (camera_info; the tracker's z model must have the same)",
     "frame_rate_hz": "files: playback rate and time base of the stamps, Hz (0: the file's own rate)",
     "start_time_s": "files: stamp of the first frame, s (0: the ROS clock when it is published)",
@@ -86,6 +105,7 @@ class CameraNode(Node):
         self.frames.start()  # ImageSourceError (a ValueError): refused with the reason
         self.image_pub = self.create_publisher(Image, TOPIC_IMAGE, IMAGE_QOS)
         self.info_pub = self.create_publisher(CameraInfo, TOPIC_CAMERA_INFO, IMAGE_QOS)
+        self.follower = self._make_follower() if p["roi_follows_bead"] else None
         self.published = 0
         self.missing = 0  # live: reads that gave no frame
         self.resyncs = 0  # files: playback re-anchored to the clock after falling behind
@@ -109,13 +129,43 @@ class CameraNode(Node):
                                f"ROI {self._roi_text()} -> {cols} x {rows} px {p['encoding']}, "
                                f"{self.frames.frame_rate_hz:g} frames/s" + (" (loop)" if p["loop"] and source.is_file else ""))
 
+    def _make_follower(self) -> RoiFollower:
+        """The ROI follower of the whole frames (the sensor: the source's frame size); the tracker's positions move it."""
+        if self.frames.roi is not None:
+            raise ValueError("roi_follows_bead cuts the whole frame: leave roi_px all zero and roi_centre_on_bead false")
+        p = self.params
+        sensor = SensorGeometry(sensor_px=self.frames.frame_size_px, pixel_size_m=p["pixel_size_m"], roi_px=tuple(p["tracking_roi_px"]),
+                                bit_depth=self.frames.bit_depth)
+        follower = RoiFollower(sensor, tuple(p["search_roi_px"]), int(p["search_after_lost_frames"]))
+        self._follower_lock = threading.Lock()
+        self.create_subscription(BeadPosition, TOPIC_BEAD_POSITION, self._on_tracked_position, CONTROL_QOS)
+        return follower
+
+    def _on_tracked_position(self, msg: BeadPosition) -> None:
+        fresh = msg.status in (BeadPosition.STATUS_TRACKING, BeadPosition.STATUS_LATERAL_ONLY)
+        with self._follower_lock:
+            note = self.follower.update(fresh, point_to_array(msg.position))
+        if note and self.follower.searching:
+            self.get_logger().warning(note)
+        elif note:
+            self.get_logger().info(note)
+
     def _roi_text(self) -> str:
+        if self.follower is not None:
+            return f"{self.follower.sensor.roi_px[1]} x {self.follower.sensor.roi_px[0]} following the bead"
         r = self.frames.roi
         return "whole frame" if r is None else f"x {r.x_px}, y {r.y_px}, {r.width_px} x {r.height_px}"
 
     def _publish(self, frame: np.ndarray, stamp_s: float) -> None:
+        """The frame (the ROI's pixels, or the whole frame cut to the follower's ROI) and its CameraInfo: the sensor is the
+        source's whole frame, CameraInfo.roi the window published."""
         stamp, frame_id = time_to_msg(max(stamp_s, 0.0)), self.params["camera_frame_id"]
-        self.info_pub.publish(camera_info_message(frame.shape, self.params["pixel_size_m"], stamp, frame_id))
+        roi = self.frames.roi
+        if self.follower is not None:
+            with self._follower_lock:
+                roi = self.follower.roi()
+            frame = np.ascontiguousarray(roi.crop(frame))
+        self.info_pub.publish(camera_info_message(self.frames.frame_size_px, self.params["pixel_size_m"], stamp, frame_id, roi))
         self.image_pub.publish(image_message(frame, self.params["encoding"], stamp, frame_id))
         self.published += 1
         self.diagnostics.tick()

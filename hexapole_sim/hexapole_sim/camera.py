@@ -28,6 +28,9 @@ from .optics import BeadOptics
 from .pixel_profile_table import PixelProfileTable, pixel_profile_table
 
 
+RENDERERS = ("table", "reference")
+
+
 @dataclass(frozen=True)
 class CameraConfig:
     """sCMOS camera and illumination, SI units (docs/tracking.md "Camera" justifies the defaults).
@@ -44,6 +47,7 @@ class CameraConfig:
     exposure_time_s: float = 0.005
     poisson_below_e: float = 1000.0  # shot noise: Poisson draws below this mean, Gaussian N(mu, mu) at and above (inf: always Poisson)
     table_half_range_m: float = 16e-6  # the fast renderer's precomputed |z| range; beyond it the reference renderer
+    renderer: str = "table"  # "table" (precomputed pixel profiles) or "reference" (the optics at every frame: issue 3's renderer, for comparisons)
 
     def __post_init__(self) -> None:
         if not isinstance(self.sensor, SensorGeometry):
@@ -54,6 +58,8 @@ class CameraConfig:
                 raise ValueError(f"CameraConfig.{name} must be finite and positive, got {value!r}")
         if not self.poisson_below_e >= 0:
             raise ValueError("poisson_below_e must be >= 0")
+        if self.renderer not in RENDERERS:
+            raise ValueError(f"renderer must be one of {RENDERERS}, got {self.renderer!r}")
         if self.supersampling < 1:
             raise ValueError(f"supersampling must be >= 1, got {self.supersampling!r}")
         if not 0 < self.exposure_time_s <= 1.0 / self.frame_rate_hz:
@@ -122,20 +128,20 @@ class BeadCamera:
     (hexapole_sim.pixel_profile_table: about 0.1 ms per sub-step of a 128 px ROI),
     and with the reference renderer expected_image_supersampled_e (the optics'
     I(r; z) at every call, s x s samples per pixel: about 1.7 ms per sub-step) when
-    a z lies outside the table; the two agree to 1e-4 of the background
-    (tests/sim/test_fast_renderer.py).
+    a z lies outside the table or config.renderer is "reference" (then the table
+    only for images beyond the optics' reach, such as a search ROI); the two agree
+    to 2e-4 of the background (tests/sim/test_fast_renderer.py).
     """
 
     def __init__(self, optics: BeadOptics | None = None, config: CameraConfig = CameraConfig()) -> None:
         self.optics = optics if optics is not None else BeadOptics()
-        self.config = c = config
+        self.config = config
         radii = self.optics.radii_m
         self._radial_step_m = step = float(radii[1] - radii[0])
         if not np.allclose(np.diff(radii), step, rtol=1e-9, atol=0.0):
             raise ValueError("the optics' radial grid must be uniform")
         self._first_radius_steps = float(radii[0] / step)
         self._sample_grids: dict = {}
-        self._supersampled_grid(tuple(int(v) for v in c.roi_px))  # ValueError now for a ROI beyond the optics' reach
         self._table: PixelProfileTable | None = None
 
     @property
@@ -170,9 +176,10 @@ class BeadCamera:
         """
         positions = self._checked_positions(position_m, illumination_scale)
         rows, cols = self._shape(shape_px)
-        table = self.table if self.table.covers(positions[:, 2]) else None
-        if table is None:
+        covered = self.table.covers(positions[:, 2])
+        if not covered or (self.config.renderer == "reference" and self._within_reach((rows, cols))):
             return self.expected_image_supersampled_e(positions, illumination_scale, (rows, cols))
+        table = self.table
         step = self._radial_step_m
         pixel_steps = self.config.pixel_size_m / step
         y_steps = (np.arange(rows) - (rows - 1) / 2) * pixel_steps
@@ -203,6 +210,10 @@ class BeadCamera:
         total *= self.config.background_e * illumination_scale / len(positions)
         return total
 
+    def _within_reach(self, shape_px: tuple[int, int]) -> bool:
+        """True when an image of this shape fits the optics' radial reach (the reference renderer's condition)."""
+        return np.hypot(*shape_px) / 2 * self.config.pixel_size_m + self.config.pixel_size_m <= self.optics.radii_m[-1]
+
     def _supersampled_grid(self, shape_px: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
         """Sample coordinates (rows * s, cols * s) of the reference renderer, in radial steps."""
         if shape_px not in self._sample_grids:
@@ -211,8 +222,7 @@ class BeadCamera:
             sub = ((np.arange(s) + 0.5) / s - 0.5) * c.pixel_size_m
             y = (np.arange(rows) - (rows - 1) / 2) * c.pixel_size_m
             x = (np.arange(cols) - (cols - 1) / 2) * c.pixel_size_m
-            half_diagonal = np.hypot(rows, cols) / 2 * c.pixel_size_m + c.pixel_size_m
-            if half_diagonal > self.optics.radii_m[-1]:
+            if not self._within_reach(shape_px):
                 raise ValueError("the ROI's half diagonal exceeds the optics' max_radius_m")
             step = self._radial_step_m
             self._sample_grids[shape_px] = ((y[:, None] + sub[None, :]).ravel() / step, (x[:, None] + sub[None, :]).ravel() / step)

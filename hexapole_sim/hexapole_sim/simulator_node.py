@@ -7,7 +7,10 @@ measurement of frame k - d, by `measurement_backend`:
   - 'camera': /hexapole/camera/image_raw (sensor_msgs/Image, mono16) and
     /hexapole/camera/camera_info, rendered by hexapole_sim.image_backend from
     the exposure's substep positions; the tracker node turns them into
-    /hexapole/bead/position with the image's stamp.
+    /hexapole/bead/position with the image's stamp. Each image is a ROI of
+    the camera's sensor (CameraInfo.roi) that follows the tracker's positions
+    (hexapole_tracker.roi_follower; a wider search ROI for a lost bead): this
+    node then also reads /hexapole/bead/position.
 Subscribes /hexapole/coil_currents/applied and /hexapole/stage/command; with
 every frame it publishes /hexapole/stage/state, the stage offset added to that
 frame, with the frame's stamp (a reader selects frames taken after a stage

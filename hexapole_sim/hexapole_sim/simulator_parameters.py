@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from hexapole_control.actuator_geometry import MEASUREMENT_FRAME_ID
 from hexapole_control.bead import BeadProperties
 
@@ -51,6 +53,7 @@ DEFAULTS = {
     "camera_roi_follows_bead": True,
     "camera_search_roi_px": (384, 384),
     "camera_search_after_lost_frames": 2,
+    "camera_renderer": "table",
 }
 DESCRIPTIONS = {
     "time_mode": "'lockstep' (this node owns /clock, one sample per answered frame) or 'realtime' (wall clock)",
@@ -88,6 +91,8 @@ DESCRIPTIONS = {
     "camera_roi_follows_bead": "camera backend: centre each frame's ROI on the tracker's last position (false: fixed about the origin)",
     "camera_search_roi_px": "camera backend: rows, columns of the wider ROI that searches for a lost bead",
     "camera_search_after_lost_frames": "camera backend: frames in a row without a tracked position before the search starts",
+    "camera_renderer": "camera backend: 'table' (precomputed pixel profiles, about 0.6 ms per frame) or 'reference' "
+                       "(the optics at every frame with Poisson noise at every pixel, about 4 ms: the earlier renderer, for comparisons)",
 }
 
 
@@ -107,7 +112,9 @@ def make_camera_backend(params: dict):
     from .camera import CameraConfig
     from .image_backend import CameraBackend
 
+    reference = params["camera_renderer"] == "reference"
     config = CameraConfig(camera_sensor(params), background_e=float(params["camera_background_e"]), frame_rate_hz=1.0 / params["sample_time_s"],
+                          renderer=params["camera_renderer"], poisson_below_e=np.inf if reference else CameraConfig.poisson_below_e,
                           exposure_time_s=params["exposure_time_s"] if params["exposure_time_s"] > 0 else params["sample_time_s"])
     return CameraBackend(seed=int(params["seed"]), config=config)
 

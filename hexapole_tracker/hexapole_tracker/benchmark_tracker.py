@@ -29,7 +29,7 @@ import subprocess
 import sys
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -230,21 +230,37 @@ def calibration_stacks(camera: BeadCamera, frames_per_step: int, rng) -> list[np
 
 
 def time_renders(camera: BeadCamera, count: int, rng) -> dict:
-    """Per-call ms: expected image of an exposure with 1 and 2 substeps (the simulator's default), and a noisy frame from mu."""
-    out = {"expected image, 1 substep": [], "expected image, 2 substeps (simulator default)": [], "noisy frame from mu": []}
+    """Per-call ms, before (the reference renderer and Poisson noise at every pixel, the model of issue 3) and after
+    (the precomputed pixel-profile table and Gaussian shot noise at and above 1000 e-, issue 10) in the same run:
+    expected image of an exposure with 1 and 2 substeps (the simulator's default), a noisy frame from mu, and the
+    whole frame the simulator renders (2 substeps and noise); the ratio before / after of the whole frame last."""
+    before = BeadCamera(camera.optics, replace(camera.config, poisson_below_e=np.inf))
+    camera.table  # built once per process (about 1 s), outside the timing
+    labels = ["after: expected image, 1 substep", "after: expected image, 2 substeps", "after: noisy frame from mu",
+              "after: frame (2 substeps + noise)", "before: expected image, 2 substeps", "before: noisy frame from mu",
+              "before: frame (2 substeps + noise)"]
+    out = {label: [] for label in labels}
+
+    def timed(label, call):
+        t = time.perf_counter()
+        value = call()
+        out[label].append(time.perf_counter() - t)
+        return value
+
     for _ in range(count):
         position = np.array([rng.uniform(-1e-6, 1e-6), rng.uniform(-1e-6, 1e-6), rng.uniform(-9e-6, 9e-6)])
         path = np.array([position, position + rng.normal(0.0, 20e-9, 3)])
-        t = time.perf_counter()
-        camera.expected_image_e(position)
-        out["expected image, 1 substep"].append(time.perf_counter() - t)
-        t = time.perf_counter()
-        mu = camera.expected_image_e(path)
-        out["expected image, 2 substeps (simulator default)"].append(time.perf_counter() - t)
-        t = time.perf_counter()
-        camera.sample_frame(mu, rng)
-        out["noisy frame from mu"].append(time.perf_counter() - t)
-    return {k: np.array(v) * 1e3 for k, v in out.items()}
+        timed("after: expected image, 1 substep", lambda: camera.expected_image_e(position))
+        mu = timed("after: expected image, 2 substeps", lambda: camera.expected_image_e(path))
+        timed("after: noisy frame from mu", lambda: camera.sample_frame(mu, rng))
+        timed("after: frame (2 substeps + noise)", lambda: camera.sample_frame(camera.expected_image_e(path), rng))
+        mu = timed("before: expected image, 2 substeps", lambda: before.expected_image_supersampled_e(path))
+        timed("before: noisy frame from mu", lambda: before.sample_frame(mu, rng))
+        timed("before: frame (2 substeps + noise)", lambda: before.sample_frame(before.expected_image_supersampled_e(path), rng))
+    result = {k: np.array(v) * 1e3 for k, v in out.items()}
+    ratio = np.median(result["before: frame (2 substeps + noise)"]) / np.median(result["after: frame (2 substeps + noise)"])
+    result[f"ratio of the frame medians, before / after: {ratio:.1f}"] = np.array([ratio])
+    return result
 
 
 def run_roi(roi: int, args, magtrack, trackpy, rng) -> RoiResult:
@@ -338,7 +354,10 @@ def _report(results: list[RoiResult], args, notes: list[str], started: str, load
     print("| --- | --- | --- | --- |")
     for r in results:
         for label, ms in r.render_ms.items():
-            print(f"| {r.roi} | {label} | {np.median(ms):.2f} | {_p(ms, 99):.2f} |")
+            if label.startswith("ratio"):
+                print(f"| {r.roi} | {label} | | |")
+            else:
+                print(f"| {r.roi} | {label} | {np.median(ms):.2f} | {_p(ms, 99):.2f} |")
 
     print("\n### Tracker latency per single frame (Tracker.track, ms; static-bead frames at every z)\n")
     print("| ROI (px) | frames | median | p99 | statuses |")

@@ -1,8 +1,12 @@
 """Tracker node: camera images in, 3-D bead positions out (paper Sec. III).
 
-Subscribes /hexapole/camera/image_raw (sensor_msgs/Image, sensor-data QoS),
-tracks each frame on its own with hexapole_tracker.tracker.Tracker and the z
-model of the parameter `z_model_file`, and publishes
+Subscribes /hexapole/camera/image_raw (sensor_msgs/Image, sensor-data QoS)
+and /hexapole/camera/camera_info, pairs each image with the CameraInfo of its
+stamp (where its ROI lies on the sensor: docs/field-of-view.md), tracks each
+frame on its own with hexapole_tracker.tracker.Tracker and the z model of the
+parameter `z_model_file` (an image larger than the model's ROI, a search
+frame, is cut to a ROI about its bead first), maps the result through the
+CameraInfo (roi, K) to the measurement frame, and publishes
 /hexapole/bead/position (hexapole_msgs/BeadPosition, metres in the
 measurement frame) with the image's stamp, which the controller copies into
 its answer (lock-step matching). Status: TRACKING (x, y, z finite), or
@@ -16,7 +20,10 @@ never has one) and position_std_m.z = inf. Only a controller in 'lateral'
 mode acts on such positions.
 
 A missing, corrupt or mismatched z model (ROI, pixel size, bins) stops the
-node at start with the reason. Lock-step: the image subscription is created
+node at start with the reason. An image without its CameraInfo (after
+camera_info_wait_s), or whose CameraInfo has another pixel size, a roi off
+the sensor or of another size than the image, is LOST, counted
+(bad_camera_info) and logged. Lock-step: the image subscription is created
 only once `min_position_subscribers` readers (controller, output node, any
 recorder) see this node's positions, so the simulator, which waits for an
 image subscriber, starts when the whole chain is connected.

@@ -5,7 +5,8 @@ Frames: the simulator's camera model (hexapole_sim.camera) renders a static bead
 144 x 176 px frame; the camera node crops the z model's 128 x 128 ROI out of it (roi_px). Codec: FFV1, lossless,
 GRAY16LE in Matroska, so the camera node's frames are the rendered ones bit for bit (checked on the wire) and the
 tracker, a deterministic function of the frame, must give identical positions: the tolerance is zero. The true
-positions check the chain's geometry (ROI offset, axes) on top. The tracker reads best effort, so a frame may be
+positions check the chain's geometry (ROI offset, axes) on top: the tracker maps the ROI through CameraInfo.roi to
+the whole frame's coordinates (its centre is the origin), as it does for the simulator's sensor. The tracker reads best effort, so a frame may be
 missed while discovery settles: the camera node loops the video and the test publisher resends what was missed,
 until every frame has a position by both paths (and every pass gives the same one).
 
@@ -29,7 +30,8 @@ from hexapole_control.ros_conventions import (
     CONTROL_QOS, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_IMAGE, msg_to_time, point_to_array, time_to_msg,
 )
 from hexapole_sim.camera import BeadCamera, camera_config
-from hexapole_tracker.image_messages import IMAGE_QOS, image_message
+from hexapole_tracker.image_messages import IMAGE_QOS, camera_info_message, image_message
+from hexapole_tracker.sensor_geometry import Roi
 from hexapole_tracker.tracker_node import image_to_array
 
 FRAMES = 40
@@ -103,11 +105,14 @@ def test_video_through_the_camera_node_gives_the_positions_of_the_direct_frames(
         camera.terminate()
         # the same frames, cropped with numpy, straight from a test publisher; any the tracker missed are sent again
         publisher = probe.node.create_publisher(Image, TOPIC_IMAGE, IMAGE_QOS)
+        info_publisher = probe.node.create_publisher(CameraInfo, TOPIC_CAMERA_INFO, IMAGE_QOS)
         probe.wait_for(lambda: publisher.get_subscription_count() >= 2, 30, "the tracker subscribing to the test publisher")
         for _ in range(5):
             seen = by_frame(positions, DIRECT_START_S)
             for i in (i for i in range(FRAMES) if i not in seen):
-                publisher.publish(image_message(crops[i], "mono16", time_to_msg(DIRECT_START_S + i / RATE_HZ), "hexapole_camera"))
+                stamp = time_to_msg(DIRECT_START_S + i / RATE_HZ)
+                info_publisher.publish(camera_info_message(FULL_PX, PIXEL_M, stamp, "hexapole_camera", Roi(x, y, width, height)))
+                publisher.publish(image_message(crops[i], "mono16", stamp, "hexapole_camera"))
                 time.sleep(1.0 / RATE_HZ)
             time.sleep(0.5)
         assert len(by_frame(positions, DIRECT_START_S)) == FRAMES
@@ -124,7 +129,9 @@ def test_video_through_the_camera_node_gives_the_positions_of_the_direct_frames(
         assert all(np.array_equal(image_to_array(m, "mono16"), crops[i]) for m in messages), i
     info = by_frame(infos, CAMERA_START_S)
     assert len(info) == FRAMES
-    assert (info[0][0].width, info[0][0].height) == (width, height) and info[0][0].k[0] == pytest.approx(1 / PIXEL_M)
+    assert (info[0][0].width, info[0][0].height) == (FULL_PX[1], FULL_PX[0]) and info[0][0].k[0] == pytest.approx(1 / PIXEL_M)
+    r = info[0][0].roi
+    assert (r.x_offset, r.y_offset, r.width, r.height) == ROI  # the whole frame is the sensor, the ROI its window
 
     via_camera, direct = by_frame(positions, CAMERA_START_S), by_frame(positions, DIRECT_START_S)
     loops = max(len(m) for m in via_camera.values())
@@ -135,11 +142,51 @@ def test_video_through_the_camera_node_gives_the_positions_of_the_direct_frames(
             assert m.status == reference.status, i
             assert point_to_array(m.position).tolist() == point_to_array(reference.position).tolist(), i
             assert m.fit_residual == reference.fit_residual, i
-    error = np.array([point_to_array(direct[i][0].position) for i in range(FRAMES)]) - truth
+    error = np.array([point_to_array(direct[i][0].position) for i in range(FRAMES)]) - (truth + roi_offset_m())  # whole-frame coordinates
     print(f"\n{sum(map(len, via_camera.values()))} positions via the camera node (up to {loops} per frame), all equal to the direct ones")
     print(f"tracked - true (static bead, small z model): rms {np.sqrt((error**2).mean(axis=0)) * 1e9} nm, "
           f"max {np.abs(error).max(axis=0) * 1e9} nm")
     assert np.all(np.abs(error[:, :2]) < 3e-9) and np.all(np.abs(error[:, 2]) < 10e-9)
+
+
+def test_the_camera_node_roi_follows_a_moving_bead(probe, tmp_path, z_model_file):
+    """Issue 10 with a real backend: a TIFF stack of 256 x 384 px frames (the sensor) in which the bead walks 12 um
+    along x and 4 um along y; with roi_follows_bead the camera node cuts each frame to a 128 x 128 px ROI about the
+    tracker's last position, so the bead is tracked across a field larger than the ROI: every frame whose ROI was
+    placed by a tracked position is TRACKING, in whole-frame coordinates within 3 nm (x, y) and 10 nm (z) of the truth."""
+    rng = np.random.default_rng(6)
+    frames_px = (256, 384)
+    camera = BeadCamera(config=camera_config(roi_px=frames_px))
+    count = 60
+    truth = np.column_stack([np.linspace(-6e-6, 6e-6, count), np.linspace(2e-6, -2e-6, count), np.linspace(-2e-6, 2e-6, count)])
+    stack = tmp_path / "walk.tif"
+    cv2.imwritemulti(str(stack), [camera.sample_frame(camera.expected_image_e(p), rng) for p in truth])
+    positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
+    infos = probe.collect(CameraInfo, TOPIC_CAMERA_INFO, CONTROL_QOS)
+    log = open(tmp_path / "nodes.log", "ab")
+    # the tracker subscribes to images once the camera node and the probe read its positions; the camera plays once the tracker reads
+    tracker = node("hexapole_tracker.tracker_node", log, z_model_file=str(z_model_file), min_position_subscribers=2)
+    camera_node = node("hexapole_camera.camera_node", log, backend="tiff_stack", path=str(stack), roi_follows_bead="true",
+                       frame_rate_hz=RATE_HZ, start_time_s=CAMERA_START_S, min_subscribers=1)
+    try:
+        probe.wait_for(lambda: len(positions) >= count - 2, 90, f"positions of the {count} frames")
+    finally:
+        for process in (camera_node, tracker):
+            process.terminate()
+        for process in (camera_node, tracker):
+            process.wait(timeout=10)
+        log.close()
+    by_index = {int(round((msg_to_time(m.header.stamp) - CAMERA_START_S) * RATE_HZ)): m for m in positions}
+    rois = [m.roi for m in infos]
+    moved = [r for r in rois if r.x_offset != rois[0].x_offset]
+    assert len(moved) > count / 2  # the ROI moved with the bead
+    tracked = [k for k in sorted(by_index) if k >= 2]  # the first frames' ROI was placed before any position
+    assert len(tracked) >= count - 4
+    for k in tracked:
+        m = by_index[k]
+        assert m.status == BeadPosition.STATUS_TRACKING, k
+        error = point_to_array(m.position) - truth[k]
+        assert np.all(np.abs(error[:2]) < 3e-9) and abs(error[2]) < 10e-9, (k, error)
 
 
 def test_misconfigured_camera_nodes_stop_at_start_with_the_reason(tmp_path):

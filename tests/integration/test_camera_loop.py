@@ -66,7 +66,7 @@ def test_camera_loop_traps_the_bead(probe, params_file, tmp_path, z_model_file):
 
 
 def test_replayed_images_reproduce_the_recorded_positions(probe, params_file, tmp_path, z_model_file):
-    """Issue 5: images recorded from a live camera loop, written to an MCAP bag and replayed by the player into a
+    """Issue 5: images (and their CameraInfo: the ROI's place on the sensor) recorded from a live camera loop, written to an MCAP bag and replayed by the player into a
     fresh tracker with the same z model, give the positions the live tracker published, frame by frame; replayed into
     a tracker with another z model (another calibration of the same camera) they are re-analysed: new positions,
     as close to the true bead as the live ones."""
@@ -74,10 +74,10 @@ def test_replayed_images_reproduce_the_recorded_positions(probe, params_file, tm
     import sys
 
     from rclpy.serialization import serialize_message
-    from sensor_msgs.msg import Image
+    from sensor_msgs.msg import CameraInfo, Image
 
     from hexapole_bag.bag_writer import BagWriter
-    from hexapole_control.ros_conventions import TOPIC_IMAGE
+    from hexapole_control.ros_conventions import TOPIC_CAMERA_INFO, TOPIC_IMAGE
     from hexapole_sim.camera import BeadCamera
     from hexapole_tracker.z_calibration_run import calibrate_offline, stage_steps_m
 
@@ -85,6 +85,7 @@ def test_replayed_images_reproduce_the_recorded_positions(probe, params_file, tm
     path = params_file({SIMULATOR: {"seed": 9, "max_ticks": frames, "min_position_subscribers": 3, "min_image_subscribers": 2},
                         TRACKER: {"z_model_file": str(z_model_file), "min_position_subscribers": 3}})
     images = probe.collect(Image, TOPIC_IMAGE, CONTROL_QOS)  # reliable: the simulator waits for this reader too
+    infos = probe.collect(CameraInfo, TOPIC_CAMERA_INFO, CONTROL_QOS)  # where each image's ROI lies on the sensor
     positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
     truth = probe.collect(PointStamped, TOPIC_TRUE_POSITION, CONTROL_QOS)
     with Graph(path, tmp_path / "logs", with_tracker=True):
@@ -94,8 +95,12 @@ def test_replayed_images_reproduce_the_recorded_positions(probe, params_file, tm
     bag = tmp_path / "images"
     with BagWriter(bag) as writer:
         connection = writer.add_topic(TOPIC_IMAGE, "sensor_msgs/msg/Image")
+        info_connection = writer.add_topic(TOPIC_CAMERA_INFO, "sensor_msgs/msg/CameraInfo")
+        info_at = {stamp_key(m.header.stamp): m for m in infos}
         for image in images[:frames]:
-            writer.write(connection, image.header.stamp.sec * 1_000_000_000 + image.header.stamp.nanosec, serialize_message(image))
+            stamp_ns = image.header.stamp.sec * 1_000_000_000 + image.header.stamp.nanosec
+            writer.write(info_connection, stamp_ns, serialize_message(info_at[stamp_key(image.header.stamp)]))
+            writer.write(connection, stamp_ns, serialize_message(image))
 
     def replay_through(model_file) -> list:
         mark = len(positions)
