@@ -18,6 +18,7 @@ the ROI centre ((n - 1) / 2 pixels), metres at the sample.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -64,6 +65,11 @@ class CameraConfig:
             raise ValueError(f"supersampling must be >= 1, got {self.supersampling!r}")
         if not 0 < self.exposure_time_s <= 1.0 / self.frame_rate_hz:
             raise ValueError("exposure_time_s must be in (0, 1 / frame_rate_hz]")
+
+    def as_dict(self) -> dict:
+        """The sensor's fields and the camera's, one flat dict (for metadata)."""
+        fields = dataclasses.asdict(self)
+        return {**fields.pop("sensor"), **fields}
 
     roi_px = property(lambda self: self.sensor.roi_px, doc="rows, columns of the tracking ROI (12.8 um: the rings out to |z| = 9 um)")
     pixel_size_m = property(lambda self: self.sensor.pixel_size_m, doc="pixel size at the sample, m")

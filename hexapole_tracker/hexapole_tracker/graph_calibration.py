@@ -326,7 +326,7 @@ def calibrate_in_graph(output, half_range_m: float = 9.4e-6, step_m: float = 200
         io.close()
         if owns:
             rclpy.try_shutdown()
-    image_model = {"camera": dataclasses.asdict(camera.config), "optics": dataclasses.asdict(camera.optics.config)}
+    image_model = {"camera": camera.config.as_dict(), "optics": dataclasses.asdict(camera.optics.config)}
     extra = {"seed": int(seed), "coverslip_z_m": sim["coverslip_z_m"], "initial_settle_s": float(initial_settle_s),
              "controller": {"mode": "lateral", "lateral_law": controller["lateral_law"], "pull_down_force_n": controller["pull_down_force_n"]}}
     meta = metadata(stage, frames, settle_s, time_mode, tracker.config, stats, image_model, extra)
@@ -340,12 +340,14 @@ def calibrate_attached(output, half_range_m: float = 9.4e-6, step_m: float = 200
                        tracker_params: dict | None = None) -> tuple[ZModel, dict]:
     """Calibrate in a graph that is already running (a rig) and set up as calibrate_in_graph sets up the simulated one.
 
-    The tracker geometry comes from /hexapole/camera/camera_info (ROI, pixel size = 1 / K[0]); the camera's noise model
+    The tracker geometry comes from /hexapole/camera/camera_info (ROI size from its roi, pixel size = 1 / K[0]); the camera's noise model
     from tracker_params (the tracker node's parameters, its defaults when None).
     """
     import rclpy
 
-    from .tracker_node import DEFAULTS, camera_config
+    from .sensor_geometry import sensor_from_parameters
+    from .tracker_geometry import tracker_config
+    from .tracker_node import DEFAULTS
 
     owns = not rclpy.ok()
     if owns:
@@ -354,8 +356,11 @@ def calibrate_attached(output, half_range_m: float = 9.4e-6, step_m: float = 200
     try:
         io.wait(lambda: io.camera_info is not None, 120.0, "camera info on /hexapole/camera/camera_info")
         info = io.camera_info
-        params = dict(DEFAULTS, **(tracker_params or {}), pixel_size_m=1.0 / info.k[0])
-        tracker = Tracker(camera_config(params, (int(info.height), int(info.width))))
+        r = info.roi  # the image's window on the sensor (ROS: all zero = the full sensor)
+        roi_px = (int(r.height), int(r.width)) if r.width and r.height else (int(info.height), int(info.width))
+        params = dict(DEFAULTS, **(tracker_params or {}), pixel_size_m=1.0 / info.k[0], roi_px=roi_px,
+                      sensor_px=(int(info.height), int(info.width)))
+        tracker = Tracker(tracker_config(sensor_from_parameters(params)))
         stage = stage_steps_m(half_range_m, step_m)
         model, stats = run_calibration(io, tracker, stage, frames, settle_s, initial_settle_s, timeout_s, progress=progress)
     finally:
@@ -363,7 +368,7 @@ def calibrate_attached(output, half_range_m: float = 9.4e-6, step_m: float = 200
         if owns:
             rclpy.try_shutdown()
     image_model = {"camera_info": {"height": int(info.height), "width": int(info.width), "k": list(info.k)},
-                   "tracker_camera": {k: params[k] for k in ("bit_depth", "gain_e_per_adu", "offset_adu", "read_noise_e", "saturation_adu")}}
+                   "tracker_camera": {k: params[k] for k in ("bit_depth", "gain_e_per_adu", "offset_adu", "read_noise_e", "full_well_e")}}
     meta = metadata(stage, frames, settle_s, "attached", tracker.config, stats, image_model)
     model.save(output, meta)
     ZModel.load(output)

@@ -79,7 +79,7 @@ def metadata(camera, stage_m, frames_per_step: int, positions: int, seed: int) -
         "pixel_size_m": c.pixel_size_m, "roi_px": list(c.roi_px),
         "step_m": round(float(np.diff(stage_m).min()), 12), "range_m": [float(stage_m[0]), float(stage_m[-1])],
         "frames_per_step": int(frames_per_step), "lateral_positions_per_step": int(positions), "seed": int(seed),
-        "image_model": {"camera": dataclasses.asdict(c), "optics": dataclasses.asdict(camera.optics.config)},
+        "image_model": {"camera": c.as_dict(), "optics": dataclasses.asdict(camera.optics.config)},
     }
 
 
