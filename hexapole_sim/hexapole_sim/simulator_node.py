@@ -149,8 +149,10 @@ class SimulatorNode(Node):
             note = self.roi_follower.update(fresh, point_to_array(msg.position))
             self._tracked_keys.append(stamp_key(msg.header.stamp))
             self._roi_lock.notify_all()
-        if note:
-            self.get_logger().warning(note) if self.roi_follower.searching else self.get_logger().info(note)
+        if note and self.roi_follower.searching:
+            self.get_logger().warning(note)
+        elif note:
+            self.get_logger().info(note)
 
     def _next_roi(self, frame_key):
         """The ROI of this frame; in lock-step after the tracker's answer to the previous frame (so a run is reproducible)."""
