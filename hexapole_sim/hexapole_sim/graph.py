@@ -53,22 +53,29 @@ class NodeProcess:
     env: dict | None = None  # added to the launcher's environment
 
 
+def _file_parameters(params_file: Path, node: str) -> dict:
+    """A node's parameters in a --params-file YAML (empty when it has none)."""
+    sections = yaml.safe_load(params_file.read_text()) or {}
+    return dict((sections.get(node) or {}).get("ros__parameters") or {})
+
+
 def _file_parameter(params_file: Path, node: str, name: str):
     """One parameter of a node in a --params-file YAML, or None."""
-    sections = yaml.safe_load(params_file.read_text()) or {}
-    return ((sections.get(node) or {}).get("ros__parameters") or {}).get(name)
+    return _file_parameters(params_file, node).get(name)
 
 
-def measurable_setpoint_limits(z_model_file: str | None) -> dict[str, str]:
-    """The controller's field_of_view_half_width_m and z_range_m for the default sensor and this z model, as -p values
-    (a z model that cannot be read sets no z limit here: the tracker node refuses it at start with the reason)."""
+def measurable_setpoint_limits(z_model_file: str | None, sensor=None) -> dict[str, str]:
+    """The controller's field_of_view_half_width_m and z_range_m for the camera's sensor (default SensorGeometry()) and
+    this z model, as -p values (a z model that cannot be read sets no z limit here: the tracker node refuses it at
+    start with the reason)."""
     from hexapole_tracker.sensor_geometry import SensorGeometry
     from hexapole_tracker.tracker_geometry import measurable_limits
 
+    sensor = sensor or SensorGeometry()
     try:
-        lateral, z_range = measurable_limits(SensorGeometry(), z_model_file)
+        lateral, z_range = measurable_limits(sensor, z_model_file)
     except (OSError, ValueError):
-        lateral, z_range = measurable_limits(SensorGeometry(), None)
+        lateral, z_range = measurable_limits(sensor, None)
     return {"field_of_view_half_width_m": f"[{lateral[0]!r}, {lateral[1]!r}]", "z_range_m": f"[{z_range[0]!r}, {z_range[1]!r}]"}
 
 
@@ -98,12 +105,22 @@ class Graph:
             if name == CONTROLLER and with_tracker:  # refuse setpoints the camera or the z model cannot measure
                 z_model_file = (overrides or {}).get(TRACKER, {}).get("z_model_file")
                 z_model_file = z_model_file or _file_parameter(self.params_file, TRACKER, "z_model_file")
-                extra.update(measurable_setpoint_limits(z_model_file))
+                extra.update(measurable_setpoint_limits(z_model_file, self._camera_sensor((overrides or {}).get(SIMULATOR, {}))))
             extra.update((overrides or {}).get(name, {}))
             command = [sys.executable, "-m", modules[name], "--ros-args", "--params-file", str(self.params_file)]
             for key, value in extra.items():
                 command += ["-p", f"{key}:={value}"]
             self.nodes[name] = NodeProcess(name, command, self.log_dir / f"{name}.log", env=NODE_ENV.get(name, {}))
+
+    def _camera_sensor(self, simulator_overrides: dict):
+        """The simulated camera's SensorGeometry: its camera_* defaults, the params file's simulator section, the overrides."""
+        from hexapole_tracker.sensor_geometry import sensor_from_parameters
+
+        from .simulator_parameters import CAMERA_PREFIX, SENSOR_DEFAULTS
+
+        values = {**SENSOR_DEFAULTS, **_file_parameters(self.params_file, SIMULATOR), **simulator_overrides}
+        values = {k: (yaml.safe_load(v) if isinstance(v, str) else v) for k, v in values.items() if k in SENSOR_DEFAULTS}
+        return sensor_from_parameters(values, CAMERA_PREFIX)
 
     def start(self, name: str | None = None) -> None:
         """Start every node, or one (again, after it was killed)."""
