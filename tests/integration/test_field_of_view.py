@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from hexapole_experiments.experiment import shaped_speed_m_per_s
+from hexapole_control.setpoint_publisher import SetpointRefused
 from hexapole_experiments.graph_session import Action, Plan, SessionOptions, run_plan
 from hexapole_experiments.run_data import load_run
 from hexapole_experiments.segments import steady_segments
@@ -87,9 +88,13 @@ def test_the_bead_is_tracked_and_held_anywhere_in_the_field(tmp_path, full_range
 @pytest.mark.parametrize("z_m", [4e-6])
 def test_a_setpoint_beyond_the_z_model_is_refused_through_images(tmp_path, z_model_file, z_m):
     """With the +-3 um z model of conftest.py the launcher limits the controller's z setpoints to +-2.7 um: a setpoint
-    at 4 um, inside the +-9 um workspace box, is refused and the bead stays held at the origin (every frame TRACKING)."""
+    at 4 um, inside the +-9 um workspace box, is refused (the session stops on the controller's answer, which keeps the
+    old setpoint) and the bead stays held at the origin (every frame TRACKING)."""
     plan = Plan("beyond_the_z_model", 1.5, [Action(0.5, setpoint_m=(0.0, 0.0, z_m))])
-    run = load_run(run_plan(plan, tmp_path / "run", SessionOptions(measurement="camera", z_model_file=str(z_model_file), seed=3)))
+    with pytest.raises(SetpointRefused, match=r"keeps \[0.0, 0.0, 0.0\] m"):
+        run_plan(plan, tmp_path / "run", SessionOptions(measurement="camera", z_model_file=str(z_model_file), seed=3))
+    run = load_run(tmp_path / "run")
+    assert len(run.status) >= 90  # the half second before the refused action
     assert np.all(run.status["reference_m"] == 0.0)
     assert np.all(run.positions["status"] == 0)
     log = (tmp_path / "run" / "logs" / "hexapole_controller.log").read_text()
