@@ -1,4 +1,4 @@
-"""Building the z model from calibration frames (paper Sec. III-B).
+"""Building the z model from calibration frames (paper Sec. III-B), with acceptance thresholds measured on them.
 
 At each stage z the paper averages 100 frames into one radius vector. Here
 every frame's radius vector is taken about that frame's own symmetric centre
@@ -6,54 +6,172 @@ every frame's radius vector is taken about that frame's own symmetric centre
 averaged bin by bin with their counts as weights. A bin is valid when every z
 step has data in it. Frames that the tracker reports LOST are skipped; a z
 step with fewer than min_frames good frames is an error, not a silent hole.
+
+No fixed residual limit judges a calibration frame: real microscopes' images
+deviate from radial symmetry by a few percent of the background (pixel-grid
+structure, astigmatism, illumination gradients, dust), which in units of the
+photon noise is any number. A frame is dropped only as an outlier of its own
+step (lateral misfit above OUTLIER_FACTOR times the step's median: debris or
+a second bead passing). Then the calibration measures its residuals
+(acceptance_thresholds): per step, the lateral misfit per pixel of its frames
+and, once the model is built, the z misfit per bin of (up to
+STATISTICS_FRAMES_PER_STEP of) their radius vectors against it. The
+thresholds the tracker applies at a knot are THRESHOLD_FACTOR times the
+largest such misfit of that knot and its two neighbours. That covers what
+the calibration frames cannot show (a frame's z between knots, its own noise
+against the model's instead of the model's own frames, lateral positions
+outside the calibration's wander), while a frame that does not fit (two
+beads, no bead, a z beyond the calibrated range matched to a false minimum)
+misfits by far more (docs/tracking.md, "Acceptance thresholds").
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.ndimage import uniform_filter1d
 
 from .tracker import LateralResult, Tracker
 from .z_model import ZModel
+
+OUTLIER_FACTOR = 3.0
+"""A calibration frame whose lateral misfit exceeds this times its step's median is dropped (debris, a second bead passing)."""
+THRESHOLD_FACTOR = 2.0
+"""Acceptance threshold at a knot = this times the largest misfit of the calibration frames at the knot and its neighbours."""
+MIN_MAX_Z_CHI2 = 3.0
+"""The z threshold is at least this: a frame whose radius vector misfits by three times the variance the calibration
+measured for it (shot noise plus the spread of its frames) is refused, however few frames the calibration had."""
+STATISTICS_FRAMES_PER_STEP = 24
+"""Radius vectors per step kept to measure the z misfit against the finished model (memory: 2 x 4 bytes per bin each)."""
+
+
+@dataclass
+class CalibrationStep:
+    """What one stage step gave: the averaged radius vector and the samples of its residuals."""
+
+    vector: np.ndarray  # count-weighted mean radius vector, e-
+    counts: np.ndarray  # summed bin counts
+    lateral_chi2: np.ndarray  # lateral misfit per pixel of every frame used
+    samples: list = field(default_factory=list)  # (profile, counts) float32 of up to STATISTICS_FRAMES_PER_STEP frames
+    dropped: int = 0  # outliers of the step
+
+
+def calibration_step(tracker: Tracker, frames: Iterable[np.ndarray], min_frames: int = 10,
+                     keep: list | None = None) -> CalibrationStep:
+    """One step's radius vector from its frames (outliers dropped); their LateralResults appended to keep."""
+    laterals, reasons = [], set()
+    for frame in frames:
+        lateral = tracker.lateral(frame)
+        if isinstance(lateral, LateralResult):
+            laterals.append(lateral)
+        else:
+            reasons.add(lateral.reason)
+    chi2 = np.array([lr.fit.chi2 for lr in laterals])
+    if chi2.size:
+        inlier = chi2 <= OUTLIER_FACTOR * np.median(chi2)
+        if not inlier.all():
+            reasons.add(f"lateral misfit above {OUTLIER_FACTOR:g} x the step's median")
+        laterals = [lr for lr, good in zip(laterals, inlier) if good]
+        dropped = int(np.count_nonzero(~inlier))
+    else:
+        dropped = 0
+    if len(laterals) < min_frames:
+        raise ValueError(f"calibration: only {len(laterals)} usable frames (need {min_frames}); {sorted(reasons)}")
+    if keep is not None:
+        keep.extend(laterals)
+    n_bins = tracker.profiler.n_bins
+    sums, counts = np.zeros(n_bins), np.zeros(n_bins)
+    for lr in laterals:
+        sums += lr.fit.profile * lr.fit.counts
+        counts += lr.fit.counts
+    stride = max(1, len(laterals) // STATISTICS_FRAMES_PER_STEP)
+    samples = [(lr.fit.profile.astype(np.float32), lr.fit.counts.astype(np.float32))
+               for lr in laterals[::stride][:STATISTICS_FRAMES_PER_STEP]]
+    return CalibrationStep(np.divide(sums, counts, out=np.zeros(n_bins), where=counts > 0), counts,
+                           np.array([lr.fit.chi2 for lr in laterals]), samples, dropped)
 
 
 def average_radius_vector(tracker: Tracker, frames: Iterable[np.ndarray], min_frames: int = 10,
                           keep: list | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Count-weighted mean radius vector (e-) and total counts over the usable frames (their LateralResults appended to keep)."""
-    n_bins = tracker.profiler.n_bins
-    sums, counts, used = np.zeros(n_bins), np.zeros(n_bins), 0
-    reasons = set()
-    for frame in frames:
-        lateral = tracker.lateral(frame)
-        if not isinstance(lateral, LateralResult):
-            reasons.add(lateral.reason)
-            continue
-        if keep is not None:
-            keep.append(lateral)
-        sums += lateral.fit.profile * lateral.fit.counts
-        counts += lateral.fit.counts
-        used += 1
-    if used < min_frames:
-        raise ValueError(f"calibration: only {used} usable frames (need {min_frames}); {sorted(reasons)}")
-    return np.divide(sums, counts, out=np.zeros(n_bins), where=counts > 0), counts
+    step = calibration_step(tracker, frames, min_frames, keep)
+    return step.vector, step.counts
 
 
 def build_z_model(tracker: Tracker, z_m: Sequence[float], frame_stacks: Iterable[Iterable[np.ndarray]], min_frames: int = 10) -> ZModel:
-    """The z model from one stack of frames per stage position z_m (increasing)."""
-    vectors, counts = [], []
-    for frames in frame_stacks:
-        v, n = average_radius_vector(tracker, frames, min_frames)
-        vectors.append(v)
-        counts.append(n)
-    return z_model_from_vectors(tracker, z_m, vectors, counts)
+    """The z model, with its measured acceptance thresholds, from one stack of frames per stage position z_m (increasing)."""
+    steps = [calibration_step(tracker, frames, min_frames) for frames in frame_stacks]
+    return z_model_from_steps(tracker, z_m, steps)
+
+
+def z_model_from_steps(tracker: Tracker, z_m: Sequence[float], steps: Sequence[CalibrationStep]) -> ZModel:
+    """The z model of the steps, with the acceptance thresholds measured on their frames."""
+    model = z_model_from_vectors(tracker, z_m, [s.vector for s in steps], [s.counts for s in steps])
+    return acceptance_thresholds(model, tracker, steps)
 
 
 def z_model_from_vectors(tracker: Tracker, z_m: Sequence[float], vectors: Sequence[np.ndarray], counts: Sequence[np.ndarray]) -> ZModel:
-    """The z model from one averaged radius vector and its counts per stage position z_m (increasing)."""
+    """The z model from one averaged radius vector and its counts per stage position z_m (increasing), thresholds not yet measured."""
     counts = np.array(counts)
     if len(vectors) != len(z_m):
         raise ValueError(f"calibration: {len(vectors)} frame stacks for {len(z_m)} z positions")
     valid = np.all(counts >= 1.0, axis=0)
     c = tracker.config
     return ZModel(z_m, np.array(vectors), valid, c.bin_width_px, c.pixel_size_m, c.roi_px)
+
+
+def _neighbourhood_max(values: np.ndarray) -> np.ndarray:
+    padded = np.concatenate(([values[0]], values, [values[-1]]))
+    return np.maximum(np.maximum(padded[:-2], padded[1:-1]), padded[2:])
+
+
+def bin_variances(model: ZModel, tracker: Tracker, steps: Sequence[CalibrationStep]) -> np.ndarray:
+    """(knots, bins) variance of a frame's radius vector per bin beyond its shot noise, e^2.
+
+    Per step: the sample variance over its frames (samples) of each bin's
+    value minus their mean shot-noise variance ((p + sigma^2) / n), clipped at
+    0 (the sub-pixel phase of the bead, structure that is not radial, any
+    motion of the bead), plus the model's own noise (the shot variance over the
+    step's summed counts). Smoothed over 3 knots and 5 bins: a variance of a
+    few frames is itself noisy.
+    """
+    extra = tracker.config.extra_variance_e2
+    out = np.zeros_like(model.profiles_e)
+    for k, step in enumerate(steps):
+        profiles = np.array([p for p, _ in step.samples], dtype=float)
+        counts = np.array([n for _, n in step.samples], dtype=float)
+        shot = (np.maximum(profiles, 0.0) + extra) / np.maximum(counts, 0.5)
+        if len(step.samples) >= 3:
+            excess = profiles.var(axis=0, ddof=1) - shot.mean(axis=0)
+            out[k] = np.maximum(excess, 0.0)
+        out[k] += (np.maximum(step.vector, 0.0) + extra) / np.maximum(step.counts, 0.5)
+    out = uniform_filter1d(uniform_filter1d(out, 3, axis=0, mode="nearest"), 5, axis=1, mode="nearest")
+    out[:, ~model.valid] = 0.0
+    return out
+
+
+def acceptance_thresholds(model: ZModel, tracker: Tracker, steps: Sequence[CalibrationStep]) -> ZModel:
+    """The model with its bin variances and the thresholds from its calibration frames' residuals (module doc)."""
+    if len(steps) != model.z_m.size:
+        raise ValueError(f"calibration: {len(steps)} steps for {model.z_m.size} knots")
+    model = model.with_residuals(bin_variance_e2=bin_variances(model, tracker, steps))
+    extra = tracker.config.extra_variance_e2
+    z_chi2 = []
+    for step in steps:
+        values = [model.match(p.astype(float), n.astype(float), extra).chi2 for p, n in step.samples]
+        values = np.array([v for v in values if np.isfinite(v)])
+        if values.size == 0:
+            raise ValueError("calibration: no calibration frame of a step matches the model")
+        z_chi2.append(values)
+    statistics = {
+        "lateral_chi2_median": np.array([np.median(s.lateral_chi2) for s in steps]),
+        "lateral_chi2_max": np.array([np.max(s.lateral_chi2) for s in steps]),
+        "z_chi2_median": np.array([np.median(v) for v in z_chi2]),
+        "z_chi2_max": np.array([np.max(v) for v in z_chi2]),
+        "frames": np.array([s.lateral_chi2.size for s in steps], dtype=float),
+    }
+    return model.with_residuals(THRESHOLD_FACTOR * _neighbourhood_max(statistics["lateral_chi2_max"]),
+                                np.maximum(THRESHOLD_FACTOR * _neighbourhood_max(statistics["z_chi2_max"]), MIN_MAX_Z_CHI2),
+                                statistics)

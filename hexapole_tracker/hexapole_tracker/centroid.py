@@ -17,8 +17,10 @@ Centres are (row, col) in pixels of the ROI array.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from .radial_profile import PIXEL_DTYPE, PixelGeometry, RadialProfiler
@@ -56,6 +58,50 @@ class SymmetricFit:
     converged: bool
 
 
+@functools.lru_cache(maxsize=8)
+def _taper(rows: int, cols: int) -> np.ndarray:
+    """(1 - (d / R)^2)+ over a binned image: d from its centre, R its half width along each axis."""
+    dr = (np.arange(rows) - (rows - 1) / 2) / (rows / 2)
+    dc = (np.arange(cols) - (cols - 1) / 2) / (cols / 2)
+    return np.clip(1.0 - dr[:, None] ** 2 - dc[None, :] ** 2, 0.0, None).astype(np.float32)
+
+
+def coarse_centre(deviation_binned: np.ndarray, block_px: int = 4) -> tuple[float, float] | None:
+    """First estimate (row, col) in full-resolution pixels of a radially symmetric bead, from a block-binned image.
+
+    deviation_binned: the image minus its background, binned in blocks of
+    block_px x block_px pixels (Tracker uses 4 x 4). A point-symmetric
+    pattern g about c has its autoconvolution (g * g)(s) = sum_p g(p) g(s - p)
+    largest at s = 2 c (Cauchy-Schwarz), whatever the rings look like, so the
+    peak of the autoconvolution (one zero-padded real FFT and its inverse),
+    refined by a parabola through its neighbours (OpenCV's DFT), gives c to a fraction of a
+    block anywhere in the ROI: the capture range is the whole ROI, with no
+    model and no threshold. Before it, g is tapered by (1 - (d / R)^2)+,
+    d the distance from the ROI centre and R the half width of the ROI, so that
+    a second bead or debris near the ROI corners cannot pull the peak (the
+    cross term of two beads peaks at their midpoint). None when g is all zero.
+    """
+    g = np.asarray(deviation_binned, dtype=np.float32)
+    rows, cols = g.shape
+    padded = np.zeros((2 * rows, 2 * cols), dtype=np.float32)
+    np.multiply(g, _taper(rows, cols), out=padded[:rows, :cols])
+    spectrum = cv2.dft(padded, nonzeroRows=rows)  # OpenCV's real FFT (packed spectrum): a quarter of numpy's time at 64 x 64
+    auto = cv2.idft(cv2.mulSpectrums(spectrum, spectrum, 0), flags=cv2.DFT_REAL_OUTPUT)[: 2 * rows - 1, : 2 * cols - 1]
+    peak = int(np.argmax(auto))
+    m_r, m_c = divmod(peak, auto.shape[1])
+    if not auto[m_r, m_c] > 0:
+        return None
+
+    def vertex(left: float, middle: float, right: float) -> float:
+        curvature = left - 2 * middle + right
+        return 0.5 * (left - right) / curvature if curvature < 0 else 0.0
+
+    s_r = m_r + (vertex(auto[m_r - 1, m_c], auto[m_r, m_c], auto[m_r + 1, m_c]) if 0 < m_r < auto.shape[0] - 1 else 0.0)
+    s_c = m_c + (vertex(auto[m_r, m_c - 1], auto[m_r, m_c], auto[m_r, m_c + 1]) if 0 < m_c < auto.shape[1] - 1 else 0.0)
+    offset = (block_px - 1) / 2  # binned index j covers pixels block j .. block j + block - 1
+    return float(block_px * s_r / 2 + offset), float(block_px * s_c / 2 + offset)
+
+
 def _window(centre: np.ndarray, half_width_px: float, rows: int, cols: int) -> tuple[int, int, int, int]:
     """(first row, end row, first column, end column) of the pixels within half_width_px of centre, inside the ROI."""
     r, c, w = float(centre[0]), float(centre[1]), float(half_width_px)
@@ -70,6 +116,8 @@ def refine_symmetric(
     max_iterations: int = 8,
     tolerance_px: float = 2e-3,
     first_window_px: float | None = None,
+    window_px: float | None = None,
+    cycle_tolerance_px: float = 0.02,
 ) -> SymmetricFit:
     """Gauss-Newton refinement of the centre; image_e is the flattened frame in photoelectrons.
 
@@ -77,19 +125,27 @@ def refine_symmetric(
     model (its interpolated value and slope at every pixel, weights 1 / (model
     + extra variance)) and solves the 2 x 2 normal equations for the centre.
 
-    first_window_px: the first step uses only the pixels within this many of
-    the start (a square window), which hold most of the lateral information
-    (the inner rings), at a fraction of the cost; the steps after it, the
-    profile returned and chi2 use the whole ROI. None: every step uses the ROI.
+    window_px: every step uses only the pixels within this many of the
+    current centre (a square window, clipped to the ROI): the inner rings hold
+    most of the lateral information at a fraction of the cost. None: the whole
+    ROI. first_window_px: the first step only uses this window (the others
+    window_px). The profile returned (the radius vector for the z match) is
+    always taken over the whole ROI about the final centre; chi2 is the misfit
+    per pixel of the last step's pixels.
 
     Convergence: the steps of this fixed-point iteration shrink geometrically
     (by a factor kappa of about 0.02 near focus to 0.2 at |z| = 9 um), so
     after step s_k the centre is still about |s_k| kappa / (1 - kappa) from the
     fixed point, kappa estimated as |s_k| / |s_k-1|. The fit has converged when
-    that estimate, or the step itself, is below tolerance_px (a windowed step
-    never ends the fit). From the thresholded centroid that takes two steps;
-    stopping there instead of after a third costs under 1 % in precision
-    (docs/tracking.md "Latency").
+    that estimate, or the step itself, is below tolerance_px (a first windowed
+    step never ends the fit). Where the fixed point is not attractive (a bead
+    exactly on a pixel centre: the radii of the pixels next to it have a kink
+    there, and the iteration hops between two points about 0.004 px apart) the
+    steps stop shrinking (kappa >= 1): once such a step is below
+    cycle_tolerance_px the fit stops at the midpoint of the last two centres
+    (within half a step, at most 0.01 px, of the fixed point). So the fit
+    ends after at most max_iterations steps, converged unless it was still
+    moving by more than cycle_tolerance_px.
 
     The model derivative with respect to the centre is -q (pixel - centre),
     q = slope / r, so the normal equations need sums of w q^2 dy^2, w q^2 dy dx,
@@ -99,17 +155,20 @@ def refine_symmetric(
     """
     rows, cols = profiler.roi_px
     image_e = np.asarray(image_e, dtype=PIXEL_DTYPE)
+    image_2d = image_e.reshape(rows, cols)
     centre = np.array(start_rc, dtype=float)
     converged, iterations, previous_step = False, 0, np.inf
+    last_step = np.zeros(2)
     for iterations in range(1, max_iterations + 1):
-        windowed = iterations == 1 and first_window_px is not None
-        if windowed:
-            window = _window(centre, first_window_px, rows, cols)
-            pixels = image_e.reshape(rows, cols)[window[0] : window[1], window[2] : window[3]].ravel()
+        first = iterations == 1 and first_window_px is not None
+        half_width = first_window_px if first else window_px
+        if half_width is not None:
+            window = _window(centre, half_width, rows, cols)
+            pixels = image_2d[window[0] : window[1], window[2] : window[3]].ravel()
         else:
             window, pixels = None, image_e
         geometry: PixelGeometry = profiler.geometry(centre, window)
-        profile, counts = profiler.profile(pixels, geometry)
+        profile, _ = profiler.profile(pixels, geometry)
         model, slope = profiler.interpolate(profile, geometry)
         weight = np.maximum(model, 0.0)
         weight += extra_variance_e2
@@ -130,12 +189,24 @@ def refine_symmetric(
         if not (np.isfinite(step_row) and np.isfinite(step_col)):
             break
         step_row, step_col = min(max(step_row, -2.0), 2.0), min(max(step_col, -2.0), 2.0)  # trust region while far from the centre
-        centre = centre + (step_row, step_col)
+        last_step = np.array((step_row, step_col))
+        centre = centre + last_step
         step = max(abs(step_row), abs(step_col))
         kappa = step / previous_step  # 0 on the first iteration: no estimate yet
-        if not windowed and (step < tolerance_px or (0 < kappa < 1 and step * kappa / (1 - kappa) < tolerance_px)):
+        if not first and (step < tolerance_px or (0 < kappa < 1 and step * kappa / (1 - kappa) < tolerance_px)):
+            converged = True
+            break
+        if not first and kappa >= 1 and step < cycle_tolerance_px:  # a limit cycle about the fixed point
+            centre = centre - 0.5 * last_step
             converged = True
             break
         previous_step = step
-    chi2 = float(residual * weight @ residual / residual.size)
+    chi2 = float(residual * weight @ residual / residual.size) if iterations else float("nan")
+    if not converged and np.max(np.abs(last_step)) < cycle_tolerance_px and iterations == max_iterations:
+        centre = centre - 0.5 * last_step  # still hopping by a hundredth of a pixel at the end: the midpoint
+        converged = True
+    if np.all(np.isfinite(centre)):
+        profile, counts = profiler.radius_vector(image_e, centre)
+    else:
+        profile, counts = np.zeros(profiler.n_bins), np.zeros(profiler.n_bins)
     return SymmetricFit((float(centre[0]), float(centre[1])), profile, counts, chi2, iterations, converged)

@@ -76,9 +76,12 @@ class RadialProfiler:
         scaled = (dy * dy / h**2).astype(PIXEL_DTYPE)[:, None] + (dx * dx / h**2).astype(PIXEL_DTYPE)[None, :]  # (r / h)^2
         np.sqrt(scaled, out=scaled)
         scaled = scaled.ravel()
-        np.clip(scaled, 1e-6 / h, self.n_bins - 2, out=scaled)
-        lower = np.floor(scaled)
-        return PixelGeometry(dy, dx, scaled * PIXEL_DTYPE(h), lower.astype(np.intp), scaled - lower)
+        if 0 <= centre_rc[0] <= self.roi_px[0] - 1 and 0 <= centre_rc[1] <= self.roi_px[1] - 1:
+            np.maximum(scaled, PIXEL_DTYPE(1e-6 / h), out=scaled)  # inside the ROI no radius reaches the last bin
+        else:
+            np.clip(scaled, 1e-6 / h, self.n_bins - 2, out=scaled)
+        index = scaled.astype(np.intp)  # floor: truncation of a positive number
+        return PixelGeometry(dy, dx, scaled * PIXEL_DTYPE(h), index, np.subtract(scaled, index, dtype=PIXEL_DTYPE, casting="unsafe"))
 
     def profile(self, image_flat: np.ndarray, geometry: PixelGeometry) -> tuple[np.ndarray, np.ndarray]:
         """(values, counts) per bin, float64; values are 0 where counts are 0."""
@@ -93,6 +96,30 @@ class RadialProfiler:
         counts[1:] += upper[:-1]
         values = np.divide(sums, counts, out=np.zeros(n), where=counts > 1e-9)
         return values, counts
+
+    def radius_vector(self, image_flat: np.ndarray, centre_rc: tuple) -> tuple[np.ndarray, np.ndarray]:
+        """(values, counts) per bin over the whole ROI about centre_rc, each pixel in the bin nearest to its radius.
+
+        The radius vector of the z match (paper Fig. 4). Nearest-bin instead of
+        the linear splat of profile(): two scatters (sums and counts) instead of
+        four and no clipping, half the cost over the whole ROI
+        (docs/tracking.md "Latency"); with 0.25 px bins the rounding moves a
+        pixel's radius by at most 1/8 px, the same for the calibration
+        (whose vectors come from here too) as for the frames tracked.
+        """
+        h = self.bin_width_px
+        dy = (self._rows - centre_rc[0]) * (1.0 / h)
+        dx = (self._cols - centre_rc[1]) * (1.0 / h)
+        scaled = (dy * dy).astype(PIXEL_DTYPE)[:, None] + (dx * dx).astype(PIXEL_DTYPE)[None, :]  # (r / h)^2
+        np.sqrt(scaled, out=scaled)
+        scaled += PIXEL_DTYPE(0.5)
+        index = scaled.astype(np.intp).ravel()  # round(r / h): truncation of a non-negative number
+        if not (0 <= centre_rc[0] <= self.roi_px[0] - 1 and 0 <= centre_rc[1] <= self.roi_px[1] - 1):
+            np.minimum(index, self.n_bins - 1, out=index)  # a centre outside the ROI (never tracked: the edge check)
+        n = self.n_bins
+        counts = np.bincount(index, minlength=n).astype(float)
+        sums = np.bincount(index, weights=image_flat, minlength=n)
+        return np.divide(sums, counts, out=np.zeros(n), where=counts > 0), counts
 
     def interpolate(self, values: np.ndarray, geometry: PixelGeometry) -> tuple[np.ndarray, np.ndarray]:
         """Profile interpolated onto the pixels and its radial derivative d/dr (per pixel, PIXEL_DTYPE)."""

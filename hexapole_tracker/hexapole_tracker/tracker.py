@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from .centroid import SymmetricFit, refine_symmetric, thresholded_centroid
+from .centroid import SymmetricFit, coarse_centre, refine_symmetric
 from .image_format import mono_format
 from .radial_profile import PIXEL_DTYPE, RadialProfiler
 from .z_model import ZModel
@@ -46,19 +46,29 @@ class TrackerConfig:
     max_saturated_fraction: float = 0.0  # any clipped pixel makes the frame unusable
     detection_sigma: float = 6.0  # bead pixels of the 4x4-binned image differ from the background by this many stds
     min_bead_bins: int = 4
-    start_sigma: float = 5.0  # threshold of the starting centroid, full-resolution stds
     edge_margin_px: float = 8.0  # the centre must be this far inside the ROI
-    max_lateral_chi2: float = 2.0  # symmetric-model misfit per pixel (1 for one clean bead)
-    max_z_chi2: float = 12.0  # radius-vector misfit per bin: <= 7 in range (docs/tracking.md), >= 25 for false matches beyond it
-    max_iterations: int = 8
-    first_step_half_width_px: float = 32.0  # the first lateral step uses the 65 x 65 pixels about the start (inner rings; docs/tracking.md)
+    # Acceptance thresholds (docs/tracking.md "Acceptance thresholds"). None: the z model's, measured by its calibration
+    # at each knot, times threshold_scale (without a z model: no lateral limit). A number: that limit at every z.
+    max_lateral_chi2: float | None = None  # symmetric-model misfit per pixel (about 1 for one clean, radially symmetric bead)
+    max_z_chi2: float | None = None  # radius-vector misfit per bin against the z model
+    threshold_scale: float = 1.0  # multiplies the z model's thresholds
+    max_iterations: int = 8  # lateral Gauss-Newton steps at most
+    first_step_half_width_px: float = 24.0  # the first lateral step uses the 49 x 49 pixels about the coarse estimate
+    lateral_half_width_px: float = 32.0  # the next ones the 65 x 65 pixels about the centre (inner rings; docs/tracking.md)
 
     def __post_init__(self) -> None:
         mono_format(self.bit_depth)  # ValueError unless 8 or 16
-        for name in ("pixel_size_m", "gain_e_per_adu", "bin_width_px", "saturation_adu", "first_step_half_width_px"):
+        for name in ("pixel_size_m", "gain_e_per_adu", "bin_width_px", "saturation_adu", "first_step_half_width_px",
+                     "lateral_half_width_px", "threshold_scale"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"TrackerConfig.{name} must be finite and positive, got {value!r}")
+        for name in ("max_lateral_chi2", "max_z_chi2"):
+            value = getattr(self, name)
+            if value is not None and not (np.isfinite(value) and value > 0):
+                raise ValueError(f"TrackerConfig.{name} must be None (the z model's) or finite and positive, got {value!r}")
+        if int(self.max_iterations) < 1:
+            raise ValueError(f"TrackerConfig.max_iterations must be at least 1, got {self.max_iterations!r}")
         if int(self.roi_px[0]) < 32 or int(self.roi_px[1]) < 32:
             raise ValueError(f"roi_px must be at least 32 x 32, got {self.roi_px!r}")
 
@@ -140,6 +150,12 @@ class Tracker:
             if problems:
                 raise ValueError("z model does not match the tracker: " + "; ".join(problems))
         self.z_model = z_model
+        if config.max_lateral_chi2 is not None:
+            self._max_lateral_chi2_any = float(config.max_lateral_chi2)
+        elif z_model is not None:
+            self._max_lateral_chi2_any = float(z_model.max_lateral_chi2.max() * config.threshold_scale)
+        else:
+            self._max_lateral_chi2_any = float("inf")  # no model: a calibration judges its frames itself (calibration.py)
         # A pixel at or above this is saturated; an integer of the frame's dtype, so that the comparison needs no cast.
         self._saturated_adu = config.dtype(min(math.ceil(config.saturation_adu), 2**config.bit_depth - 1))
 
@@ -162,11 +178,11 @@ class Tracker:
         significant = np.count_nonzero(np.abs(binned - background) > c.detection_sigma * pixel_std / 4)
         if significant < c.min_bead_bins:
             return lost("no bead")
-        start = thresholded_centroid(image - background, c.start_sigma * pixel_std)
+        start = coarse_centre(binned - background)
         if start is None:
             return lost("no bead")
         fit = refine_symmetric(image.ravel(), self.profiler, start, c.extra_variance_e2, c.max_iterations,
-                               first_window_px=c.first_step_half_width_px)
+                               first_window_px=c.first_step_half_width_px, window_px=c.lateral_half_width_px)
         row, col = fit.centre_rc
         m = c.edge_margin_px
         values = dict(lateral_chi2=fit.chi2, centre_rc=fit.centre_rc)
@@ -174,11 +190,18 @@ class Tracker:
             return lost("lateral fit did not converge", **values)
         if not (m <= row <= rows - 1 - m and m <= col <= cols - 1 - m):
             return lost("bead at the edge of the ROI", **values)
-        if not fit.chi2 <= c.max_lateral_chi2:
-            return lost(f"not one symmetric bead (lateral chi2 {fit.chi2:.2f})", **values)
+        if not fit.chi2 <= self._max_lateral_chi2_any:
+            return lost(f"not one symmetric bead (lateral chi2 {fit.chi2:.2f} > {self._max_lateral_chi2_any:.2f})", **values)
         x = (col - (cols - 1) / 2) * c.pixel_size_m
         y = (row - (rows - 1) / 2) * c.pixel_size_m
         return LateralResult(fit, x, y)
+
+    def thresholds_at(self, z_m: float) -> tuple[float, float]:
+        """(max lateral chi2, max z chi2) applied to a frame at z_m: the config's fixed values, else the z model's times threshold_scale."""
+        c = self.config
+        lateral, axial = self.z_model.thresholds_at(z_m)
+        return (float(c.max_lateral_chi2) if c.max_lateral_chi2 is not None else lateral * c.threshold_scale,
+                float(c.max_z_chi2) if c.max_z_chi2 is not None else axial * c.threshold_scale)
 
     def track(self, frame) -> TrackResult:
         """x, y, z and status of the bead in one frame."""
@@ -192,8 +215,11 @@ class Tracker:
         values = dict(lateral_chi2=fit.chi2, z_chi2=match.chi2, brightness=match.scale, centre_rc=fit.centre_rc)
         if not match.in_range:
             return TrackResult(TrackStatus.OUT_OF_RANGE, lateral.x_m, lateral.y_m, reason="outside the calibrated z range", **values)
-        if not match.chi2 <= self.config.max_z_chi2:
-            return lost(f"radius vector does not match the z model (chi2 {match.chi2:.2f})", **values)
+        max_lateral, max_z = self.thresholds_at(match.z_m)
+        if not fit.chi2 <= max_lateral:
+            return lost(f"not one symmetric bead (lateral chi2 {fit.chi2:.2f} > {max_lateral:.2f} at this z)", **values)
+        if not match.chi2 <= max_z:
+            return lost(f"radius vector does not match the z model (chi2 {match.chi2:.2f} > {max_z:.2f})", **values)
         if not np.all(np.isfinite([lateral.x_m, lateral.y_m, match.z_m])):
             return lost("non-finite result", **values)
         return TrackResult(TrackStatus.TRACKING, lateral.x_m, lateral.y_m, match.z_m, **values)

@@ -50,8 +50,12 @@ def tracker_config_for(camera_config) -> TrackerConfig:
 
 
 def calibrate_offline(camera, stage_m, frames_per_step: int = 100, positions: int = 4, wander_m: float = 50e-9,
-                      surface_z_m: float = 0.0, seed: int = 0, min_frames: int | None = None, progress=None):
-    """The z model of a bead resting at surface_z_m, imaged at each stage offset in stage_m (increasing)."""
+                      surface_z_m: float = 0.0, seed: int = 0, min_frames: int | None = None, progress=None,
+                      blur_m: float = 0.0):
+    """The z model of a bead resting at surface_z_m, imaged at each stage offset in stage_m (increasing).
+
+    blur_m: motion blur of each exposure, the std per axis of the displacement between its two substeps
+    (0: a still bead; the Brownian bead of a 5 ms exposure moves about 30 nm)."""
     rng = np.random.default_rng(seed)
     positions = max(1, min(int(positions), int(frames_per_step)))
     per_position = np.diff(np.linspace(0, frames_per_step, positions + 1).round().astype(int))
@@ -61,7 +65,8 @@ def calibrate_offline(camera, stage_m, frames_per_step: int = 100, positions: in
             frames = []
             for count in per_position:
                 x, y = rng.uniform(-wander_m, wander_m, 2)
-                mu = camera.expected_image_e([x, y, surface_z_m + dz])
+                position = np.array([x, y, surface_z_m + dz])
+                mu = camera.expected_image_e(position if blur_m == 0 else np.array([position, position + rng.normal(0.0, blur_m, 3)]))
                 frames.extend(camera.sample_frames(mu, int(count), rng))
             if progress:
                 progress(i, dz)

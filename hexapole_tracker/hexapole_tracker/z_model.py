@@ -17,6 +17,21 @@ bins only, with the knots' profiles, their squares and the spline
 coefficients of every segment precomputed as contiguous arrays; bins with too
 few pixels in this frame get weight 0 instead of being cut out. One spline
 evaluation (value and slope of every bin) is one small matrix product.
+
+Acceptance thresholds (format version 2): the calibration measures, per knot,
+the residuals of its own frames (the lateral misfit per pixel of the
+symmetric fit, which holds any non-radial structure of the microscope's
+images, and the z misfit per bin of their radius vectors against the model)
+and stores them with the thresholds it derives from them
+(hexapole_tracker.calibration.acceptance_thresholds). `thresholds_at(z)`
+gives a frame's limits at its z. It also stores the spread of the calibration
+frames' radius vectors per bin beyond their shot noise (`bin_variance_e2`):
+the misfit chi2 of a match is taken against the shot noise plus that spread
+at the matched z, so bins that move with the bead's sub-pixel phase or hold
+non-radial structure do not make a good frame look bad; the fit's weights stay
+the shot noise's (precision unchanged). Version
+1 files (no thresholds, and radius vectors by linear splat) are refused with
+the reason; recalibrate.
 """
 
 from __future__ import annotations
@@ -29,7 +44,13 @@ from pathlib import Path
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+LEGACY_MAX_LATERAL_CHI2 = 2.0
+"""The fixed limits of format version 1 (tuned to the project's radially symmetric renderer): the default of a ZModel built
+without measured thresholds (z_model_from_vectors before acceptance_thresholds)."""
+LEGACY_MAX_Z_CHI2 = 12.0
+RESIDUAL_STATISTICS = ("lateral_chi2_median", "lateral_chi2_max", "z_chi2_median", "z_chi2_max", "frames")
+"""Per-knot residual statistics of the calibration frames stored in the file (arrays of the knots' length)."""
 
 
 @dataclass(frozen=True)
@@ -55,7 +76,16 @@ class ZModel:
         roi_px: tuple,
         newton_iterations: int = 6,
         tolerance_m: float = 1e-10,
+        max_lateral_chi2=None,
+        max_z_chi2=None,
+        residual_statistics: dict | None = None,
+        bin_variance_e2=None,
     ) -> None:
+        """max_lateral_chi2, max_z_chi2: acceptance thresholds per knot (arrays like z_m) or one number for
+        all; None: the fixed limits of format 1. residual_statistics: RESIDUAL_STATISTICS arrays measured by the
+        calibration. bin_variance_e2 (knots, bins): variance of a frame's radius vector per bin beyond its shot
+        noise (the spread between calibration frames: sub-pixel phase, non-radial structure; and the model's own
+        noise), added to the shot noise in the misfit (chi2) of the z match, not in its weights; None: none."""
         z = np.asarray(z_m, dtype=float)
         profiles = np.asarray(profiles_e, dtype=float)
         valid = np.asarray(valid, dtype=bool)
@@ -72,6 +102,24 @@ class ZModel:
         self.roi_px = (int(roi_px[0]), int(roi_px[1]))
         self.newton_iterations = int(newton_iterations)
         self.tolerance_m = float(tolerance_m)  # a last step of 0.1 nm leaves under 0.01 nm, 1/70 of the best axial CRB
+        self.max_lateral_chi2 = self._per_knot("max_lateral_chi2", LEGACY_MAX_LATERAL_CHI2 if max_lateral_chi2 is None else max_lateral_chi2)
+        self.max_z_chi2 = self._per_knot("max_z_chi2", LEGACY_MAX_Z_CHI2 if max_z_chi2 is None else max_z_chi2)
+        self.residual_statistics = {}
+        for key, values in (residual_statistics or {}).items():
+            if key not in RESIDUAL_STATISTICS:
+                raise ValueError(f"z model: unknown residual statistic {key!r}")
+            values = np.asarray(values, dtype=float)
+            if values.shape != z.shape:
+                raise ValueError(f"z model: residual statistic {key} has shape {values.shape}, expected {z.shape}")
+            self.residual_statistics[key] = values
+        if bin_variance_e2 is None:
+            self.bin_variance_e2, self._bin_variance = None, None
+        else:
+            bv = np.asarray(bin_variance_e2, dtype=float)
+            if bv.shape != profiles.shape or not np.all(np.isfinite(bv[:, valid]) & (bv[:, valid] >= 0)):
+                raise ValueError(f"z model: bin_variance_e2 must be finite, >= 0 and of shape {profiles.shape}, got {bv.shape}")
+            self.bin_variance_e2 = bv
+            self._bin_variance = np.ascontiguousarray(bv[:, valid])
         self._spacing = float(np.diff(z).min())
         self._knot_list = z.tolist()
         self._bins = np.flatnonzero(valid)
@@ -80,6 +128,26 @@ class ZModel:
         # Cubic per segment k on [z_k, z_k+1]: S = c0 t^3 + c1 t^2 + c2 t + c3, t = z - z_k.
         self._coefficients = np.ascontiguousarray(
             CubicSpline(z, self._knots, axis=0, bc_type="not-a-knot").c.transpose(1, 0, 2))  # (K - 1, 4, V)
+
+    def _per_knot(self, name: str, values) -> np.ndarray:
+        values = np.broadcast_to(np.asarray(values, dtype=float), self.z_m.shape).copy()
+        if not np.all(np.isfinite(values) & (values > 0)):
+            raise ValueError(f"z model: {name} must be finite and positive at every knot")
+        return values
+
+    def knot_index(self, z_m: float) -> int:
+        """Index of the knot nearest to z_m (the range's ends beyond it)."""
+        k = bisect.bisect_left(self._knot_list, z_m)
+        if k <= 0:
+            return 0
+        if k >= len(self._knot_list):
+            return len(self._knot_list) - 1
+        return k if self._knot_list[k] - z_m < z_m - self._knot_list[k - 1] else k - 1
+
+    def thresholds_at(self, z_m: float) -> tuple[float, float]:
+        """(max lateral chi2, max z chi2) for a frame at z_m (the nearest knot's)."""
+        k = self.knot_index(z_m)
+        return float(self.max_lateral_chi2[k]), float(self.max_z_chi2[k])
 
     @property
     def range_m(self) -> tuple[float, float]:
@@ -102,13 +170,19 @@ class ZModel:
         n = int(np.count_nonzero(use))
         if n < 8:
             return ZMatch(float("nan"), float("nan"), float("inf"), False)
-        w = np.where(use, n_b / (np.maximum(p, 0.0) + extra_variance_e2), 0.0)
+        shot = (np.maximum(p, 0.0) + extra_variance_e2) / np.maximum(n_b, 0.5)  # variance of each bin's mean, e^2
+        w = np.where(use, 1.0 / shot, 0.0)
         wp = w * p
         num = self._knots @ wp
         den = self._knots_squared @ w
         cost = wp @ p - num * num / den
         k = int(np.argmin(cost))
         z, scale = float(self.z_m[k]), float(num[k] / den[k])
+
+        if 0 < k < cost.size - 1:  # the vertex of the parabola through the three knots about the best: Newton starts nm away
+            left, right = float(cost[k - 1] - cost[k]), float(cost[k + 1] - cost[k])
+            if left + right > 0:
+                z += 0.5 * (left - right) / (left + right) * (0.5 * (self._knot_list[k + 1] - self._knot_list[k - 1]))
         lo, hi = self.range_m
         spacing = self._spacing
         for _ in range(self.newton_iterations):
@@ -131,6 +205,8 @@ class ZModel:
                 break
         s, _ = self.evaluate(z)
         residual = p - scale * s
+        if self._bin_variance is not None:  # misfit against the shot noise plus the spread the calibration measured at this z
+            w = np.where(use, 1.0 / (shot + self._bin_variance[self.knot_index(z)]), 0.0)
         chi2 = float(residual * w @ residual / max(n - 2, 1))
         edge = 1e-3 * spacing
         in_range = bool(lo + edge < z < hi - edge and np.isfinite(z) and np.isfinite(scale) and scale > 0)
@@ -149,7 +225,20 @@ class ZModel:
             bin_width_px=self.bin_width_px,
             pixel_size_m=self.pixel_size_m,
             roi_px=np.array(self.roi_px),
+            max_lateral_chi2=self.max_lateral_chi2,
+            max_z_chi2=self.max_z_chi2,
+            **({} if self.bin_variance_e2 is None else {"bin_variance_e2": self.bin_variance_e2}),
+            **{f"residual_{key}": values for key, values in self.residual_statistics.items()},
         )
+
+    def with_residuals(self, max_lateral_chi2=None, max_z_chi2=None, residual_statistics: dict | None = None,
+                       bin_variance_e2=None) -> "ZModel":
+        """The same model with other acceptance thresholds, residual statistics and bin variances (None: this model's)."""
+        pick = lambda new, old: old if new is None else new  # noqa: E731
+        return ZModel(self.z_m, self.profiles_e, self.valid, self.bin_width_px, self.pixel_size_m, self.roi_px,
+                      self.newton_iterations, self.tolerance_m, pick(max_lateral_chi2, self.max_lateral_chi2),
+                      pick(max_z_chi2, self.max_z_chi2), pick(residual_statistics, self.residual_statistics),
+                      pick(bin_variance_e2, self.bin_variance_e2))
 
     @classmethod
     def load(cls, path) -> "ZModel":
@@ -163,14 +252,26 @@ class ZModel:
         missing = [key for key in required if key not in fields]
         if missing:
             raise ValueError(f"z model {path}: missing fields {missing}")
-        if int(fields["format_version"]) != FORMAT_VERSION:
-            raise ValueError(f"z model {path}: format version {int(fields['format_version'])}, expected {FORMAT_VERSION}")
+        version = int(fields["format_version"])
+        if version == 1:
+            raise ValueError(f"z model {path}: format version 1, made before the calibration measured its acceptance "
+                             "thresholds and with another radius vector (linear splat); it cannot be migrated: make a new "
+                             "one with scripts/calibrate-z (--from-stack for recorded frames)")
+        if version != FORMAT_VERSION:
+            raise ValueError(f"z model {path}: format version {version} is not known (this tracker reads {FORMAT_VERSION}); "
+                             "make a new one with scripts/calibrate-z")
         roi = fields["roi_px"]
         if roi.shape != (2,):
             raise ValueError(f"z model {path}: roi_px must have two entries")
+        missing = [key for key in ("max_lateral_chi2", "max_z_chi2") if key not in fields]
+        if missing:
+            raise ValueError(f"z model {path}: format version {version} without its thresholds {missing}")
+        thresholds = dict(max_lateral_chi2=fields["max_lateral_chi2"], max_z_chi2=fields["max_z_chi2"],
+                          residual_statistics={key[len("residual_"):]: fields[key] for key in fields if key.startswith("residual_")},
+                          bin_variance_e2=fields.get("bin_variance_e2"))
         try:
             return cls(fields["z_m"], fields["profiles_e"], fields["valid"], float(fields["bin_width_px"]),
-                       float(fields["pixel_size_m"]), (int(roi[0]), int(roi[1])))
+                       float(fields["pixel_size_m"]), (int(roi[0]), int(roi[1])), **thresholds)
         except ValueError as exc:
             raise ValueError(f"z model {path}: {exc}") from exc
 

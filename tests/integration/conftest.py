@@ -40,8 +40,9 @@ def params_file(tmp_path):
 
 @pytest.fixture(scope="session")
 def z_model_file(tmp_path_factory):
-    """A small z model of the default simulated camera (+-3 um, 6 frames per step, 128 x 128 px), for the tracker node."""
+    """A small z model of the default simulated camera (+-3 um, 6 frames per step, each at its own position and with the
+    motion blur of a Brownian bead, 128 x 128 px), for the tracker node."""
     path = tmp_path_factory.mktemp("z_model") / "z_model.npz"
-    model = calibrate_offline(BeadCamera(), stage_steps_m(3e-6), frames_per_step=6, positions=2, seed=11)
+    model = calibrate_offline(BeadCamera(), stage_steps_m(3e-6), frames_per_step=6, positions=6, seed=11, blur_m=30e-9)
     model.save(path, {"source": "tests/integration/conftest.py"})
     return path
