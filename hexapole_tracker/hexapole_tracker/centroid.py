@@ -56,6 +56,7 @@ class SymmetricFit:
     chi2: float  # weighted misfit per pixel of the symmetric model (about 1 for a clean single bead)
     iterations: int
     converged: bool
+    sigma_rc: tuple = (float("nan"), float("nan"))  # (row, col) std of the centre from the last step's normal equations, px
 
 
 @functools.lru_cache(maxsize=8)
@@ -118,6 +119,8 @@ def refine_symmetric(
     first_window_px: float | None = None,
     window_px: float | None = None,
     cycle_tolerance_px: float = 0.02,
+    robust_k: float | None = 4.0,
+    clip_sigma: float | None = 6.0,
 ) -> SymmetricFit:
     """Gauss-Newton refinement of the centre; image_e is the flattened frame in photoelectrons.
 
@@ -147,6 +150,17 @@ def refine_symmetric(
     ends after at most max_iterations steps, converged unless it was still
     moving by more than cycle_tolerance_px.
 
+    robust_k: Huber weights (a pixel whose residual exceeds robust_k noise
+    stds is weighted as if its residual were robust_k stds): a hot pixel,
+    a speck of dust or the edge of another bead cannot pull the centre. With
+    4 stds a clean image loses nothing (0.006 % of Gaussian residuals are
+    beyond). None: plain least squares. chi2 is then the Huber misfit per pixel,
+    the mean of min(z^2, k |z|) (z: residual in noise stds), so that a few
+    outlying pixels raise it by little.
+
+    clip_sigma: the radius vector leaves out pixels beyond clip_sigma shot-noise
+    stds of their bin's mean (RadialProfiler.radius_vector); None: all pixels.
+
     The model derivative with respect to the centre is -q (pixel - centre),
     q = slope / r, so the normal equations need sums of w q^2 dy^2, w q^2 dy dx,
     ... over the pixel grid; each factors into per-row sums of the per-pixel
@@ -159,6 +173,7 @@ def refine_symmetric(
     centre = np.array(start_rc, dtype=float)
     converged, iterations, previous_step = False, 0, np.inf
     last_step = np.zeros(2)
+    sigma_rc = (float("nan"), float("nan"))
     for iterations in range(1, max_iterations + 1):
         first = iterations == 1 and first_window_px is not None
         half_width = first_window_px if first else window_px
@@ -174,6 +189,11 @@ def refine_symmetric(
         weight += extra_variance_e2
         np.reciprocal(weight, out=weight)  # 1 / variance of each pixel
         residual = pixels - model
+        plain_weight = weight
+        if robust_k is not None:  # Huber: pixels beyond robust_k noise stds (hot pixels, dust, another bead) count as if at it
+            scaled = np.abs(residual) * np.sqrt(weight)
+            np.maximum(scaled, PIXEL_DTYPE(robust_k), out=scaled)
+            weight = weight * (PIXEL_DTYPE(robust_k) / scaled)
         q = slope / geometry.r_px  # r_px >= 1e-6
         wq = weight * q
         dy, dx = geometry.dy_px, geometry.dx_px
@@ -185,6 +205,7 @@ def refine_symmetric(
         det = a11 * a22 - a12 * a12
         if not (np.isfinite(det) and det > 0):
             break
+        sigma_rc = (float(np.sqrt(a22 / det)), float(np.sqrt(a11 / det)))  # the inverse of the information matrix
         step_row, step_col = -(a22 * b1 - a12 * b2) / det, -(a11 * b2 - a12 * b1) / det
         if not (np.isfinite(step_row) and np.isfinite(step_col)):
             break
@@ -201,12 +222,17 @@ def refine_symmetric(
             converged = True
             break
         previous_step = step
-    chi2 = float(residual * weight @ residual / residual.size) if iterations else float("nan")
+    if not iterations:
+        chi2 = float("nan")
+    elif robust_k is None:
+        chi2 = float(residual * plain_weight @ residual / residual.size)
+    else:  # the Huber misfit: min(z^2, k |z|) per pixel, z the residual in noise stds
+        chi2 = float(residual * weight @ residual / residual.size)
     if not converged and np.max(np.abs(last_step)) < cycle_tolerance_px and iterations == max_iterations:
         centre = centre - 0.5 * last_step  # still hopping by a hundredth of a pixel at the end: the midpoint
         converged = True
     if np.all(np.isfinite(centre)):
-        profile, counts = profiler.radius_vector(image_e, centre)
+        profile, counts = profiler.radius_vector(image_e, centre, clip_sigma, extra_variance_e2)
     else:
         profile, counts = np.zeros(profiler.n_bins), np.zeros(profiler.n_bins)
-    return SymmetricFit((float(centre[0]), float(centre[1])), profile, counts, chi2, iterations, converged)
+    return SymmetricFit((float(centre[0]), float(centre[1])), profile, counts, chi2, iterations, converged, sigma_rc)

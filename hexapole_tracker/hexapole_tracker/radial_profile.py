@@ -97,7 +97,8 @@ class RadialProfiler:
         values = np.divide(sums, counts, out=np.zeros(n), where=counts > 1e-9)
         return values, counts
 
-    def radius_vector(self, image_flat: np.ndarray, centre_rc: tuple) -> tuple[np.ndarray, np.ndarray]:
+    def radius_vector(self, image_flat: np.ndarray, centre_rc: tuple, clip_sigma: float | None = None,
+                      extra_variance_e2: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """(values, counts) per bin over the whole ROI about centre_rc, each pixel in the bin nearest to its radius.
 
         The radius vector of the z match (paper Fig. 4). Nearest-bin instead of
@@ -119,6 +120,15 @@ class RadialProfiler:
         n = self.n_bins
         counts = np.bincount(index, minlength=n).astype(float)
         sums = np.bincount(index, weights=image_flat, minlength=n)
+        values = np.divide(sums, counts, out=np.zeros(n), where=counts > 0)
+        if clip_sigma is None:
+            return values, counts
+        # One pass of sigma clipping: pixels beyond clip_sigma shot-noise stds of their bin's mean (a hot pixel, dust,
+        # the image of another bead in part of the annulus) are left out and the bins recomputed.
+        limit = (clip_sigma * np.sqrt(np.maximum(values, 0.0) + extra_variance_e2)).astype(PIXEL_DTYPE)
+        keep = np.abs(image_flat - values.astype(PIXEL_DTYPE).take(index)) <= limit.take(index)
+        counts = np.bincount(index, weights=keep, minlength=n)
+        sums = np.bincount(index, weights=image_flat * keep, minlength=n)
         return np.divide(sums, counts, out=np.zeros(n), where=counts > 0), counts
 
     def interpolate(self, values: np.ndarray, geometry: PixelGeometry) -> tuple[np.ndarray, np.ndarray]:

@@ -52,6 +52,7 @@ class TrackerConfig:
     max_lateral_chi2: float | None = None  # symmetric-model misfit per pixel (about 1 for one clean, radially symmetric bead)
     max_z_chi2: float | None = None  # radius-vector misfit per bin against the z model
     threshold_scale: float = 1.0  # multiplies the z model's thresholds
+    weight_by_calibrated_spread: bool = False  # z fit: down-weight bins the calibration found spread (ZModel.match, docs/tracking.md)
     max_iterations: int = 8  # lateral Gauss-Newton steps at most
     first_step_half_width_px: float = 24.0  # the first lateral step uses the 49 x 49 pixels about the coarse estimate
     lateral_half_width_px: float = 32.0  # the next ones the 65 x 65 pixels about the centre (inner rings; docs/tracking.md)
@@ -97,6 +98,9 @@ class TrackResult:
     brightness: float = float("nan")  # illumination relative to the calibration
     centre_rc: tuple = (float("nan"), float("nan"))  # pixels
     reason: str = ""
+    sigma_x_m: float = float("nan")  # 1-sigma uncertainty of this frame's x, y, z from the fits' normal equations, m
+    sigma_y_m: float = float("nan")
+    sigma_z_m: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -211,8 +215,10 @@ class Tracker:
         if self.z_model is None:
             raise RuntimeError("Tracker.track needs a z model (Tracker.lateral works without)")
         fit = lateral.fit
-        match = self.z_model.match(fit.profile, fit.counts, self.config.extra_variance_e2)
-        values = dict(lateral_chi2=fit.chi2, z_chi2=match.chi2, brightness=match.scale, centre_rc=fit.centre_rc)
+        match = self.z_model.match(fit.profile, fit.counts, self.config.extra_variance_e2, self.config.weight_by_calibrated_spread)
+        p = self.config.pixel_size_m
+        values = dict(lateral_chi2=fit.chi2, z_chi2=match.chi2, brightness=match.scale, centre_rc=fit.centre_rc,
+                      sigma_x_m=fit.sigma_rc[1] * p, sigma_y_m=fit.sigma_rc[0] * p)
         if not match.in_range:
             return TrackResult(TrackStatus.OUT_OF_RANGE, lateral.x_m, lateral.y_m, reason="outside the calibrated z range", **values)
         max_lateral, max_z = self.thresholds_at(match.z_m)
@@ -222,4 +228,4 @@ class Tracker:
             return lost(f"radius vector does not match the z model (chi2 {match.chi2:.2f} > {max_z:.2f})", **values)
         if not np.all(np.isfinite([lateral.x_m, lateral.y_m, match.z_m])):
             return lost("non-finite result", **values)
-        return TrackResult(TrackStatus.TRACKING, lateral.x_m, lateral.y_m, match.z_m, **values)
+        return TrackResult(TrackStatus.TRACKING, lateral.x_m, lateral.y_m, match.z_m, sigma_z_m=match.sigma_z_m, **values)

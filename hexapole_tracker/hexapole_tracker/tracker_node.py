@@ -69,6 +69,10 @@ DEFAULTS = {
     "saturation_adu": 60100.0,
     "position_std_m": (1e-9, 1e-9, 5e-9),
     "min_position_subscribers": 2,
+    "max_lateral_chi2": 0.0,
+    "max_z_chi2": 0.0,
+    "threshold_scale": 1.0,
+    "weight_by_calibrated_spread": False,
 }
 DESCRIPTIONS = {
     "z_model_file": "z model (.npz from scripts/calibrate-z); required unless lateral_only",
@@ -83,6 +87,12 @@ DESCRIPTIONS = {
     "saturation_adu": "pixels at or above this are saturated (the frame is LOST)",
     "position_std_m": "1-sigma uncertainty reported per axis, m (docs/tracking.md: well below these in simulation)",
     "min_position_subscribers": "subscribe to images only once this many readers see the positions (controller, output node, recorders)",
+    "max_lateral_chi2": "LOST above this symmetric-fit misfit per pixel; 0: the z model's, measured per z by its calibration "
+                        "(lateral_only: 0 is no limit); docs/tracking.md 'Acceptance thresholds'",
+    "max_z_chi2": "LOST above this radius-vector misfit per bin; 0: the z model's, measured per z by its calibration",
+    "threshold_scale": "multiplies the z model's thresholds (1: as calibrated)",
+    "weight_by_calibrated_spread": "z fit: down-weight the bins the calibration found spread (images with non-radial structure; "
+                                   "costs precision on a radially symmetric bead)",
 }
 
 
@@ -102,9 +112,12 @@ def load_tracker(params: dict) -> Tracker:
 def camera_config(params: dict, roi_px: tuple, bin_width_px: float | None = None) -> TrackerConfig:
     """The tracker's camera description from the node parameters (bins: the z model's, else the default)."""
     bins = {} if bin_width_px is None else {"bin_width_px": bin_width_px}
+    fixed = {name: float(params[name]) if float(params[name]) > 0 else None for name in ("max_lateral_chi2", "max_z_chi2")}
     return TrackerConfig(roi_px=roi_px, pixel_size_m=float(params["pixel_size_m"]), bit_depth=int(params["bit_depth"]),
                          gain_e_per_adu=float(params["gain_e_per_adu"]), offset_adu=float(params["offset_adu"]),
-                         read_noise_e=float(params["read_noise_e"]), saturation_adu=float(params["saturation_adu"]), **bins)
+                         read_noise_e=float(params["read_noise_e"]), saturation_adu=float(params["saturation_adu"]),
+                         threshold_scale=float(params["threshold_scale"]),
+                         weight_by_calibrated_spread=bool(params["weight_by_calibrated_spread"]), **fixed, **bins)
 
 
 def image_to_array(msg: Image, expected_encoding: str) -> np.ndarray | None:
@@ -147,9 +160,13 @@ class TrackerNode(Node):
             unused = f" (z_model_file {p['z_model_file']} not used)" if p["z_model_file"] else ""
             self.get_logger().info(f"lateral only: x, y with status LATERAL_ONLY, no z{unused}; ROI {self.tracker.config.roi_px}")
         else:
-            lo, hi = self.tracker.z_model.range_m
-            self.get_logger().info(f"z model {p['z_model_file']}: {self.tracker.z_model.z_m.size} knots, "
-                                   f"{lo * 1e6:+.2f} .. {hi * 1e6:+.2f} um, ROI {self.tracker.z_model.roi_px}")
+            model = self.tracker.z_model
+            lo, hi = model.range_m
+            lateral = [self.tracker.thresholds_at(z)[0] for z in model.z_m]
+            axial = [self.tracker.thresholds_at(z)[1] for z in model.z_m]
+            self.get_logger().info(f"z model {p['z_model_file']}: {model.z_m.size} knots, "
+                                   f"{lo * 1e6:+.2f} .. {hi * 1e6:+.2f} um, ROI {model.roi_px}; LOST above lateral chi2 "
+                                   f"{min(lateral):.2f}-{max(lateral):.2f}, z chi2 {min(axial):.2f}-{max(axial):.2f}")
 
     def _subscribe_when_connected(self) -> None:
         if self._subscription is None and self.position_pub.get_subscription_count() >= self.params["min_position_subscribers"]:

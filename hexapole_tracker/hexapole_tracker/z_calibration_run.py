@@ -1,5 +1,8 @@
 """Z calibration run (paper Sec. III-B), offline on the simulated camera: `scripts/calibrate-z OUT.npz`.
 
+`scripts/calibrate-z --from-stack STACK -o OUT.npz` builds it from a recorded
+z-stack instead (a TIFF or a bag: hexapole_tracker.offline_tools).
+
 `scripts/calibrate-z --graph OUT.npz` runs it through the ROS graph instead
 (hexapole_tracker.graph_calibration: lateral 2-D control, the bead pulled onto
 the coverslip, stage steps on /hexapole/stage/command, frames from
@@ -94,7 +97,8 @@ def main(argv=None) -> int:
 
     parser = argparse.ArgumentParser(description="Build a z model by stepping the stage past a bead resting on the surface "
                                                  "(offline on the simulated camera, or --graph through the ROS graph).")
-    parser.add_argument("output", help="z model file to write (.npz)")
+    parser.add_argument("output", nargs="?", default=None, help="z model file to write (.npz); or -o")
+    parser.add_argument("-o", "--output-file", dest="output_option", default=None, help="z model file to write (.npz)")
     parser.add_argument("--frames", type=int, default=100, help="frames averaged per stage step (paper: 100)")
     parser.add_argument("--positions", type=int, default=4, help="offline: lateral positions of the bead per step (each rendered once)")
     parser.add_argument("--step", type=float, default=200e-9, help="stage step, m")
@@ -108,7 +112,17 @@ def main(argv=None) -> int:
     parser.add_argument("--log-dir", default="log/calibrate-z", help="--graph: one log file per node")
     parser.add_argument("--attach", action="store_true", help="--graph: do not start a graph; calibrate in the running one "
                                                                "(tracker lateral_only, controller mode lateral, output accept_lateral_only)")
+    from .offline_tools import add_stack_options, calibrate_from_stack
+
+    add_stack_options(parser)
     args = parser.parse_args(argv)
+    if (args.output is None) == (args.output_option is None):
+        parser.error("give the z model file once: as the first argument or with -o")
+    args.output = args.output or args.output_option
+    if args.from_stack:
+        if args.graph:
+            parser.error("--from-stack builds the model from recorded frames: no --graph")
+        return calibrate_from_stack(args)
     if args.graph:
         return _main_graph(args)
     camera = BeadCamera()

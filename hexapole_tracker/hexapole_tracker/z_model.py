@@ -49,6 +49,10 @@ LEGACY_MAX_LATERAL_CHI2 = 2.0
 """The fixed limits of format version 1 (tuned to the project's radially symmetric renderer): the default of a ZModel built
 without measured thresholds (z_model_from_vectors before acceptance_thresholds)."""
 LEGACY_MAX_Z_CHI2 = 12.0
+SPREAD_WEIGHT_RATIO = 3.0
+"""A bin whose calibrated spread exceeds this many times a frame's shot-noise variance gets weight 1 / (shot + spread) in the
+z fit (structure that is not radial: rings modulated in angle, astigmatism, dust); below, 1 / shot (the plain bead's
+sub-pixel-phase spread stays weighted by the shot noise alone, which keeps its precision at the Cramer-Rao bound)."""
 RESIDUAL_STATISTICS = ("lateral_chi2_median", "lateral_chi2_max", "z_chi2_median", "z_chi2_max", "frames")
 """Per-knot residual statistics of the calibration frames stored in the file (arrays of the knots' length)."""
 
@@ -61,6 +65,7 @@ class ZMatch:
     scale: float  # A, brightness relative to the calibration
     chi2: float  # weighted residual per degree of freedom (about 1 when the model fits)
     in_range: bool
+    sigma_z_m: float = float("nan")  # std of z from the last Gauss-Newton step's normal equations (A free)
 
 
 class ZModel:
@@ -161,8 +166,11 @@ class ZModel:
         s, ds = powers @ self._coefficients[k]
         return s, ds
 
-    def match(self, profile_e: np.ndarray, counts: np.ndarray, extra_variance_e2: float) -> ZMatch:
-        """Weighted least-squares z of one radius vector (same bins as the model)."""
+    def match(self, profile_e: np.ndarray, counts: np.ndarray, extra_variance_e2: float, weight_spread: bool = False) -> ZMatch:
+        """Weighted least-squares z of one radius vector (same bins as the model).
+
+        weight_spread: bins whose calibrated spread (bin_variance_e2) exceeds SPREAD_WEIGHT_RATIO times the frame's
+        shot noise are weighted by 1 / (shot + spread) instead of 1 / shot (docs/tracking.md, "Foreign images")."""
         if profile_e.shape != self.valid.shape:
             return ZMatch(float("nan"), float("nan"), float("inf"), False)
         p, n_b = profile_e[self._bins], counts[self._bins]
@@ -178,6 +186,9 @@ class ZModel:
         cost = wp @ p - num * num / den
         k = int(np.argmin(cost))
         z, scale = float(self.z_m[k]), float(num[k] / den[k])
+        if weight_spread and self._bin_variance is not None:  # bins whose calibrated spread is large count for less
+            spread = self._bin_variance[k]
+            w = np.where(use, 1.0 / np.where(spread > SPREAD_WEIGHT_RATIO * shot, shot + spread, shot), 0.0)
 
         if 0 < k < cost.size - 1:  # the vertex of the parabola through the three knots about the best: Newton starts nm away
             left, right = float(cost[k - 1] - cost[k]), float(cost[k + 1] - cost[k])
@@ -185,6 +196,7 @@ class ZModel:
                 z += 0.5 * (left - right) / (left + right) * (0.5 * (self._knot_list[k + 1] - self._knot_list[k - 1]))
         lo, hi = self.range_m
         spacing = self._spacing
+        sigma_z = float("nan")
         for _ in range(self.newton_iterations):
             s, ds = self.evaluate(z)
             r = p - scale * s
@@ -195,6 +207,7 @@ class ZModel:
             det = a11 * a22 - a12 * a12
             if not (np.isfinite(det) and det > 0):
                 break
+            sigma_z = float(np.sqrt(a11 / det))
             d_scale, d_z = (a22 * b1 - a12 * b2) / det, (a11 * b2 - a12 * b1) / det
             d_z = float(min(max(d_z, -spacing), spacing))
             scale += float(d_scale)
@@ -210,7 +223,7 @@ class ZModel:
         chi2 = float(residual * w @ residual / max(n - 2, 1))
         edge = 1e-3 * spacing
         in_range = bool(lo + edge < z < hi - edge and np.isfinite(z) and np.isfinite(scale) and scale > 0)
-        return ZMatch(z if in_range else float("nan"), scale, chi2, in_range)
+        return ZMatch(z if in_range else float("nan"), scale, chi2, in_range, sigma_z)
 
     def save(self, path, metadata: dict | None = None) -> None:
         """Write the model as .npz (format version, knots, profiles, bins, geometry, optional JSON metadata)."""

@@ -50,3 +50,16 @@ def test_lateral_only_needs_no_z_model(model_file):
     assert tracker.z_model is None and tracker.config.roi_px == (128, 128)
     assert load_tracker(dict(DEFAULTS, lateral_only=True, roi_px=(96, 112))).config.roi_px == (96, 112)
     assert load_tracker(dict(DEFAULTS, lateral_only=True, z_model_file=str(model_file))).z_model is None  # given but not used
+
+
+def test_threshold_parameters_default_to_the_model_s_values(model_file, z_model):
+    """max_lateral_chi2 / max_z_chi2 = 0 (the defaults): the thresholds the calibration stored, at each z; a positive
+    value replaces them at every z; threshold_scale multiplies the model's."""
+    k = 30
+    z = float(z_model.z_m[k])
+    stored = (float(z_model.max_lateral_chi2[k]), float(z_model.max_z_chi2[k]))
+    assert load_tracker(dict(DEFAULTS, z_model_file=str(model_file))).thresholds_at(z) == stored
+    assert load_tracker(dict(DEFAULTS, z_model_file=str(model_file), max_z_chi2=7.0)).thresholds_at(z) == (stored[0], 7.0)
+    assert load_tracker(dict(DEFAULTS, z_model_file=str(model_file), threshold_scale=1.5)).thresholds_at(z) == (
+        1.5 * stored[0], 1.5 * stored[1])
+    assert load_tracker(dict(DEFAULTS, z_model_file=str(model_file), weight_by_calibrated_spread=True)).config.weight_by_calibrated_spread
