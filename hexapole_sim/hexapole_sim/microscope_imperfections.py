@@ -214,6 +214,16 @@ class ImperfectScene:
     def sample_frames(self, mu_e: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
         return self.noise.sample_frames(mu_e, count, rng)
 
+    def calibration_stacks(self, z_m, positions: int, frames_per_position: int, rng: np.random.Generator, wander_m: float = 50e-9):
+        """Frames of a calibration sweep: per stage z, `positions` lateral positions within +-wander_m (a bead wandering
+        under 2-D control), each rendered once and drawn frames_per_position times; one list of frames per z."""
+        for z in z_m:
+            frames = []
+            for _ in range(positions):
+                x, y = rng.uniform(-wander_m, wander_m, 2)
+                frames.extend(self.sample_frames(self.expected_image_e([x, y, z]), frames_per_position, rng))
+            yield frames
+
     def describe(self) -> dict:
         """The scene's parameters (for reports): imperfections, NA, pixel size."""
         return {**dataclasses.asdict(self.imperfections), "numerical_aperture": self.optics.config.numerical_aperture,

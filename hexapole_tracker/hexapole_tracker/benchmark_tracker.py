@@ -7,7 +7,15 @@ Prints Markdown tables and asserts nothing:
   4. accuracy: RMS error against the ground truth at random positions;
   5. with --peers, on the same frames in the same run: magtrack (stack_to_xyzp
      with a look-up table built from the same calibration frames as our z
-     model) and trackpy (refine_com, lateral only).
+     model) and trackpy (refine_com, lateral only);
+  6. before / after: the tracker of git ref --baseline (default main),
+     extracted with `git archive` and imported as a package of its own, with
+     its own z model from the same calibration frames, interleaved frame by
+     frame with the current one (--baseline '' leaves it out);
+  7. per imperfection of hexapole_sim.microscope_imperfections (at its
+     documented strength): status counts and RMS error against the truth of
+     ours (default settings and weight_by_calibrated_spread), the baseline's
+     and the peers' on the same frames (--no-imperfections leaves it out).
 
 For every ROI the run draws its own calibration frames (stage z -9.4 .. +9.4 um
 in 200 nm steps, 4 sub-pixel offsets per step like the tests), builds our z
@@ -58,6 +66,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--render-frames", type=int, default=100, help="renders timed per ROI, default 100")
     parser.add_argument("--peers", action="store_true", help="also run magtrack and trackpy (installed from packages/benchmark.txt if missing)")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--baseline", default="main", help="git ref of the tracker to compare with (before / after); '' for none")
+    parser.add_argument("--no-imperfections", action="store_true", help="leave out the table per imperfection")
+    parser.add_argument("--imperfection-frames", type=int, default=100, help="frames per imperfection at random positions, default 100")
     args = parser.parse_args(argv)
     args.rois = [int(v) for v in args.rois.split(",") if v.strip()]
     if args.calibration_frames % 4 or args.calibration_frames < 12:
@@ -189,19 +200,50 @@ def _pixels_to_m(camera: BeadCamera, col: float, row: float) -> tuple[float, flo
     return (col - (cols - 1) / 2) * p, (row - (rows - 1) / 2) * p
 
 
+def load_baseline(ref: str):
+    """The hexapole_tracker package of git ref `ref` as its own module (hexapole_tracker_baseline), or (None, note)."""
+    import importlib.util
+    import tarfile
+    import tempfile
+
+    if not ref:
+        return None, ""
+    target = Path(tempfile.mkdtemp(prefix="hexapole-baseline-"))
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", ref, "hexapole_tracker/hexapole_tracker"], capture_output=True)
+    if archive.returncode != 0:
+        return None, f"baseline {ref!r} not available: {archive.stderr.decode().strip()}"
+    tar_path = target / "baseline.tar"
+    tar_path.write_bytes(archive.stdout)
+    with tarfile.open(tar_path) as tar:
+        tar.extractall(target, filter="data")
+    package = target / "hexapole_tracker" / "hexapole_tracker"
+    spec = importlib.util.spec_from_file_location("hexapole_tracker_baseline", package / "__init__.py",
+                                                  submodule_search_locations=[str(package)])
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["hexapole_tracker_baseline"] = module
+    spec.loader.exec_module(module)
+    commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", ref], capture_output=True, text=True).stdout.strip()
+    names = {}
+    for name in ("tracker", "calibration"):
+        names[name] = importlib.import_module(f"hexapole_tracker_baseline.{name}")
+    return names, f"before: the tracker of {ref} ({commit}), its own z model from the same calibration frames"
+
+
 class OursPeer:
     """hexapole_tracker.Tracker.track with our z model (NaN unless TRACKING)."""
 
     name = "hexapole Tracker.track"
 
-    def __init__(self, tracker: Tracker) -> None:
+    def __init__(self, tracker: Tracker, name: str | None = None) -> None:
         self.tracker = tracker
+        if name:
+            self.name = name
         self.statuses: dict[str, int] = {}
 
     def track(self, frame: np.ndarray) -> tuple[float, float, float]:
         result = self.tracker.track(frame)
         self.statuses[result.status.name] = self.statuses.get(result.status.name, 0) + 1
-        if result.status is not TrackStatus.TRACKING:
+        if result.status.name != "TRACKING":
             return float("nan"), float("nan"), float("nan")
         return result.x_m, result.y_m, result.z_m
 
@@ -247,7 +289,17 @@ def time_renders(camera: BeadCamera, count: int, rng) -> dict:
     return {k: np.array(v) * 1e3 for k, v in out.items()}
 
 
-def run_roi(roi: int, args, magtrack, trackpy, rng) -> RoiResult:
+def baseline_peer(baseline, config: TrackerConfig, stacks, ref: str):
+    """The baseline tracker (its own config defaults for the same camera) with its own z model from `stacks`."""
+    bt, bc = baseline["tracker"], baseline["calibration"]
+    fields = {k: getattr(config, k) for k in ("roi_px", "pixel_size_m", "bit_depth", "gain_e_per_adu", "offset_adu",
+                                               "read_noise_e", "saturation_adu")}
+    bconfig = bt.TrackerConfig(**fields)
+    model = bc.build_z_model(bt.Tracker(bconfig), CALIBRATION_Z_M, stacks, min_frames=min(10, min(len(s) for s in stacks)))
+    return OursPeer(bt.Tracker(bconfig, model), f"before ({ref}) Tracker.track")
+
+
+def run_roi(roi: int, args, magtrack, trackpy, rng, baseline=None) -> RoiResult:
     camera = BeadCamera(config=CameraConfig(roi_px=(roi, roi)))
     config = TrackerConfig(roi_px=(roi, roi))
     t0 = time.perf_counter()
@@ -255,6 +307,8 @@ def run_roi(roi: int, args, magtrack, trackpy, rng) -> RoiResult:
     tracker = Tracker(config, build_z_model(Tracker(config), CALIBRATION_Z_M, stacks, min_frames=10))
     result = RoiResult(roi, time.perf_counter() - t0)
     peers = [OursPeer(tracker)]
+    if baseline is not None:
+        peers.append(baseline_peer(baseline, config, stacks, args.baseline))
     if magtrack is not None:
         peers.append(MagtrackPeer(magtrack, camera, CALIBRATION_Z_M, stacks))
     if trackpy is not None:
@@ -395,9 +449,79 @@ def main(argv=None) -> None:
     notes = []
     if args.peers:
         magtrack, trackpy, notes = ensure_peers()
+    baseline, note = load_baseline(args.baseline)
+    if note:
+        notes.append(note)
     rng = np.random.default_rng(args.seed)
     results = []
     for roi in args.rois:
         print(f"[benchmark] ROI {roi} px ...", file=sys.stderr)
-        results.append(run_roi(roi, args, magtrack, trackpy, rng))
+        results.append(run_roi(roi, args, magtrack, trackpy, rng, baseline))
     report(results, args, notes, started, load_before)
+    if baseline is not None:
+        before_after(results)
+    if not args.no_imperfections:
+        imperfection_tables(args, baseline, magtrack, trackpy, rng)
+
+
+def before_after(results: list[RoiResult]) -> None:
+    names = list(results[0].latency_ms)
+    before = next(n for n in names if n.startswith("before"))
+    print("\n### Before and after (Tracker.track, the same frames, interleaved)\n")
+    print("| ROI (px) | before median (ms) | after median (ms) | after / before | std / CRB before (x, y, z) | after (x, y, z) |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for r in results:
+        b, a = np.median(r.latency_ms[before]), np.median(r.latency_ms[OursPeer.name])
+        ratio = {n: np.nanmedian(np.nanstd(r.static[n], axis=1, ddof=1) / r.crb_m, axis=0) for n in (before, OursPeer.name)}
+        print(f"| {r.roi} | {b:.3f} | {a:.3f} | {a / b:.2f} | " + ", ".join(_fmt(v) for v in ratio[before]) + " | "
+              + ", ".join(_fmt(v) for v in ratio[OursPeer.name]) + " |")
+
+
+def imperfection_tables(args, baseline, magtrack, trackpy, rng) -> None:
+    """Per imperfection at its documented strength: calibrate, then frames at random positions (x, y +-1 um, z +-9 um)."""
+    import dataclasses as dc
+
+    from hexapole_sim.microscope_imperfections import DOCUMENTED, documented_scene
+    from .z_calibration_run import tracker_config_for
+
+    print("\n### Per imperfection (hexapole_sim.microscope_imperfections, documented strengths)\n")
+    print(f"Calibration {CALIBRATION_Z_M.size} z steps x {args.calibration_frames} frames (4 positions within +-50 nm); "
+          f"{args.imperfection_frames} frames at random positions (x, y within +-1 um, z within +-9 um). RMS over the frames "
+          "each tracker gives a value for; a failed calibration is reported as such.\n")
+    print("| imperfection | tracker | statuses | RMS error x, y (nm) | RMS error z (nm) |")
+    print("| --- | --- | --- | --- | --- |")
+    for name in DOCUMENTED:
+        print(f"[benchmark] imperfection {name} ...", file=sys.stderr)
+        scene = documented_scene(name)
+        config = tracker_config_for(scene.camera_config)
+        stacks = [np.array(f) for f in scene.calibration_stacks(CALIBRATION_Z_M, 4, args.calibration_frames // 4, rng)]
+        peers = []
+        try:
+            model = build_z_model(Tracker(config), CALIBRATION_Z_M, stacks, min_frames=min(10, args.calibration_frames - 2))
+            peers += [OursPeer(Tracker(config, model)),
+                      OursPeer(Tracker(dc.replace(config, weight_by_calibrated_spread=True), model), "hexapole, weight_by_calibrated_spread")]
+        except ValueError as error:
+            print(f"| {name} | hexapole Tracker.track | calibration failed: {error} | - | - |")
+        if baseline is not None:
+            try:
+                peers.append(baseline_peer(baseline, config, stacks, args.baseline))
+            except ValueError as error:
+                print(f"| {name} | before ({args.baseline}) | calibration failed: {str(error)[:120]} | - | - |")
+        camera = BeadCamera(config=CameraConfig(roi_px=tuple(scene.camera_config.roi_px), pixel_size_m=scene.camera_config.pixel_size_m))
+        if magtrack is not None:
+            peers.append(MagtrackPeer(magtrack, camera, CALIBRATION_Z_M, stacks))
+        if trackpy is not None:
+            peers.append(TrackpyPeer(trackpy, camera))
+        del stacks
+        errors = {p.name: [] for p in peers}
+        for _ in range(args.imperfection_frames):
+            truth = np.array([rng.uniform(-1e-6, 1e-6), rng.uniform(-1e-6, 1e-6), rng.uniform(-9e-6, 9e-6)])
+            frame = scene.sample_frame(scene.expected_image_e(truth), rng)
+            for peer in peers:
+                errors[peer.name].append(np.array(peer.track(frame)) - truth)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            for peer in peers:
+                rms = _rms_nm(np.array(errors[peer.name]))
+                statuses = getattr(peer, "statuses", None) or "-"
+                print(f"| {name} | {peer.name} | {statuses} | {_fmt(rms[0])}, {_fmt(rms[1])} | {_fmt(rms[2])} |")

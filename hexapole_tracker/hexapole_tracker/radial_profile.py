@@ -127,6 +127,8 @@ class RadialProfiler:
         # the image of another bead in part of the annulus) are left out and the bins recomputed.
         limit = (clip_sigma * np.sqrt(np.maximum(values, 0.0) + extra_variance_e2)).astype(PIXEL_DTYPE)
         keep = np.abs(image_flat - values.astype(PIXEL_DTYPE).take(index)) <= limit.take(index)
+        if keep.all():  # nothing to leave out (a clean frame): the bins stand
+            return values, counts
         counts = np.bincount(index, weights=keep, minlength=n)
         sums = np.bincount(index, weights=image_flat * keep, minlength=n)
         return np.divide(sums, counts, out=np.zeros(n), where=counts > 0), counts

@@ -48,16 +48,8 @@ def scenario(name, spread):
 
 def calibrate(scene, rng):
     config = tracker_config_for(scene.camera_config)
-
-    def stacks():
-        for z in CALIBRATION_Z_M:
-            frames = []
-            for _ in range(POSITIONS_PER_STEP):
-                x, y = rng.uniform(-50e-9, 50e-9, 2)
-                frames.extend(scene.sample_frames(scene.expected_image_e([x, y, z]), FRAMES_PER_POSITION, rng))
-            yield frames
-
-    model = build_z_model(Tracker(config), CALIBRATION_Z_M, stacks(), min_frames=POSITIONS_PER_STEP * FRAMES_PER_POSITION - 2)
+    stacks = scene.calibration_stacks(CALIBRATION_Z_M, POSITIONS_PER_STEP, FRAMES_PER_POSITION, rng)
+    model = build_z_model(Tracker(config), CALIBRATION_Z_M, stacks, min_frames=POSITIONS_PER_STEP * FRAMES_PER_POSITION - 2)
     return Tracker(config, model)
 
 
