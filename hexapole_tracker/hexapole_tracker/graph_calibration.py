@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .calibration import average_radius_vector, z_model_from_vectors
+from .calibration import calibration_step, z_model_from_steps
 from .tracker import Tracker, TrackerConfig
 from .z_calibration_run import stage_steps_m, tracker_config_for
 from .z_model import ZModel
@@ -220,20 +220,18 @@ def run_calibration(io: CalibrationIO, tracker: Tracker, stage_m, frames: int, s
         raise RuntimeError(f"the controller is in mode {io.controller_mode!r}: the z calibration needs 'lateral' "
                            "(lateral 2-D control, the bead pulled down onto the coverslip)")
     need = min_frames if min_frames is not None else min(10, int(frames))
-    vectors, counts, kept, windows = [], [], [], []
+    steps_done, kept, windows = [], [], []
     steps = tqdm(stage_m, desc="z calibration", unit="step", disable=not progress)
     for dz in steps:
         steps.set_postfix_str(f"stage {dz * 1e6:+.2f} um")
         window: list = []
         laterals: list = []
         stack = io.frames_at((0.0, 0.0, dz), settle_s, frames, tracker.config.encoding, timeout_s, window)
-        v, n = average_radius_vector(tracker, stack, need, keep=laterals)
-        vectors.append(v)
-        counts.append(n)
+        steps_done.append(calibration_step(tracker, stack, need, keep=laterals))
         kept.append([(lr.x_m, lr.y_m, lr.fit.profile.astype(np.float32), lr.fit.counts.astype(np.float32)) for lr in laterals])
         windows.append(tuple(window))
     io.command((0.0, 0.0, 0.0))
-    model = z_model_from_vectors(tracker, stage_m, vectors, counts)
+    model = z_model_from_steps(tracker, stage_m, steps_done)  # with the acceptance thresholds measured on these frames
     stats = _statistics(model, tracker, stage_m, kept, frames)
     truth = np.concatenate([io.truth_between(*w) for w in windows if len(w) == 2] or [np.zeros(0)])
     if truth.size:

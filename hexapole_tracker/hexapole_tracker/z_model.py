@@ -8,7 +8,8 @@ bin counts n_b is matched by weighted least squares
 A absorbing illumination drift: a grid search over the calibration knots (A
 solved in closed form per knot), then Gauss-Newton on (A, z) along the spline
 (sub-sample refinement) until a z step is below tolerance_m (the steps shrink
-15- to 50-fold per iteration: 3-4 iterations from the best knot). z is
+15- to 50-fold per iteration: 1-3 iterations from the vertex of the parabola
+through the three best knots). z is
 confined to the calibrated range; a minimum on its boundary is reported as out
 of range, never as a z.
 
@@ -80,7 +81,7 @@ class ZModel:
         pixel_size_m: float,
         roi_px: tuple,
         newton_iterations: int = 6,
-        tolerance_m: float = 1e-10,
+        tolerance_m: float = 5e-10,
         max_lateral_chi2=None,
         max_z_chi2=None,
         residual_statistics: dict | None = None,
@@ -106,7 +107,7 @@ class ZModel:
         self.bin_width_px, self.pixel_size_m = float(bin_width_px), float(pixel_size_m)
         self.roi_px = (int(roi_px[0]), int(roi_px[1]))
         self.newton_iterations = int(newton_iterations)
-        self.tolerance_m = float(tolerance_m)  # a last step of 0.1 nm leaves under 0.01 nm, 1/70 of the best axial CRB
+        self.tolerance_m = float(tolerance_m)  # a last step of 0.5 nm leaves about 0.02 nm (the steps shrink 15- to 50-fold), 1/30 of the best axial CRB
         self.max_lateral_chi2 = self._per_knot("max_lateral_chi2", LEGACY_MAX_LATERAL_CHI2 if max_lateral_chi2 is None else max_lateral_chi2)
         self.max_z_chi2 = self._per_knot("max_z_chi2", LEGACY_MAX_Z_CHI2 if max_z_chi2 is None else max_z_chi2)
         self.residual_statistics = {}
