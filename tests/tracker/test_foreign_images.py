@@ -15,6 +15,7 @@ xfail(strict=True), with the numbers measured: they fail today, and the mark fai
 """
 
 import dataclasses
+import functools
 
 import numpy as np
 import pytest
@@ -29,13 +30,13 @@ POSITIONS_PER_STEP, FRAMES_PER_POSITION = 4, 2
 N_TRACK, N_BEYOND = 100, 12
 
 KNOWN_GAPS = {
-    ("astigmatism", False): "z RMS 11 nm (> 10): the few pixels near r = 0 do not average the angular structure out",
-    ("ring_modulation_4", False): "z RMS 15 nm (> 10), as astigmatism (the 8-fold modulation passes, 6.8 nm, but "
-                                  "measured 10.7 nm with another seed)",
+    ("ring_modulation_4", False): "z RMS 18 nm (> 10): the few pixels near r = 0 do not average the angular structure "
+                                  "out (astigmatism and the 8-fold modulation pass here, but measured 10.7-11.2 nm z RMS "
+                                  "on other samples: borderline)",
     ("dust_and_hot_pixels", False): "z RMS 12 nm (> 10): dust under the bead's inner rings moves the radius vector with "
                                     "the lateral position",
-    ("second_bead", False): "a second bead 8.5 um away whose rings overlap the tracked bead's at large |z|: 11 % LOST, "
-                            "false z matches (z RMS 70 nm)",
+    ("second_bead", False): "a second bead 8.5 um away whose rings overlap the tracked bead's at large |z|: 10 % LOST, "
+                            "false z matches (z RMS 35 nm)",
 }
 SPREAD_WEIGHTED = ("astigmatism", "ring_modulation_4", "ring_modulation_8")
 
@@ -46,37 +47,45 @@ def scenario(name, spread):
     return pytest.param(name, spread, marks=marks, id=f"{name}{'-spread_weighted' if spread else ''}")
 
 
-def calibrate(scene, rng):
-    config = tracker_config_for(scene.camera_config)
-    stacks = scene.calibration_stacks(CALIBRATION_Z_M, POSITIONS_PER_STEP, FRAMES_PER_POSITION, rng)
-    model = build_z_model(Tracker(config), CALIBRATION_Z_M, stacks, min_frames=POSITIONS_PER_STEP * FRAMES_PER_POSITION - 2)
-    return Tracker(config, model)
-
-
-@pytest.mark.parametrize("name, spread", [scenario(name, False) for name in DOCUMENTED]
-                         + [scenario(name, True) for name in SPREAD_WEIGHTED])
-def test_calibrate_and_track_on_an_imperfect_microscope(name, spread):
+@functools.lru_cache(maxsize=1)
+def scenario_data(name):
+    """The calibrated tracker, the frames at random positions with their truth, and the frames beyond the range, of one
+    imperfection; kept for the next test (the spread-weighted variant tracks the same frames with the same model)."""
     scene = documented_scene(name)
     rng = np.random.default_rng(sorted(DOCUMENTED).index(name) + 100)
-    tracker = calibrate(scene, rng)  # raises (test fails) if the calibration refuses the frames
-    if spread:
-        tracker = Tracker(dataclasses.replace(tracker.config, weight_by_calibrated_spread=True), tracker.z_model)
-    statuses, errors = [], []
-    for _ in range(N_TRACK):
-        truth = np.array([rng.uniform(-1e-6, 1e-6), rng.uniform(-1e-6, 1e-6), rng.uniform(-9e-6, 9e-6)])
-        result = tracker.track(scene.sample_frame(scene.expected_image_e(truth), rng))
-        statuses.append(result.status)
-        if result.status is TrackStatus.TRACKING:
-            errors.append(np.array([result.x_m, result.y_m, result.z_m]) - truth)
+    config = tracker_config_for(scene.camera_config)
+    stacks = scene.calibration_stacks(CALIBRATION_Z_M, POSITIONS_PER_STEP, FRAMES_PER_POSITION, rng)
+    # raises (the test fails) if the calibration refuses the frames
+    model = build_z_model(Tracker(config), CALIBRATION_Z_M, stacks, min_frames=POSITIONS_PER_STEP * FRAMES_PER_POSITION - 2)
+    truth = np.column_stack([rng.uniform(-1e-6, 1e-6, N_TRACK), rng.uniform(-1e-6, 1e-6, N_TRACK), rng.uniform(-9e-6, 9e-6, N_TRACK)])
+    frames = [scene.sample_frame(scene.expected_image_e(t), rng) for t in truth]
     beyond = []
     for _ in range(N_BEYOND):
         z = rng.choice([-1.0, 1.0]) * (9.4e-6 + rng.uniform(0.1e-6, 3.0e-6))
-        frame = scene.sample_frame(scene.expected_image_e([rng.uniform(-1e-6, 1e-6), rng.uniform(-1e-6, 1e-6), z]), rng)
-        beyond.append(tracker.track(frame).status)
+        beyond.append(scene.sample_frame(scene.expected_image_e([rng.uniform(-1e-6, 1e-6), rng.uniform(-1e-6, 1e-6), z]), rng))
+    return Tracker(config, model), truth, frames, beyond
+
+
+# the spread-weighted variants right after their default-settings test, so that the cached data serve both
+CASES = [case for name in DOCUMENTED for case in [scenario(name, False)] + ([scenario(name, True)] if name in SPREAD_WEIGHTED else [])]
+
+
+@pytest.mark.parametrize("name, spread", CASES)
+def test_calibrate_and_track_on_an_imperfect_microscope(name, spread):
+    tracker, truth, frames, beyond_frames = scenario_data(name)
+    if spread:
+        tracker = Tracker(dataclasses.replace(tracker.config, weight_by_calibrated_spread=True), tracker.z_model)
+    statuses, errors = [], []
+    for t, frame in zip(truth, frames):
+        result = tracker.track(frame)
+        statuses.append(result.status)
+        if result.status is TrackStatus.TRACKING:
+            errors.append(np.array([result.x_m, result.y_m, result.z_m]) - t)
+    beyond = [tracker.track(frame).status for frame in beyond_frames]
     tracking = sum(s is TrackStatus.TRACKING for s in statuses)
     rms = np.sqrt(np.mean(np.square(errors), axis=0)) if errors else np.full(3, np.inf)
-    print(f"\n{name}{' (spread-weighted)' if spread else ''}: {tracking}/{N_TRACK} TRACKING, RMS {np.round(rms * 1e9, 2)} nm, beyond the range "
-          f"{[s.name for s in beyond].count('TRACKING')} of {N_BEYOND} TRACKING")
+    print(f"\n{name}{' (spread-weighted)' if spread else ''}: {tracking}/{N_TRACK} TRACKING, RMS {np.round(rms * 1e9, 2)} nm, "
+          f"beyond the range {beyond.count(TrackStatus.TRACKING)} of {N_BEYOND} TRACKING")
     assert tracking >= 0.99 * N_TRACK
     assert rms[0] <= 5e-9 and rms[1] <= 5e-9 and rms[2] <= 10e-9
     assert TrackStatus.TRACKING not in beyond
