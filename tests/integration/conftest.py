@@ -41,8 +41,18 @@ def params_file(tmp_path):
 @pytest.fixture(scope="session")
 def z_model_file(tmp_path_factory):
     """A small z model of the default simulated camera (+-3 um, 6 frames per step, each at its own position and with the
-    motion blur of a Brownian bead, 128 x 128 px), for the tracker node."""
+    motion blur of a Brownian bead, 128 x 128 px), for the tracker node in the simulated loop (blurred frames: the
+    calibration's measured thresholds must have seen that blur, as a rig's calibration of a Brownian bead does)."""
     path = tmp_path_factory.mktemp("z_model") / "z_model.npz"
     model = calibrate_offline(BeadCamera(), stage_steps_m(3e-6), frames_per_step=6, positions=6, seed=11, blur_m=30e-9)
     model.save(path, {"source": "tests/integration/conftest.py"})
+    return path
+
+
+@pytest.fixture(scope="session")
+def static_z_model_file(tmp_path_factory):
+    """The same small z model of a still bead (no motion blur), for frames rendered of a still bead."""
+    path = tmp_path_factory.mktemp("static_z_model") / "z_model.npz"
+    model = calibrate_offline(BeadCamera(), stage_steps_m(3e-6), frames_per_step=6, positions=6, seed=11)
+    model.save(path, {"source": "tests/integration/conftest.py (still bead)"})
     return path

@@ -82,7 +82,7 @@ def by_frame(messages, start_s: float) -> dict[int, list]:
     return out
 
 
-def test_video_through_the_camera_node_gives_the_positions_of_the_direct_frames(probe, tmp_path, z_model_file):
+def test_video_through_the_camera_node_gives_the_positions_of_the_direct_frames(probe, tmp_path, static_z_model_file):
     truth, frames = rendered_frames()
     video = tmp_path / "frames.mkv"
     write_ffv1(video, frames)
@@ -93,7 +93,7 @@ def test_video_through_the_camera_node_gives_the_positions_of_the_direct_frames(
     images = probe.collect(Image, TOPIC_IMAGE, CONTROL_QOS)
     infos = probe.collect(CameraInfo, TOPIC_CAMERA_INFO, CONTROL_QOS)
     log = open(tmp_path / "nodes.log", "ab")
-    tracker = node("hexapole_tracker.tracker_node", log, z_model_file=str(z_model_file), min_position_subscribers=1)
+    tracker = node("hexapole_tracker.tracker_node", log, z_model_file=str(static_z_model_file), min_position_subscribers=1)
     # looping, so that frames a best-effort reader misses while discovery settles come round again (stamps go on increasing)
     camera = node("hexapole_camera.camera_node", log, backend="video_file", path=str(video), roi_px=f"[{x},{y},{width},{height}]",
                   frame_rate_hz=RATE_HZ, start_time_s=CAMERA_START_S, loop="true", min_subscribers=2)  # the tracker and this probe
