@@ -16,6 +16,7 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>hexapole_msgs</exec_depend>
   <exec_depend>hexapole_control</exec_depend>
+  <exec_depend>hexapole_bag</exec_depend>  <!-- offline_tools reads bags; hexapole_camera (TIFF and video readers) is imported at run time, not declared: it depends on this package -->
 
   <export>
     <build_type>ament_python</build_type>
