@@ -76,6 +76,10 @@ DEFAULTS = {
     "position_std_m": (1e-9, 1e-9, 5e-9),
     "min_position_subscribers": 2,
     "camera_info_wait_s": 0.02,
+    "max_lateral_chi2": 0.0,
+    "max_z_chi2": 0.0,
+    "threshold_scale": 1.0,
+    "weight_by_calibrated_spread": False,
 }
 DESCRIPTIONS = {
     "z_model_file": "z model (.npz from scripts/calibrate-z); required unless lateral_only",
@@ -87,6 +91,12 @@ DESCRIPTIONS = {
     "position_std_m": "1-sigma uncertainty reported per axis, m (docs/tracking.md: well below these in simulation)",
     "min_position_subscribers": "subscribe to images only once this many readers see the positions (controller, output node, recorders)",
     "camera_info_wait_s": "wall time an image waits for its camera_info (same stamp) before it is LOST for want of one, s",
+    "max_lateral_chi2": "LOST above this symmetric-fit misfit per pixel; 0: the z model's, measured per z by its calibration "
+                        "(lateral_only: 0 is no limit); docs/tracking.md 'Acceptance thresholds'",
+    "max_z_chi2": "LOST above this radius-vector misfit per bin; 0: the z model's, measured per z by its calibration",
+    "threshold_scale": "multiplies the z model's thresholds (1: as calibrated)",
+    "weight_by_calibrated_spread": "z fit: down-weight the bins the calibration found spread (images with non-radial structure; "
+                                   "costs precision on a radially symmetric bead)",
 }
 
 
@@ -96,7 +106,7 @@ def load_tracker(params: dict) -> Tracker:
     path = params["z_model_file"]
     sensor = sensor_from_parameters(params)  # ValueError for refused values
     if params["lateral_only"]:  # no z model: the geometry comes from the parameters
-        return Tracker(tracker_config(sensor))
+        return Tracker(tracker_config(sensor, **acceptance_thresholds(params)))
     if not path:
         raise ValueError("z_model_file is not set (make one with scripts/calibrate-z)")
     if not os.path.isfile(path):
@@ -104,7 +114,15 @@ def load_tracker(params: dict) -> Tracker:
     model = ZModel.load(path)  # ValueError for corrupt files
     if model.roi_px != sensor.roi_px and tuple(params["roi_px"]) != tuple(SENSOR_DEFAULTS["roi_px"]):
         raise ValueError(f"z model of a {model.roi_px} px ROI, but roi_px is {sensor.roi_px}")
-    return Tracker(tracker_config(sensor, model.roi_px, bin_width_px=model.bin_width_px), model)  # ValueError for another pixel size
+    return Tracker(tracker_config(sensor, model.roi_px, bin_width_px=model.bin_width_px, **acceptance_thresholds(params)),
+                   model)  # ValueError for a model of another geometry
+
+
+def acceptance_thresholds(params: dict) -> dict:
+    """TrackerConfig's acceptance fields from the node parameters (a limit of 0: the z model's, measured by its calibration)."""
+    fixed = {name: float(params[name]) if float(params[name]) > 0 else None for name in ("max_lateral_chi2", "max_z_chi2")}
+    return {**fixed, "threshold_scale": float(params["threshold_scale"]),
+            "weight_by_calibrated_spread": bool(params["weight_by_calibrated_spread"])}
 
 
 def image_to_array(msg: Image, expected_encoding: str) -> np.ndarray | None:
@@ -166,9 +184,13 @@ class TrackerNode(Node):
             unused = f" (z_model_file {p['z_model_file']} not used)" if p["z_model_file"] else ""
             self.get_logger().info(f"lateral only: x, y with status LATERAL_ONLY, no z{unused}; ROI {self.tracker.config.roi_px}")
         else:
-            lo, hi = self.tracker.z_model.range_m
-            self.get_logger().info(f"z model {p['z_model_file']}: {self.tracker.z_model.z_m.size} knots, "
-                                   f"{lo * 1e6:+.2f} .. {hi * 1e6:+.2f} um, ROI {self.tracker.z_model.roi_px}")
+            model = self.tracker.z_model
+            lo, hi = model.range_m
+            lateral = [self.tracker.thresholds_at(z)[0] for z in model.z_m]
+            axial = [self.tracker.thresholds_at(z)[1] for z in model.z_m]
+            self.get_logger().info(f"z model {p['z_model_file']}: {model.z_m.size} knots, "
+                                   f"{lo * 1e6:+.2f} .. {hi * 1e6:+.2f} um, ROI {model.roi_px}; LOST above lateral chi2 "
+                                   f"{min(lateral):.2f}-{max(lateral):.2f}, z chi2 {min(axial):.2f}-{max(axial):.2f}")
 
     def _subscribe_when_connected(self) -> None:
         if self._subscription is None and self.position_pub.get_subscription_count() >= self.params["min_position_subscribers"]:

@@ -1,5 +1,8 @@
 """Z calibration run (paper Sec. III-B), offline on the simulated camera: `scripts/calibrate-z OUT.npz`.
 
+`scripts/calibrate-z --from-stack STACK -o OUT.npz` builds it from a recorded
+z-stack instead (a TIFF or a bag: hexapole_tracker.offline_tools).
+
 `scripts/calibrate-z --graph OUT.npz` runs it through the ROS graph instead
 (hexapole_tracker.graph_calibration: lateral 2-D control, the bead pulled onto
 the coverslip, stage steps on /hexapole/stage/command, frames from
@@ -49,8 +52,12 @@ def tracker_config_for(camera_config) -> TrackerConfig:
 
 
 def calibrate_offline(camera, stage_m, frames_per_step: int = 100, positions: int = 4, wander_m: float = 50e-9,
-                      surface_z_m: float = 0.0, seed: int = 0, min_frames: int | None = None, progress=None):
-    """The z model of a bead resting at surface_z_m, imaged at each stage offset in stage_m (increasing)."""
+                      surface_z_m: float = 0.0, seed: int = 0, min_frames: int | None = None, progress=None,
+                      blur_m: float = 0.0):
+    """The z model of a bead resting at surface_z_m, imaged at each stage offset in stage_m (increasing).
+
+    blur_m: motion blur of each exposure, the std per axis of the displacement between its two substeps
+    (0: a still bead; the Brownian bead of a 5 ms exposure moves about 30 nm)."""
     rng = np.random.default_rng(seed)
     positions = max(1, min(int(positions), int(frames_per_step)))
     per_position = np.diff(np.linspace(0, frames_per_step, positions + 1).round().astype(int))
@@ -60,7 +67,8 @@ def calibrate_offline(camera, stage_m, frames_per_step: int = 100, positions: in
             frames = []
             for count in per_position:
                 x, y = rng.uniform(-wander_m, wander_m, 2)
-                mu = camera.expected_image_e([x, y, surface_z_m + dz])
+                position = np.array([x, y, surface_z_m + dz])
+                mu = camera.expected_image_e(position if blur_m == 0 else np.array([position, position + rng.normal(0.0, blur_m, 3)]))
                 frames.extend(camera.sample_frames(mu, int(count), rng))
             if progress:
                 progress(i, dz)
@@ -88,7 +96,8 @@ def main(argv=None) -> int:
 
     parser = argparse.ArgumentParser(description="Build a z model by stepping the stage past a bead resting on the surface "
                                                  "(offline on the simulated camera, or --graph through the ROS graph).")
-    parser.add_argument("output", help="z model file to write (.npz)")
+    parser.add_argument("output", nargs="?", default=None, help="z model file to write (.npz); or -o")
+    parser.add_argument("-o", "--output-file", dest="output_option", default=None, help="z model file to write (.npz)")
     parser.add_argument("--frames", type=int, default=100, help="frames averaged per stage step (paper: 100)")
     parser.add_argument("--positions", type=int, default=4, help="offline: lateral positions of the bead per step (each rendered once)")
     parser.add_argument("--step", type=float, default=200e-9, help="stage step, m")
@@ -102,7 +111,17 @@ def main(argv=None) -> int:
     parser.add_argument("--log-dir", default="log/calibrate-z", help="--graph: one log file per node")
     parser.add_argument("--attach", action="store_true", help="--graph: do not start a graph; calibrate in the running one "
                                                                "(tracker lateral_only, controller mode lateral, output accept_lateral_only)")
+    from .offline_tools import add_stack_options, calibrate_from_stack
+
+    add_stack_options(parser)
     args = parser.parse_args(argv)
+    if (args.output is None) == (args.output_option is None):
+        parser.error("give the z model file once: as the first argument or with -o")
+    args.output = args.output or args.output_option
+    if args.from_stack:
+        if args.graph:
+            parser.error("--from-stack builds the model from recorded frames: no --graph")
+        return calibrate_from_stack(args)
     if args.graph:
         return _main_graph(args)
     camera = BeadCamera()
