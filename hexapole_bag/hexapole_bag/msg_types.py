@@ -71,9 +71,10 @@ class MessageTypes:
         return True
 
     def register_definition(self, msgtype: str, definition: str) -> bool:
-        """Register a type from a ros2msg definition text (an MCAP schema: the type, then its dependencies)."""
-        if not definition.strip():
-            return False
+        """Register a type from a ros2msg definition text (an MCAP schema: the type, then its dependencies).
+
+        An empty text is a valid definition: a message without fields (std_msgs/Empty-like).
+        """
         try:
             self.store.register(get_types_from_msg(definition, msgtype))
         except TypesysError:

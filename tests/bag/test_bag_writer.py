@@ -23,7 +23,8 @@ from mcap.reader import make_reader
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import get_types_from_msg
 
-from hexapole_bag.bag_reader import open_info, recover, scan
+from hexapole_bag.bag_reader import open_info
+from hexapole_bag.bag_recovery import recover, scan
 from hexapole_bag.bag_writer import BagWriter, DiskFull, SizeLimitReached, UnknownType
 from hexapole_bag.msg_types import find_msg_file
 from hexapole_bag.qos import make_qos
@@ -88,7 +89,7 @@ def test_round_trip_with_rosbags(tmp_path, types, messages):
 
 def test_mcap_reader_finds_ros2msg_schemas_and_cdr(tmp_path, types, messages):
     write_sample_bag(tmp_path / "bag", types, messages, n=30)
-    with open(tmp_path / "bag" / "bag.mcap", "rb") as f:
+    with open(tmp_path / "bag" / "bag_0.mcap", "rb") as f:
         reader = make_reader(f)
         assert reader.get_header().profile == "ros2"
         summary = reader.get_summary()
@@ -113,7 +114,7 @@ def test_metadata_has_the_fields_rosbag2_jazzy_writes(tmp_path, types, messages)
     info = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert set(info) == JAZZY_KEYS
     assert (info["version"], info["storage_identifier"], info["ros_distro"]) == (9, "mcap", "jazzy")
-    assert info["relative_file_paths"] == ["bag.mcap"] and (tmp_path / "bag" / "bag.mcap").exists()
+    assert info["relative_file_paths"] == ["bag_0.mcap"] and (tmp_path / "bag" / "bag_0.mcap").exists()
     assert (info["compression_format"], info["compression_mode"]) == ("", "")
     times = sorted(t for w in written.values() for t, _, _ in w)
     assert info["starting_time"]["nanoseconds_since_epoch"] == times[0]
@@ -155,7 +156,7 @@ def test_size_limit_stops_cleanly_and_the_bag_stays_readable(tmp_path, types, me
             writer.write(connection, i * 5_000_000, messages.cdr(messages.bead(i), BEAD))
             written += 1
     summary = writer.close()
-    size = (tmp_path / "bag" / "bag.mcap").stat().st_size
+    size = (tmp_path / "bag" / "bag_0.mcap").stat().st_size
     message_bytes = len(messages.cdr(messages.bead(0), BEAD))
     # Never above the limit; and not stopped early: the size estimate is an upper bound a few kB above the truth.
     assert size <= limit and size > limit - 8192 - 30 * message_bytes
@@ -186,11 +187,15 @@ class QuotaFile:
     def tell(self) -> int:
         return self.inner.tell()
 
+    @property
+    def closed(self) -> bool:
+        return self.inner.closed
+
 
 def test_disk_full_rolls_back_to_the_last_chunk_and_closes(tmp_path, types, messages):
-    writer = BagWriter(tmp_path / "bag", types, chunk_bytes=16384).open()
+    writer = BagWriter(tmp_path / "bag", types, chunk_bytes=16384,
+                       open_stream=lambda path: QuotaFile(open(path, "wb"), quota=100_000)).open()
     connection = writer.add_topic("/bead", BEAD, [make_qos()])
-    writer._storage.bio = QuotaFile(writer._storage.bio, quota=100_000)
     committed = 0
     with pytest.raises(DiskFull):
         for i in range(10_000):
@@ -201,8 +206,9 @@ def test_disk_full_rolls_back_to_the_last_chunk_and_closes(tmp_path, types, mess
     assert summary.counts == {"/bead": committed} and committed > 100
     frames = [types.deserialize(d, BEAD).frame_index for _, _, _, d in _read(tmp_path / "bag")]
     assert frames == list(range(committed))  # every message up to the last complete chunk, nothing after
-    assert "rolled back" in open_info(tmp_path / "bag").custom_data["hexapole.stop_reason"]
-    assert scan(tmp_path / "bag" / "bag.mcap").error == ""  # no partial chunk left behind the footer
+    assert "cut back to its last complete chunk" in open_info(tmp_path / "bag").custom_data["hexapole.stop_reason"]
+    assert scan(tmp_path / "bag" / "bag_0.mcap").error == ""  # no partial chunk left behind the footer
+    assert not list((tmp_path / "bag").glob("*.partial"))
 
 
 def test_free_space_reserve_stops_before_the_disk_is_full(tmp_path, types, messages):
@@ -251,8 +257,8 @@ def test_a_killed_recording_keeps_every_complete_chunk(tmp_path):
         process.wait(timeout=10)
     assert 0 < committed < 600
     assert not (tmp_path / "bag" / "metadata.yaml").exists()
-    result, summary = recover(tmp_path / "bag", tmp_path / "recovered")
-    assert result.error and len(result.messages) == committed
+    report, summary = recover(tmp_path / "bag", tmp_path / "recovered")
+    assert report.scans[0].error and report.kept == committed
     assert summary.counts == {"/bead": committed}
     info = open_info(tmp_path / "recovered")
     assert info.message_count == committed and info.topics["/bead"].offered_qos[0].durability == QosDurability.VOLATILE
