@@ -1,8 +1,11 @@
 """Player (`scripts/play`): publish a bag's messages with their original timing (playback.Playback).
 
-Each selected topic gets a publisher of its recorded type, with the QoS the
-recorded publishers offered (qos.adapted_policies), and the CDR bytes are
-published as they are. Options: --rate, --loop, --topics, --remap OLD:=NEW,
+Each selected topic gets a publisher of its recorded type, with the QoS as
+rosbag2's player chooses it (qos.playback_policies: the recorded offer, or
+reliable / volatile when the bag has none or its publishers differed; a
+--qos-profile-overrides-path file in rosbag2's format wins), and the CDR
+bytes are published as they are. Exit status 1 when nothing was published
+from a bag whose selected topics hold messages. Options: --rate, --loop, --topics, --remap OLD:=NEW,
 --clock HZ (publish the playback's bag time on /clock, so nodes with
 use_sim_time run on bag time; the recorded /clock is then not played).
 """
@@ -16,6 +19,7 @@ import time
 from pathlib import Path
 
 import rclpy
+import yaml
 from builtin_interfaces.msg import Time
 from rclpy.duration import Duration
 from rclpy.node import Node
@@ -23,13 +27,19 @@ from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 
 from .bag_reader import BagReadError, format_info, open_info, read_messages
+from .cli_signals import quiet_exit_on_signals
 from .playback import CLOCK_TOPIC, Playback, parse_remaps, resolve_classes, select_topics
-from .ros_interop import adapted_profile, message_class, split_ros_args, stop_on_signals
+from .qos import parse_qos_overrides
+from .ros_interop import message_class, playback_profile, profile_from_bag, split_ros_args, stop_on_signals
 
 
 def play(bag: Path, rate: float, loop: bool, topics: list[str] | None, remaps: dict[str, str], clock_hz: float,
-         qos_depth: int, wait_for_subscribers_s: float, ros_args: list[str] | None = None) -> int:
+         qos_depth: int, wait_for_subscribers_s: float, ros_args: list[str] | None = None,
+         qos_overrides: dict | None = None) -> int:
+    qos_overrides = qos_overrides or {}
     info = open_info(bag)
+    for warning in info.warnings:
+        print(f"play: warning: {bag}: {warning}", file=sys.stderr, flush=True)
     chosen, warnings = select_topics({t: i.msgtype for t, i in info.topics.items()}, topics, clock_hz > 0)
     classes, unknown = resolve_classes({t: info.topics[t].msgtype for t in chosen}, message_class)
     if unknown:
@@ -41,13 +51,26 @@ def play(bag: Path, rate: float, loop: bool, topics: list[str] | None, remaps: d
         print("play: nothing to play", file=sys.stderr)
         return 1
 
+    profiles = {}
+    for topic in classes:
+        if topic in qos_overrides:
+            profiles[topic] = profile_from_bag(qos_overrides[topic])
+            continue
+        profiles[topic], warning = playback_profile(info.topics[topic].offered_qos, qos_depth)
+        if warning:
+            print(f"play: warning: {topic}: {warning}", file=sys.stderr, flush=True)
+    unused = sorted(set(qos_overrides) - set(classes))
+    if unused:
+        print(f"play: warning: QoS overrides for topics not played: {', '.join(unused)}", file=sys.stderr, flush=True)
     stop = threading.Event()
     stop_on_signals(stop)
     rclpy.init(args=ros_args, signal_handler_options=SignalHandlerOptions.NO)
     node = Node("hexapole_player")
     try:
-        publishers = {t: node.create_publisher(cls, remaps.get(t, t), adapted_profile(info.topics[t].offered_qos, qos_depth))
-                      for t, cls in classes.items()}
+        publishers = {t: node.create_publisher(cls, remaps.get(t, t), profiles[t]) for t, cls in classes.items()}
+        for topic, profile in profiles.items():
+            print(f"{topic}: {profile.reliability.name.lower()}, {profile.durability.name.lower()}, depth {profile.depth}",
+                  flush=True)
         deadline = time.monotonic() + wait_for_subscribers_s
         while not stop.is_set() and time.monotonic() < deadline and any(p.get_subscription_count() < 1 for p in publishers.values()):
             time.sleep(0.01)
@@ -69,6 +92,7 @@ def play(bag: Path, rate: float, loop: bool, topics: list[str] | None, remaps: d
         print(f"playing {bag} at rate {rate:g}{' (loop)' if loop else ''}: {names}", flush=True)
         try:
             stats = playback.run(lambda topic, data: publishers[topic].publish(data))
+            signalled = stop.is_set()  # Ctrl-C / SIGTERM before the end
         except BagReadError as error:
             print(f"play: error: {error}", file=sys.stderr, flush=True)
             return 2
@@ -77,8 +101,14 @@ def play(bag: Path, rate: float, loop: bool, topics: list[str] | None, remaps: d
         stop.set()
         if clock_thread is not None:
             clock_thread.join()
-        print(f"published {sum(stats.published.values())} messages in {stats.passes} pass(es): "
+        published = sum(stats.published.values())
+        print(f"published {published} messages in {stats.passes} pass(es): "
               + ", ".join(f"{t} {n}" for t, n in stats.published.items()), flush=True)
+        available = sum(info.topics[t].count for t in classes)
+        if published == 0 and available and not signalled:
+            print(f"play: error: published nothing, although the selected topics of {bag} hold {available} messages",
+                  file=sys.stderr, flush=True)
+            return 1
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
@@ -99,8 +129,16 @@ def main(argv=None) -> int:
     parser.add_argument("--qos-depth", type=int, default=1000, help="publisher history depth (default 1000)")
     parser.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S",
                         help="wait up to S seconds until every topic has a subscriber before starting (default 0)")
+    parser.add_argument("--qos-profile-overrides-path", type=Path, metavar="YAML",
+                        help="QoS per topic in rosbag2's format ({topic: {reliability: ..., durability: ..., depth: ...}})")
     parser.add_argument("--info", action="store_true", help="print the bag's topics, types, counts and QoS, then exit")
     args = parser.parse_args(argv)
+    overrides = {}
+    if args.qos_profile_overrides_path is not None:
+        try:
+            overrides = parse_qos_overrides(yaml.safe_load(args.qos_profile_overrides_path.read_text()))
+        except (OSError, yaml.YAMLError, ValueError) as error:
+            parser.error(f"--qos-profile-overrides-path {args.qos_profile_overrides_path}: {error}")
     try:
         remaps = parse_remaps(args.remap)
     except ValueError as error:
@@ -109,10 +147,11 @@ def main(argv=None) -> int:
         parser.error("--rate must be > 0")
     try:
         if args.info:
-            print(format_info(open_info(args.bag)))
+            quiet_exit_on_signals()  # `scripts/play --info | head` and Ctrl-C end without a traceback
+            print(format_info(open_info(args.bag)), flush=True)
             return 0
         return play(args.bag, args.rate, args.loop, args.topics, remaps, args.clock, args.qos_depth, args.wait_for_subscribers,
-                    ros_args=[sys.argv[0], *ros_args])
+                    ros_args=[sys.argv[0], *ros_args], qos_overrides=overrides)
     except BagReadError as error:
         print(f"play: error: {error}", file=sys.stderr)
         return 2

@@ -3,10 +3,12 @@
 Every `poll_interval_s` the node looks up the publishers of the wanted topics;
 a topic with a publisher is subscribed raw (CDR bytes, no deserialization)
 with the QoS adapted to the offers (qos.adapted_policies), and each message
-is queued with its receive time: when DDS received it (the rmw's
-received_timestamp, wall clock), or the node clock (/clock) with
---use-sim-time. A writer thread appends the queue to the bag
-(bag_writer.BagWriter), so disk stalls do not block the DDS callbacks.
+is queued with its receive time as rosbag2 takes it: the node clock when the
+callback runs (wall clock, or /clock with --use-sim-time), and the
+publisher's send time (the rmw's source_timestamp) as MCAP publish_time. A
+writer thread appends the queue to the bag (bag_writer.BagWriter: log times
+never go backwards within a file), so disk stalls do not block the DDS
+callbacks. Files are split with --max-bag-size / --max-bag-duration.
 
 SIGINT / SIGTERM: take what DDS has already delivered, write the queue out,
 close the bag (summary, indexes, metadata.yaml), exit 0. A size or disk limit,
@@ -57,6 +59,9 @@ class RecorderOptions:
     poll_interval_s: float = 0.05
     drain_s: float = 1.0
     use_sim_time: bool = False
+    max_file_bytes: int | None = None
+    max_file_duration_s: float | None = None
+    compression: str = "none"
 
 
 @dataclass
@@ -146,9 +151,10 @@ class Recorder(Node):
 
     # --- messages ---------------------------------------------------------
     def _on_message(self, connection, data: bytes, info: dict) -> None:
-        # Wall time: when DDS received the sample (not when Python got to it); sim time: the node's clock.
-        stamp = self.get_clock().now().nanoseconds if self.use_sim_time else (info.get("received_timestamp") or time.time_ns())
-        self.queue.put((connection, stamp, data))
+        # rosbag2: receive time = the node clock in the callback (monotonic in callback order, unlike the rmw's
+        # per-reader received_timestamp); send time = the publisher's source_timestamp.
+        stamp = self.get_clock().now().nanoseconds if self.use_sim_time else time.time_ns()
+        self.queue.put((connection, stamp, data, info.get("source_timestamp") or stamp))
         self.received += 1
 
     def _write_loop(self) -> None:
@@ -201,7 +207,8 @@ def record(options: RecorderOptions, ros_args: list[str] | None = None) -> int:
     stop_on_signals(stop)
     try:
         writer = BagWriter(options.output, max_bytes=options.max_bytes, min_free_bytes=options.min_free_bytes,
-                           chunk_interval_s=options.chunk_interval_s)
+                           chunk_interval_s=options.chunk_interval_s, max_file_bytes=options.max_file_bytes,
+                           max_file_duration_s=options.max_file_duration_s, compression=options.compression)
         writer.set_custom_data("hexapole.recorder", "hexapole_bag.recorder_node")
         writer.open()
     except Exception as error:  # noqa: BLE001 - exists already, no space, no permission: say so and stop
@@ -259,7 +266,14 @@ def main(argv=None) -> int:
     parser.add_argument("topics", nargs="*", help="topics to record (default: the list below)")
     parser.add_argument("-a", "--all", action="store_true", help="record every topic (but /rosout, /parameter_events)")
     parser.add_argument("-o", "--output", type=Path, help="bag directory to create (default: rosbag2_<date>-<time>)")
-    parser.add_argument("--max-bytes", type=parse_size, help="stop when the .mcap would exceed this size, summary included (e.g. 500M)")
+    parser.add_argument("--max-bytes", type=parse_size, help="stop when the bag's files would exceed this size in all, "
+                        "summaries included (e.g. 500M)")
+    parser.add_argument("-b", "--max-bag-size", type=parse_size, help="split: start <bag>_N+1.mcap before a file exceeds this size "
+                        "(rosbag2's option; default: no splitting)")
+    parser.add_argument("-d", "--max-bag-duration", type=float, metavar="S",
+                        help="split: start a new file when its messages would span more than S seconds")
+    parser.add_argument("--compression", choices=("none", "zstd"), default="none",
+                        help="MCAP chunk compression (default none; rosbag2's zstd_fast preset profile is the same idea)")
     parser.add_argument("--min-free-bytes", type=parse_size, default=64 * 2**20,
                         help="stop while the file system still has this much free (default 64M)")
     parser.add_argument("--chunk-interval", type=float, default=1.0,
@@ -275,7 +289,9 @@ def main(argv=None) -> int:
     output = args.output or Path(f"rosbag2_{datetime.datetime.now():%Y_%m_%d-%H_%M_%S}")
     options = RecorderOptions(output=output, topics=tuple(args.topics) or DEFAULT_TOPICS, all_topics=args.all,
                               max_bytes=args.max_bytes, min_free_bytes=args.min_free_bytes,
-                              chunk_interval_s=args.chunk_interval, qos_depth=args.qos_depth, use_sim_time=args.use_sim_time)
+                              chunk_interval_s=args.chunk_interval, qos_depth=args.qos_depth, use_sim_time=args.use_sim_time,
+                              max_file_bytes=args.max_bag_size, max_file_duration_s=args.max_bag_duration,
+                              compression=args.compression)
     return record(options, ros_args=[sys.argv[0], *ros_args])
 
 

@@ -11,7 +11,7 @@ from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
-from .qos import adapted_policies
+from .qos import adapted_policies, playback_policies
 
 
 def _bag_time(duration: Duration) -> QosTime:
@@ -32,6 +32,30 @@ def adapted_profile(offers: Iterable[Qos], depth: int) -> QoSProfile:
     reliability, durability = adapted_policies(list(offers))
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy(reliability.value),
                       durability=DurabilityPolicy(durability.value), liveliness=LivelinessPolicy.AUTOMATIC)
+
+
+def playback_profile(offers: Iterable[Qos], depth: int) -> tuple[QoSProfile, str]:
+    """Keep-last `depth` with the recorded offer, or reliable / volatile (rosbag2's player); and a warning or ''."""
+    reliability, durability, warning = playback_policies(list(offers))
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy(reliability.value),
+                      durability=DurabilityPolicy(durability.value), liveliness=LivelinessPolicy.AUTOMATIC), warning
+
+
+def _duration(time: QosTime) -> Duration:
+    return Duration(seconds=time.sec, nanoseconds=time.nsec)
+
+
+def profile_from_bag(qos: Qos) -> QoSProfile:
+    """A rosbags Qos record (e.g. from a --qos-profile-overrides-path file) as an rclpy QoSProfile; zero durations stay unset."""
+    profile = QoSProfile(history=HistoryPolicy(qos.history.value), depth=qos.depth,
+                         reliability=ReliabilityPolicy(qos.reliability.value), durability=DurabilityPolicy(qos.durability.value),
+                         liveliness=LivelinessPolicy(qos.liveliness.value),
+                         avoid_ros_namespace_conventions=qos.avoid_ros_namespace_conventions)
+    for name in ("deadline", "lifespan", "liveliness_lease_duration"):
+        value = getattr(qos, name)
+        if value.sec or value.nsec:
+            setattr(profile, name, _duration(value))
+    return profile
 
 
 def message_class(msgtype: str):

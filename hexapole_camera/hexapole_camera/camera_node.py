@@ -72,7 +72,7 @@ DESCRIPTIONS = {
 class CameraNode(Node):
     def __init__(self) -> None:
         super().__init__("hexapole_camera")
-        self.params = p = declare_parameters(self, DEFAULTS, DESCRIPTIONS)
+        self.params = p = declare_parameters(self, DEFAULTS, DESCRIPTIONS, read_only=DEFAULTS)  # read once at start
         # `-p device:=0` arrives as an integer, a URL as a string: either is accepted
         p["device"] = str(self.declare_parameter("device", "", ParameterDescriptor(description=DEVICE_DESCRIPTION, dynamic_typing=True)).value)
         if not (np.isfinite(p["pixel_size_m"]) and p["pixel_size_m"] > 0):

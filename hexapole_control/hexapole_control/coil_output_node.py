@@ -16,8 +16,12 @@ stop and the watchdog trips). A refused command is answered with the held output
 
 from __future__ import annotations
 
+import time
+
+import numpy as np
 import rclpy
 from hexapole_msgs.msg import BeadPosition, CoilCurrents
+from rclpy.duration import Duration
 from rclpy.node import Node
 
 from .amplifier_backends import BACKENDS, make_backend
@@ -42,6 +46,8 @@ DEFAULTS = {
     "offset_v": (0.0,) * 6,
     "daq_range_v": 10.0,
     "amplifier_rating_a": 1.2,
+    "command_publisher_node": "hexapole_controller",
+    "refuse_other_command_publishers": False,
 }
 DESCRIPTIONS = {
     "backend": f"where currents go, one of {BACKENDS}: 'sim' publishes them for the simulated amplifiers, "
@@ -60,13 +66,24 @@ DESCRIPTIONS = {
     "offset_v": "dry_run, nidaqmx: DAQ volts at zero current per channel, V",
     "daq_range_v": "dry_run, nidaqmx: the DAQ outputs within +-this, V",
     "amplifier_rating_a": "dry_run, nidaqmx: the amplifiers' rated current; current_limit_a must not exceed it, A",
+    "command_publisher_node": "the node whose commands are expected (other publishers of the command topic are reported "
+                              "and counted); empty: anyone",
+    "refuse_other_command_publishers": "while a publisher of another node is on the command topic, refuse every command "
+                                       "(safe state), since a message cannot be traced to its publisher",
 }
+RANGES = {"current_limit_a": (0.0, 100.0), "command_timeout_s": (0.0, 60.0), "watchdog_period_s": (1e-4, 1.0),
+          "ramp_time_s": (0.0, 60.0), "tracking_lost_timeout_s": (0.0, 60.0), "daq_range_v": (0.0, 10.0),
+          "amplifier_rating_a": (0.0, 100.0)}
+READ_ONLY = set(DEFAULTS)  # nothing is re-read after start: every parameter is fixed for the node's life
+
+
+PUBLISHER_CHECK_PERIOD_S = 1.0
 
 
 class CoilOutputNode(Node):
     def __init__(self) -> None:
         super().__init__("hexapole_coil_output")
-        p = declare_parameters(self, DEFAULTS, DESCRIPTIONS)
+        p = declare_parameters(self, DEFAULTS, DESCRIPTIONS, RANGES, READ_ONLY)
         self._usable = {BeadPosition.STATUS_TRACKING} | ({BeadPosition.STATUS_LATERAL_ONLY} if p["accept_lateral_only"] else set())
         self.safety = CoilOutputSafety(p["current_limit_a"], p["command_timeout_s"], tuple(p["safe_currents_a"]), p["ramp_time_s"],
                                        p["tracking_lost_timeout_s"])
@@ -74,6 +91,14 @@ class CoilOutputNode(Node):
         self.create_subscription(CoilCurrents, TOPIC_COMMAND, self._on_command, CONTROL_QOS)
         self.create_subscription(BeadPosition, TOPIC_BEAD_POSITION, self._on_position, CONTROL_QOS)
         self.create_timer(p["watchdog_period_s"], self._on_watchdog)
+        self._expected_commander = p["command_publisher_node"]
+        self._refuse_others = bool(p["refuse_other_command_publishers"]) and bool(self._expected_commander)
+        self.other_publishers: dict[bytes, str] = {}  # publishers of the command topic from other nodes, now
+        self.other_publishers_seen = 0  # counted once per publisher
+        self.refused_for_publisher = 0
+        self._next_check = 0.0  # monotonic s: the graph is looked at on the first command and then at most once a period
+        if self._expected_commander:
+            self.create_timer(PUBLISHER_CHECK_PERIOD_S, self._check_command_publishers)
         self.backend = make_backend(p, lambda text: self.get_logger().info(text, throttle_duration_sec=1.0))
         self.diagnostics = NodeDiagnostics(
             self, lambda: {"backend": p["backend"], "safe_state": self.safety.output.safe_state, **asdict(self.safety.counters)},
@@ -96,8 +121,32 @@ class CoilOutputNode(Node):
         msg.reason = "; ".join(filter(None, (refusal, decision.reason)))
         self.applied_pub.publish(msg)
 
+    def _check_command_publishers(self) -> None:
+        """Who publishes commands: any publisher of a node other than command_publisher_node is reported once and counted."""
+        self._next_check = time.monotonic() + PUBLISHER_CHECK_PERIOD_S
+        now = {}
+        for info in self.get_publishers_info_by_topic(TOPIC_COMMAND):
+            name = info.node_name if info.node_namespace in ("/", "") else f"{info.node_namespace}/{info.node_name}"
+            if info.node_name != self._expected_commander:
+                now[bytes(info.endpoint_gid)] = name
+        for gid, name in now.items():
+            if gid not in self.other_publishers:
+                self.other_publishers_seen += 1
+                self.get_logger().warning(f"{TOPIC_COMMAND} has a publisher of node {name!r}, not {self._expected_commander!r}"
+                                          + ("; commands are refused while it is there" if self._refuse_others else ""))
+        self.other_publishers = now
+
     def _on_command(self, msg: CoilCurrents) -> None:
         self.diagnostics.tick()
+        if self._expected_commander and time.monotonic() >= self._next_check:
+            self._check_command_publishers()
+        if self._refuse_others and self.other_publishers:
+            self.refused_for_publisher += 1
+            names = ", ".join(sorted(set(self.other_publishers.values())))
+            decision = self.safety.enter_safe_state("commands of unknown origin", self._now())
+            self._publish(decision, msg, f"command refused ({self.refused_for_publisher} so far): the command topic has "
+                                         f"publishers other than {self._expected_commander} ({names})")
+            return
         was_safe = self.safety.output.safe_state
         decision, rejected = self.safety.on_command(list(msg.currents_a), self._now(), msg_to_time(msg.header.stamp))
         refusal = ""
@@ -127,11 +176,22 @@ class CoilOutputNode(Node):
             self.get_logger().warning(f"SAFE STATE: {decision.reason}")
             self._publish(decision, None)
 
-    def stop(self) -> None:
-        """Called by node_runner on shutdown: the backend leaves the coils at zero current."""
+    def stop(self, reason: str = "shutdown") -> None:
+        """Called by node_runner on shutdown: the backend leaves the coils at zero current, and the topic says so.
+
+        The last message on the applied topic is zero current with safe_state
+        true and the reason, with every backend (published after the backend
+        closed, so it is the truth), and reliable readers get it before we go.
+        """
         if self.backend is not None:
             self.backend.close()
             self.backend = None
+        final = OutputDecision(np.zeros(6), False, True, f"{reason}: coils at zero current, output stopped")
+        try:
+            self._publish(final, None)
+            self.applied_pub.wait_for_all_acked(Duration(seconds=1.0))
+        except Exception as error:  # noqa: BLE001 - the context may already be gone (rclpy shut down elsewhere)
+            self.get_logger().warning(f"final zero-current message not published: {error}")
 
 
 def main(args=None) -> None:

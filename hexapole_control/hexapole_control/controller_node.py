@@ -29,7 +29,7 @@ from .stability import PROPORTIONAL
 class ControllerNode(Node):
     def __init__(self) -> None:
         super().__init__("hexapole_controller")
-        self.params = declare_parameters(self, cp.DEFAULTS, cp.DESCRIPTIONS)
+        self.params = declare_parameters(self, cp.DEFAULTS, cp.DESCRIPTIONS, cp.RANGES, cp.READ_ONLY)
         self.inverse_model = cp.make_inverse_model(self.params)
         self.servo = cp.make_servo(self.params, self.inverse_model)
         self.gate = SetpointGate(tuple(self.params["workspace_half_width_m"]), self.params["frame_id"])

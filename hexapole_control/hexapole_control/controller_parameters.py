@@ -58,6 +58,21 @@ DESCRIPTIONS = {
 }
 LIVE_PARAMETERS = {"mode", "proportional_gain_n_per_m", "minimum_variance_gain_n_per_m", "allow_unstable_gain", "setpoint_max_speed_m_per_s",
                    "lateral_law", "pull_down_force_n"}
+READ_ONLY = set(DEFAULTS) - LIVE_PARAMETERS  # the parameter descriptors say so (ros2 param describe)
+# (lowest, highest) in the parameter's unit, declared as Floating/IntegerRange: the physically meaningful span;
+# check() below adds the rules that depend on other parameters (the stability bound, the force capacity).
+RANGES = {
+    "proportional_gain_n_per_m": (0.0, 1e-3),
+    "minimum_variance_gain_n_per_m": (0.0, 1e-3),
+    "delay_steps": (0, 20),
+    "sample_time_s": (1e-6, 10.0),
+    "drag_n_s_per_m": (1e-12, 1e-3),
+    "force_gain_n": (1e-18, 1e-6),
+    "max_current_a": (1e-3, 100.0),
+    "setpoint_max_speed_m_per_s": (0.0, float("inf")),
+    "max_measurement_age_s": (0.0, 10.0),
+    "pull_down_force_n": (0.0, 1e-9),
+}
 
 
 

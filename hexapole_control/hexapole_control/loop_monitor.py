@@ -11,6 +11,7 @@ counters. The statistics are plain numpy over the interval's ticks.
 from __future__ import annotations
 
 import argparse
+import signal
 import threading
 import time
 
@@ -18,6 +19,7 @@ import numpy as np
 import rclpy
 from hexapole_msgs.msg import CoilCurrents, ControllerStatus
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from .ros_conventions import CONTROL_QOS, TOPIC_APPLIED, TOPIC_CONTROLLER_STATUS, point_to_array
 
@@ -42,7 +44,12 @@ def main(argv=None) -> int:
     parser.add_argument("--interval", type=float, default=1.0, help="seconds between lines (default 1)")
     parser.add_argument("--count", type=int, default=0, help="stop after this many lines (default: until Ctrl-C)")
     args = parser.parse_args(argv)
-    rclpy.init()
+    # Ctrl-C and SIGTERM end the loop (no traceback); a closed pipe (`scripts/watch | head`) ends the process quietly.
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    signal.signal(signal.SIGPIPE, signal.SIG_DFL)
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = Node("hexapole_watch")
     lock = threading.Lock()
     statuses, applied = [], []
@@ -53,19 +60,23 @@ def main(argv=None) -> int:
                 store.append(msg)
         return callback
 
-    node.create_subscription(ControllerStatus, TOPIC_CONTROLLER_STATUS, keep(statuses), CONTROL_QOS)
+    status_sub = node.create_subscription(ControllerStatus, TOPIC_CONTROLLER_STATUS, keep(statuses), CONTROL_QOS)
     node.create_subscription(CoilCurrents, TOPIC_APPLIED, keep(applied), CONTROL_QOS)
     lines = 0
     try:
         next_line = time.monotonic() + args.interval
-        while rclpy.ok() and (not args.count or lines < args.count):
+        while rclpy.ok() and not stop.is_set() and (not args.count or lines < args.count):
             rclpy.spin_once(node, timeout_sec=0.05)
             if time.monotonic() >= next_line:
                 with lock:
                     taken_s, taken_a = statuses[:], applied[:]
                     statuses.clear()
                     applied.clear()
-                print(summary_line(taken_s, taken_a), flush=True)
+                if not taken_s and status_sub.get_publisher_count() == 0:
+                    print(f"waiting for a publisher of {TOPIC_CONTROLLER_STATUS} (is the graph running, same ROS_DOMAIN_ID?)",
+                          flush=True)
+                else:
+                    print(summary_line(taken_s, taken_a), flush=True)
                 lines += 1
                 next_line += args.interval
     except KeyboardInterrupt:

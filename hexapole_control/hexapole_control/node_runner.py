@@ -1,21 +1,43 @@
-"""Start a node, spin it, and shut down quietly on Ctrl-C or SIGTERM (used by every node's main)."""
+"""Start a node, spin it, and shut down quietly on Ctrl-C or SIGTERM (used by every node's main).
+
+rclpy's own signal handler is off: SIGINT and SIGTERM only end the spin, so
+the node's `stop(reason)` still runs with the ROS context alive (the coil
+output publishes its final zero-current message there), then the node is
+destroyed and rclpy shut down.
+"""
 
 from __future__ import annotations
 
+import inspect
 import signal
 import sys
+import threading
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+
+SPIN_TIMEOUT_S = 0.1  # how soon a signal is noticed
 
 
 def run_node(node_class, args=None) -> None:
-    rclpy.init(args=args)
-    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stopping = threading.Event()
+    reason = ["shutdown"]
+
+    def on_signal(number, _frame) -> None:
+        reason[0] = f"shutdown ({signal.Signals(number).name})"
+        stopping.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, on_signal)
     node = None
     try:
         node = node_class()
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stopping.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ValueError as error:  # a refused configuration: say why and exit non-zero
@@ -25,6 +47,6 @@ def run_node(node_class, args=None) -> None:
         if node is not None:
             stop = getattr(node, "stop", None)
             if stop:
-                stop()
+                stop(reason[0]) if inspect.signature(stop).parameters else stop()
             node.destroy_node()
         rclpy.try_shutdown()

@@ -173,6 +173,13 @@ class CoilOutputSafety:
         lasted = now_s - self._lost_since
         return self.on_tracking_lost(f"{reason} for {lasted:.3f} s" if lasted > 0 else reason, now_s)
 
+    def enter_safe_state(self, reason: str, now_s: float | None = None) -> OutputDecision:
+        """Go to the safe state for a reason of the caller's (e.g. commands of unknown origin); commands must resume it."""
+        self._last_command_time = None
+        if self._output.safe_state:
+            return self._output
+        return self._enter_safe(reason, now_s)
+
     def on_tracking_lost(self, reason: str, now_s: float | None = None) -> OutputDecision:
         """Go to the safe state at once (ramping from now_s if configured): the bead position is not usable."""
         self._last_command_time = None

@@ -5,11 +5,12 @@ The only module of hexapole_control besides the nodes that imports rclpy.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Time as TimeMsg
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy, DurabilityPolicy, qos_profile_sensor_data
 
@@ -33,13 +34,28 @@ SENSOR_QOS = qos_profile_sensor_data
 """Images, subscriber side (best effort accepts reliable and best-effort publishers)."""
 
 
-def declare_parameters(node: Node, defaults: dict[str, Any], descriptions: dict[str, str] | None = None) -> dict[str, Any]:
-    """Declare parameters with defaults (tuples become arrays) and return their current values."""
-    descriptions = descriptions or {}
+def declare_parameters(node: Node, defaults: dict[str, Any], descriptions: dict[str, str] | None = None,
+                       ranges: dict[str, tuple] | None = None, read_only: Iterable[str] = ()) -> dict[str, Any]:
+    """Declare parameters with defaults (tuples become arrays) and return their current values.
+
+    ranges: {name: (lowest, highest)} as a FloatingPointRange (float defaults) or
+    IntegerRange (int defaults, step 1), so `ros2 param describe` shows them and
+    rcl refuses values outside; read_only: names that cannot change after start.
+    """
+    descriptions, ranges, read_only = descriptions or {}, ranges or {}, set(read_only)
     values = {}
     for name, default in defaults.items():
         value = list(default) if isinstance(default, tuple) else default
-        node.declare_parameter(name, value, ParameterDescriptor(description=descriptions.get(name, "")))
+        descriptor = ParameterDescriptor(description=descriptions.get(name, ""), read_only=name in read_only)
+        if name in ranges:
+            low, high = ranges[name]
+            if isinstance(default, bool) or not isinstance(default, (int, float)):
+                raise TypeError(f"parameter {name}: a range needs a number default, got {default!r}")
+            if isinstance(default, int):
+                descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
+            else:
+                descriptor.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
+        node.declare_parameter(name, value, descriptor)
         got = node.get_parameter(name).value
         values[name] = tuple(got) if isinstance(default, tuple) else got
     return values

@@ -45,7 +45,7 @@ from hexapole_control.ros_diagnostics import WARN, OK, NodeDiagnostics
 from hexapole_tracker.image_messages import IMAGE_QOS, camera_info_message, image_message
 
 from .simulator_parameters import (
-    CAMERA_BACKEND, DEFAULTS, DESCRIPTIONS, LOCKSTEP, POSITION_BACKEND, REALTIME, make_camera_backend, make_plant,
+    CAMERA_BACKEND, DEFAULTS, DESCRIPTIONS, LOCKSTEP, POSITION_BACKEND, REALTIME, make_camera_backend, make_plant, RANGES, READ_ONLY,
 )
 
 STAGE_RANGE_M = 10e-6  # the piezo stage moves +-10 um (20 um range)
@@ -54,7 +54,7 @@ STAGE_RANGE_M = 10e-6  # the piezo stage moves +-10 um (20 um range)
 class SimulatorNode(Node):
     def __init__(self) -> None:
         super().__init__("hexapole_simulator")
-        self.params = p = declare_parameters(self, DEFAULTS, DESCRIPTIONS)
+        self.params = p = declare_parameters(self, DEFAULTS, DESCRIPTIONS, RANGES, READ_ONLY)
         if p["time_mode"] not in (LOCKSTEP, REALTIME):
             raise ValueError(f"time_mode {p['time_mode']!r}: use {LOCKSTEP!r} or {REALTIME!r}")
         if p["time_mode"] == LOCKSTEP and self.get_parameter("use_sim_time").value:

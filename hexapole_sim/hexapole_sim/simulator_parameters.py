@@ -80,6 +80,17 @@ DESCRIPTIONS = {
     "camera_pixel_size_m": "camera backend: pixel size at the sample, m",
     "camera_background_e": "camera backend: photoelectrons per pixel per frame away from the bead",
 }
+# (lowest, highest) declared as Floating/IntegerRange (ros2 param describe); every parameter is read-only:
+# the simulator reads them once at start.
+RANGES = {
+    "seed": (0, 2**63 - 1), "sample_time_s": (1e-6, 10.0), "substeps": (1, 1000), "exposure_time_s": (0.0, 10.0),
+    "measurement_delay_steps": (0, 20), "bead_radius_m": (1e-9, 1e-3), "bead_density_kg_m3": (0.0, 1e5),
+    "viscosity_pa_s": (1e-6, 10.0), "temperature_k": (1.0, 1000.0), "force_gain_n": (0.0, 1e-6),
+    "reference_current_a": (1e-3, 100.0), "saturation_knee_a": (0.0, 1000.0), "saturation_slope": (0.0, 1.0),
+    "answer_timeout_s": (0.0, 3600.0), "input_timeout_s": (0.0, 3600.0), "max_ticks": (0, 2**63 - 1),
+    "graph_wait_s": (0.0, 86400.0), "camera_pixel_size_m": (1e-9, 1e-3),
+}
+READ_ONLY = set(DEFAULTS)
 
 
 def make_camera_backend(params: dict):

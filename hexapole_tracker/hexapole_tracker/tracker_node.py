@@ -123,7 +123,7 @@ def image_to_array(msg: Image, expected_encoding: str) -> np.ndarray | None:
 class TrackerNode(Node):
     def __init__(self) -> None:
         super().__init__("hexapole_tracker")
-        self.params = p = declare_parameters(self, DEFAULTS, DESCRIPTIONS)
+        self.params = p = declare_parameters(self, DEFAULTS, DESCRIPTIONS, read_only=DEFAULTS)  # read once at start
         self.tracker = load_tracker(p)
         self.last_valid_m = np.zeros(3)
         self.counts = {status: 0 for status in TrackStatus}

@@ -31,6 +31,7 @@ from hexapole_bag.qos import make_qos
 from rosbags.interfaces import QosDurability, QosReliability
 
 from bag_samples import BEAD, CLOCK, CURRENTS, IMAGE
+from mcap_checks import check_mcap
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -268,3 +269,49 @@ def test_a_killed_recording_keeps_every_complete_chunk(tmp_path):
 def _read(path):
     from hexapole_bag.bag_reader import read_messages
     return list(read_messages(path))
+
+
+@pytest.mark.parametrize("compression", ["none", "zstd"])
+def test_split_files_pass_the_mcap_checks_and_read_back_message_for_message(tmp_path, types, messages, compression):
+    written = write_sample_bag(tmp_path / "bag", types, messages, n=600, chunk_bytes=8192, max_file_bytes=120_000,
+                               compression=compression)
+    files = sorted((tmp_path / "bag").glob("*.mcap"), key=lambda p: int(p.stem.rsplit("_", 1)[1]))
+    assert len(files) >= 2 and [f.name for f in files] == [f"bag_{i}.mcap" for i in range(len(files))]
+    info = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["relative_file_paths"] == [f.name for f in files]
+    assert [f["message_count"] for f in info["files"]] == [check_mcap(f)["messages"] for f in files]
+    assert all(f.stat().st_size <= 120_000 for f in files)
+    hashes = {t["topic_metadata"]["name"]: t["topic_metadata"]["type_description_hash"] for t in info["topics_with_message_count"]}
+    for f in files:
+        with open(f, "rb") as stream:
+            reader = make_reader(stream)
+            summary = reader.get_summary()
+            assert {c.topic: c.metadata["topic_type_hash"] for c in summary.channels.values()} == hashes
+            assert {i.compression for i in summary.chunk_indexes} == {"" if compression == "none" else "zstd"}
+            metadata = next(reader.iter_metadata())
+            assert metadata.name == "rosbag2" and "serialized_metadata" in metadata.metadata
+    got = {}
+    for topic, msgtype, timestamp, data in _read(tmp_path / "bag"):
+        got.setdefault(topic, []).append((timestamp, msgtype, data))
+    assert got == written
+
+
+def test_split_by_duration(tmp_path, types, messages):
+    write_sample_bag(tmp_path / "bag", types, messages, n=400, max_file_duration_s=0.5)  # 400 x 5 ms = 2 s
+    info = open_info(tmp_path / "bag")
+    assert len(info.files) == 4 and info.message_count == 400 * 3 + 134
+    for f in info.files:
+        times = check_mcap(f)["log_times"]
+        assert times[-1] - times[0] <= 0.5e9
+
+
+def test_log_time_is_monotonic_per_file_and_the_stamp_stays_in_publish_time(tmp_path, types, messages):
+    stamps = [100, 300, 200, 400, 250, 500]  # receive times of two DDS readers, interleaved by the executor
+    with BagWriter(tmp_path / "bag", types) as writer:
+        connection = writer.add_topic("/bead", BEAD, [make_qos()])
+        for i, t in enumerate(stamps):
+            writer.write(connection, t, messages.cdr(messages.bead(i), BEAD))
+    with open(tmp_path / "bag" / "bag_0.mcap", "rb") as f:
+        pairs = [(m.log_time, m.publish_time) for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
+    assert pairs == [(100, 100), (300, 300), (300, 200), (400, 400), (400, 250), (500, 500)]
+    assert check_mcap(tmp_path / "bag" / "bag_0.mcap")["messages"] == 6

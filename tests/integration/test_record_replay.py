@@ -50,6 +50,7 @@ from rosgraph_msgs.msg import Clock
 from hexapole_bag.bag_reader import open_info, read_messages
 from hexapole_bag.bag_writer import BagWriter
 from hexapole_bag.msg_types import MessageTypes, find_msg_file
+from hexapole_bag.qos import make_qos
 from hexapole_control.parameters_file import write_with_overrides
 from hexapole_control.ros_conventions import (
     CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, msg_to_time, point_to_array,
@@ -58,6 +59,8 @@ from hexapole_sim.graph import COIL_OUTPUT, CONTROLLER, SIMULATOR, Graph
 from hexapole_sim.topic_collector import TopicCollector
 
 REPO = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(REPO / "tests" / "bag"))
+from mcap_checks import check_mcap  # noqa: E402
 TICKS = 400
 TYPES = {TOPIC_BEAD_POSITION: BeadPosition, TOPIC_APPLIED: CoilCurrents, TOPIC_COMMAND: CoilCurrents,
          TOPIC_CONTROLLER_STATUS: ControllerStatus, "/clock": Clock}
@@ -160,7 +163,7 @@ def test_recorded_run_reads_back_with_rosbags(run):
     np.testing.assert_array_equal([m.error_m.z for m in status], [m.error_m.z for m in run.received[TOPIC_CONTROLLER_STATUS]])
     assert [msg_to_time(m.clock) for m in run.received["/clock"]] == [m.clock.sec + m.clock.nanosec * 1e-9 for _, m in bag["/clock"]]
 
-    # timestamps: when DDS delivered each message to the recorder (wall clock): in order, inside the run, and
+    # timestamps: when the recorder's callback took each message (wall clock, as rosbag2): in order, inside the run, and
     # close to the probe's receipt of the same message. Both receivers lag when the machine is loaded (medians
     # up to 0.16 s were seen at load 5 on 2 cores, either one later), so "close" is a median within 0.5 s.
     for topic, entries in bag.items():
@@ -171,7 +174,8 @@ def test_recorded_run_reads_back_with_rosbags(run):
 
 
 def test_recorded_run_reads_back_with_mcap(run):
-    with open(run.bag / "bag.mcap", "rb") as f:
+    assert check_mcap(run.bag / "bag_0.mcap")["messages"] == 4 * TICKS + TICKS + 1  # CRCs, summary, log times in order
+    with open(run.bag / "bag_0.mcap", "rb") as f:
         reader = make_reader(f)
         assert reader.get_header().profile == "ros2"
         summary = reader.get_summary()
@@ -195,7 +199,7 @@ def test_recorded_run_reads_back_with_mcap(run):
 def test_metadata_matches_rosbag2_jazzy_and_the_publishers(run):
     info = yaml.safe_load((run.bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert (info["version"], info["storage_identifier"], info["ros_distro"]) == (9, "mcap", "jazzy")
-    assert info["message_count"] == 5 * TICKS + 1 and info["relative_file_paths"] == ["bag.mcap"]
+    assert info["message_count"] == 5 * TICKS + 1 and info["relative_file_paths"] == ["bag_0.mcap"]
     for entry in info["topics_with_message_count"]:
         meta = entry["topic_metadata"]
         assert meta["type_description_hash"] == run.type_hashes[meta["name"]]  # what ROS computed for the publisher
@@ -223,7 +227,8 @@ def test_size_limit_stops_the_recorder_with_an_error_and_a_readable_bag(probe, t
     assert code == 3, output
     assert "size limit of 40000 bytes reached" in output and "closed and readable" in output
     info = open_info(tmp_path / "limited")
-    assert (tmp_path / "limited" / "limited.mcap").stat().st_size <= SIZE_LIMIT
+    assert (tmp_path / "limited" / "limited_0.mcap").stat().st_size <= SIZE_LIMIT
+    check_mcap(tmp_path / "limited" / "limited_0.mcap")
     assert 100 < info.message_count < TICKS and "size limit" in info.custom_data["hexapole.stop_reason"]
     frames = [m.frame_index for _, m in _decoded(tmp_path / "limited", TOPIC_BEAD_POSITION)]
     assert frames == list(range(info.message_count))  # the first ones, in order, none missing
@@ -319,3 +324,51 @@ def test_recorder_skips_unknown_types_with_a_warning(probe, tmp_path):
     assert "/unknown/bead (hexapole_msgs/msg/BeadPosition)" in output and "skipped (unknown types)" in output
     info = open_info(tmp_path / "bag")
     assert {t: i.count for t, i in info.topics.items()} == {"/known/text": 5}
+
+
+def _string_bag(path: Path, offered: list, n: int = 20) -> list[str]:
+    types = MessageTypes()
+    String = types.store.types["std_msgs/msg/String"]
+    texts = [f"m{i}" for i in range(n)]
+    with BagWriter(path, types) as writer:
+        topic = writer.add_topic("/qos/text", "std_msgs/msg/String", offered)
+        for i, text in enumerate(texts):
+            writer.write(topic, i * 2_000_000, types.serialize(String(data=text), "std_msgs/msg/String"))
+    return texts
+
+
+def test_a_bag_without_qos_replays_reliable_and_overrides_apply(probe, tmp_path):
+    """rosbag2's player: no recorded QoS -> reliable; a reliable subscriber gets every message. An overrides file
+    in rosbag2's format sets the publisher's QoS; a bad value in it is refused with the topic and key."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    texts = _string_bag(tmp_path / "noqos", offered=[])
+    assert open_info(tmp_path / "noqos").topics["/qos/text"].offered_qos == []
+    received = probe.collect(String, "/qos/text", QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    player = subprocess.run([sys.executable, "-m", "hexapole_bag.player_node", str(tmp_path / "noqos"),
+                             "--wait-for-subscribers", "20"], capture_output=True, text=True, timeout=60)
+    assert player.returncode == 0, player.stderr
+    assert "/qos/text: reliable, volatile" in player.stdout
+    probe.wait_for(lambda: len(received) >= len(texts), 10, "the replayed messages at the reliable subscriber")
+    assert [m.data for m in received] == texts
+
+    overrides = tmp_path / "overrides.yaml"
+    overrides.write_text("/qos/text:\n  reliability: best_effort\n  durability: volatile\n  history: keep_last\n  depth: 5\n")
+    played = subprocess.run([sys.executable, "-m", "hexapole_bag.player_node", str(tmp_path / "noqos"),
+                             "--qos-profile-overrides-path", str(overrides)], capture_output=True, text=True, timeout=60)
+    assert played.returncode == 0, played.stderr
+    assert "/qos/text: best_effort, volatile, depth 5" in played.stdout
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("/qos/text:\n  reliability: sometimes\n")
+    refused = subprocess.run([sys.executable, "-m", "hexapole_bag.player_node", str(tmp_path / "noqos"),
+                              "--qos-profile-overrides-path", str(bad)], capture_output=True, text=True, timeout=60)
+    assert refused.returncode == 2 and "reliability 'sometimes' is not one of" in refused.stderr
+    assert "Traceback" not in refused.stderr
+
+
+def test_play_info_into_a_closed_pipe_is_quiet(tmp_path):
+    _string_bag(tmp_path / "bag", offered=[make_qos()], n=3)
+    pipeline = subprocess.run(f"{sys.executable} -m hexapole_bag.player_node --info {tmp_path / 'bag'} | head -1",
+                              shell=True, capture_output=True, text=True, timeout=60)
+    assert pipeline.stdout.startswith("bag: ") and pipeline.stderr == ""
