@@ -71,8 +71,8 @@ DESCRIPTIONS = {
     "refuse_other_command_publishers": "while a publisher of another node is on the command topic, refuse every command "
                                        "(safe state), since a message cannot be traced to its publisher",
 }
-RANGES = {"current_limit_a": (0.0, 100.0), "command_timeout_s": (0.0, 60.0), "watchdog_period_s": (1e-4, 1.0),
-          "ramp_time_s": (0.0, 60.0), "tracking_lost_timeout_s": (0.0, 60.0), "daq_range_v": (0.0, 10.0),
+RANGES = {"current_limit_a": (0.0, 100.0), "command_timeout_s": (0.0, 3600.0), "watchdog_period_s": (1e-4, 1.0),
+          "ramp_time_s": (0.0, 3600.0), "tracking_lost_timeout_s": (0.0, 3600.0), "daq_range_v": (0.0, 10.0),
           "amplifier_rating_a": (0.0, 100.0)}
 READ_ONLY = set(DEFAULTS)  # nothing is re-read after start: every parameter is fixed for the node's life
 

@@ -120,7 +120,7 @@ def test_bad_setpoints_and_parameters_are_refused(probe, params_file, tmp_path):
             return future.result().results[0]
 
         negative = set_double("proportional_gain_n_per_m", -1e-6)
-        assert not negative.successful and ">= 0" in negative.reason
+        assert not negative.successful and "out of range Min: 0.0" in negative.reason  # the descriptor's FloatingPointRange
         unstable = set_double("minimum_variance_gain_n_per_m", 5e-6)
         assert not unstable.successful and "stability bound" in unstable.reason
         fine = set_double("minimum_variance_gain_n_per_m", 1.5e-6)
