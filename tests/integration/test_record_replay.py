@@ -372,3 +372,15 @@ def test_play_info_into_a_closed_pipe_is_quiet(tmp_path):
     pipeline = subprocess.run(f"{sys.executable} -m hexapole_bag.player_node --info {tmp_path / 'bag'} | head -1",
                               shell=True, capture_output=True, text=True, timeout=60)
     assert pipeline.stdout.startswith("bag: ") and pipeline.stderr == ""
+
+
+def test_play_of_a_bag_it_cannot_read_fails_with_the_file_named(tmp_path):
+    _string_bag(tmp_path / "bag", offered=[make_qos()], n=50)
+    mcap = tmp_path / "bag" / "bag_0.mcap"
+    data = bytearray(mcap.read_bytes())
+    data[len(data) // 3] ^= 0xFF  # inside the only chunk: its CRC fails
+    mcap.write_bytes(bytes(data))
+    played = subprocess.run([sys.executable, "-m", "hexapole_bag.player_node", str(tmp_path / "bag")],
+                            capture_output=True, text=True, timeout=60)
+    assert played.returncode == 2 and str(mcap) in played.stderr and "Traceback" not in played.stderr
+    assert "read failed after 0 messages" in played.stderr and "published" not in played.stdout
