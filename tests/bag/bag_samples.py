@@ -52,3 +52,14 @@ class Messages:
 
     def cdr(self, message, msgtype: str) -> bytes:
         return self.types.serialize(message, msgtype)
+
+
+def write_bead_bag(path, messages: Messages, n: int, chunk_bytes: int, t0_ns: int = 0, period_ns: int = 5_000_000):
+    """A closed bag of n bead positions (frame_index i at t0 + i period) in chunks of about chunk_bytes."""
+    from hexapole_bag.bag_writer import BagWriter
+    from hexapole_bag.qos import make_qos
+    with BagWriter(path, messages.types, chunk_bytes=chunk_bytes) as writer:
+        connection = writer.add_topic("/bead", BEAD, [make_qos()])
+        for i in range(n):
+            writer.write(connection, t0_ns + i * period_ns, messages.cdr(messages.bead(i), BEAD))
+    return path

@@ -5,7 +5,7 @@ from __future__ import annotations
 import shutil
 
 import pytest
-from bag_samples import BEAD
+from bag_samples import BEAD, write_bead_bag
 
 from hexapole_bag.bag_reader import BagReadError, decode_messages, open_info, read_messages
 from hexapole_bag.bag_recovery import recover, scan
@@ -16,13 +16,9 @@ N = 2000
 
 
 @pytest.fixture
-def bag(tmp_path, types, messages):
+def bag(tmp_path, messages):
     """A closed bag of N bead positions in chunks of about 16 kB."""
-    with BagWriter(tmp_path / "bag", types, chunk_bytes=16384) as writer:
-        connection = writer.add_topic("/bead", BEAD, [make_qos()])
-        for i in range(N):
-            writer.write(connection, i * 5_000_000, messages.cdr(messages.bead(i), BEAD))
-    return tmp_path / "bag"
+    return write_bead_bag(tmp_path / "bag", messages, N, chunk_bytes=16384)
 
 
 def frames(pairs, types):

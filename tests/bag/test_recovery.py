@@ -5,26 +5,20 @@ from __future__ import annotations
 import shutil
 
 import pytest
-from bag_samples import BEAD
+from bag_samples import BEAD, write_bead_bag
 from mcap.reader import make_reader
 from mcap.records import Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from hexapole_bag.bag_reader import BagReadError, decode_messages, main as reader_main, read_messages
 from hexapole_bag.bag_recovery import recover
-from hexapole_bag.bag_writer import BagWriter
-from hexapole_bag.qos import make_qos
 
 N = 1500
 
 
 @pytest.fixture
-def bag(tmp_path, types, messages):
-    with BagWriter(tmp_path / "bag", types, chunk_bytes=8192) as writer:
-        connection = writer.add_topic("/bead", BEAD, [make_qos()])
-        for i in range(N):
-            writer.write(connection, 1_000_000_000 + i * 5_000_000, messages.cdr(messages.bead(i), BEAD))
-    return tmp_path / "bag"
+def bag(tmp_path, messages):
+    return write_bead_bag(tmp_path / "bag", messages, N, chunk_bytes=8192, t0_ns=1_000_000_000)
 
 
 def chunk_contents(mcap):
