@@ -76,7 +76,10 @@ def test_replayed_images_reproduce_the_recorded_positions(probe, params_file, tm
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import Image
 
+    from rosbags.interfaces import QosReliability
+
     from hexapole_bag.bag_writer import BagWriter
+    from hexapole_bag.qos import make_qos
     from hexapole_control.ros_conventions import TOPIC_IMAGE
     from hexapole_sim.camera import BeadCamera
     from hexapole_tracker.z_calibration_run import calibrate_offline, stage_steps_m
@@ -93,7 +96,9 @@ def test_replayed_images_reproduce_the_recorded_positions(probe, params_file, tm
     true_at = {stamp_key(m.header.stamp): point_to_array(m.point) for m in truth}
     bag = tmp_path / "images"
     with BagWriter(bag) as writer:
-        connection = writer.add_topic(TOPIC_IMAGE, "sensor_msgs/msg/Image")
+        # offered best effort, as a camera driver offers images: the player offers what was recorded (rosbag2's rule;
+        # with no QoS recorded it would play reliable, match the probe's reliable reader and start before the tracker)
+        connection = writer.add_topic(TOPIC_IMAGE, "sensor_msgs/msg/Image", [make_qos(QosReliability.BEST_EFFORT)])
         for image in images[:frames]:
             writer.write(connection, image.header.stamp.sec * 1_000_000_000 + image.header.stamp.nanosec, serialize_message(image))
 
