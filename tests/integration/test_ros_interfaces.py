@@ -6,6 +6,7 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -69,6 +70,9 @@ def test_output_node_ends_with_a_zero_current_safe_state_message_on_sigint(probe
     applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
     command_pub = probe.node.create_publisher(CoilCurrents, TOPIC_COMMAND, CONTROL_QOS)
     process = _start("hexapole_control.coil_output_node", f"backend:={backend}", "command_timeout_s:=5.0")
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(process.stdout.readline, "")), daemon=True)
+    reader.start()  # the node's log, read while it runs
     try:
         probe.wait_for(lambda: probe.matched_publishers(TOPIC_APPLIED) >= 1 and command_pub.get_subscription_count() >= 1, 30,
                        "the output node matched")
@@ -78,14 +82,20 @@ def test_output_node_ends_with_a_zero_current_safe_state_message_on_sigint(probe
                        and False or any(not m.safe_state and abs(m.currents_a[0] - 0.5) < 1e-12 for m in applied), 10,
                        "a command applied")
     finally:
-        code, out = _stop(process, signal.SIGINT)
+        process.send_signal(signal.SIGINT)
+        try:
+            code = process.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            code = process.wait()
+        reader.join(timeout=10)
+        out = "".join(lines)
     assert code == 0, out
     assert "Traceback" not in out, out
     probe.wait_for(lambda: applied and applied[-1].safe_state, 10, f"the final message (output node said: {out})")
     last = applied[-1]
     assert list(last.currents_a) == [0.0] * 6 and last.safe_state and not last.clamped
     assert "shutdown (SIGINT)" in last.reason and "zero current" in last.reason
-    assert "has a publisher of node 'test_probe'" in out  # the probe's command publisher was reported
 
 
 @pytest.mark.graph
@@ -100,3 +110,37 @@ def test_watch_says_it_is_waiting_and_ends_quietly_on_sigterm_and_a_closed_pipe(
     piped = subprocess.run(f"{sys.executable} -m hexapole_control.loop_monitor --interval 0.1 | head -2", shell=True,
                            capture_output=True, text=True, timeout=60)
     assert len(piped.stdout.splitlines()) == 2 and piped.stderr == ""
+
+
+@pytest.mark.graph
+def test_output_node_reports_other_command_publishers_and_can_refuse_them(probe):
+    """rclpy gives no publisher per message, so the node looks at the graph: a publisher of another node is
+    reported and counted once; with refuse_other_command_publishers every command is refused meanwhile."""
+    from hexapole_control.coil_output_node import CoilOutputNode
+
+    node = CoilOutputNode()  # in this process (rclpy initialised by the probe), not spun: its checks are called here
+    published = []
+    node.applied_pub.publish = published.append
+    try:
+        publisher = probe.node.create_publisher(CoilCurrents, TOPIC_COMMAND, CONTROL_QOS)
+
+        def seen() -> int:
+            node._check_command_publishers()
+            return node.other_publishers_seen
+
+        probe.wait_for(lambda: seen() >= 1, 20, "the probe's command publisher in the graph")
+        assert set(node.other_publishers.values()) == {"test_probe"} and seen() == 1  # counted once, not per look
+        node._refuse_others = True  # what refuse_other_command_publishers:=true sets
+        command = CoilCurrents()
+        command.header.stamp = node.get_clock().now().to_msg()
+        command.currents_a = [0.1] * 6
+        node._on_command(command)
+        assert node.safety.output.safe_state and list(published[-1].currents_a) == [0.0] * 6
+        assert "command refused (1 so far): the command topic has publishers other than hexapole_controller (test_probe)" \
+            in published[-1].reason
+        probe.node.destroy_publisher(publisher)
+        probe.wait_for(lambda: (seen(), not node.other_publishers)[1], 20, "the probe's publisher gone from the graph")
+        node._on_command(command)
+        assert not node.safety.output.safe_state and node.refused_for_publisher == 1
+    finally:
+        node.destroy_node()
