@@ -126,7 +126,11 @@ def run(tmp_path_factory) -> Run:
             main.kill()
         probe.close()
         rclpy.try_shutdown()
-    return Run(work / "bag", {t: list(v) for t, v in received.items()}, {t: list(probe.receive_times[t]) for t in TYPES},
+    # The coil output's final message (zero currents, "shutdown (SIGINT): ..."), sent when the graph stops after the
+    # recorder did, may reach this probe; it cannot be in the bag.
+    kept = {t: [(m, at) for m, at in zip(v, probe.receive_times[t])
+                if not (t == TOPIC_APPLIED and m.safe_state and m.reason.startswith("shutdown ("))] for t, v in received.items()}
+    return Run(work / "bag", {t: [m for m, _ in v] for t, v in kept.items()}, {t: [at for _, at in v] for t, v in kept.items()},
                hashes, code, (started, time.time()))
 
 
