@@ -154,7 +154,7 @@ def tracking_crop(frame: np.ndarray, roi_px) -> tuple[np.ndarray, Roi] | None:
 class TrackerNode(Node):
     def __init__(self) -> None:
         super().__init__("hexapole_tracker")
-        self.params = p = declare_parameters(self, DEFAULTS, DESCRIPTIONS)
+        self.params = p = declare_parameters(self, DEFAULTS, DESCRIPTIONS, read_only=DEFAULTS)  # read once at start
         self.tracker = load_tracker(p)
         self.last_valid_m = np.zeros(3)
         self.counts = {status: 0 for status in TrackStatus}

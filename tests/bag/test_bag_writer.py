@@ -23,13 +23,15 @@ from mcap.reader import make_reader
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import get_types_from_msg
 
-from hexapole_bag.bag_reader import open_info, recover, scan
+from hexapole_bag.bag_reader import open_info
+from hexapole_bag.bag_recovery import recover, scan
 from hexapole_bag.bag_writer import BagWriter, DiskFull, SizeLimitReached, UnknownType
 from hexapole_bag.msg_types import find_msg_file
 from hexapole_bag.qos import make_qos
 from rosbags.interfaces import QosDurability, QosReliability
 
 from bag_samples import BEAD, CLOCK, CURRENTS, IMAGE
+from mcap_checks import check_mcap
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -88,7 +90,7 @@ def test_round_trip_with_rosbags(tmp_path, types, messages):
 
 def test_mcap_reader_finds_ros2msg_schemas_and_cdr(tmp_path, types, messages):
     write_sample_bag(tmp_path / "bag", types, messages, n=30)
-    with open(tmp_path / "bag" / "bag.mcap", "rb") as f:
+    with open(tmp_path / "bag" / "bag_0.mcap", "rb") as f:
         reader = make_reader(f)
         assert reader.get_header().profile == "ros2"
         summary = reader.get_summary()
@@ -113,7 +115,7 @@ def test_metadata_has_the_fields_rosbag2_jazzy_writes(tmp_path, types, messages)
     info = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert set(info) == JAZZY_KEYS
     assert (info["version"], info["storage_identifier"], info["ros_distro"]) == (9, "mcap", "jazzy")
-    assert info["relative_file_paths"] == ["bag.mcap"] and (tmp_path / "bag" / "bag.mcap").exists()
+    assert info["relative_file_paths"] == ["bag_0.mcap"] and (tmp_path / "bag" / "bag_0.mcap").exists()
     assert (info["compression_format"], info["compression_mode"]) == ("", "")
     times = sorted(t for w in written.values() for t, _, _ in w)
     assert info["starting_time"]["nanoseconds_since_epoch"] == times[0]
@@ -155,7 +157,7 @@ def test_size_limit_stops_cleanly_and_the_bag_stays_readable(tmp_path, types, me
             writer.write(connection, i * 5_000_000, messages.cdr(messages.bead(i), BEAD))
             written += 1
     summary = writer.close()
-    size = (tmp_path / "bag" / "bag.mcap").stat().st_size
+    size = (tmp_path / "bag" / "bag_0.mcap").stat().st_size
     message_bytes = len(messages.cdr(messages.bead(0), BEAD))
     # Never above the limit; and not stopped early: the size estimate is an upper bound a few kB above the truth.
     assert size <= limit and size > limit - 8192 - 30 * message_bytes
@@ -186,11 +188,15 @@ class QuotaFile:
     def tell(self) -> int:
         return self.inner.tell()
 
+    @property
+    def closed(self) -> bool:
+        return self.inner.closed
+
 
 def test_disk_full_rolls_back_to_the_last_chunk_and_closes(tmp_path, types, messages):
-    writer = BagWriter(tmp_path / "bag", types, chunk_bytes=16384).open()
+    writer = BagWriter(tmp_path / "bag", types, chunk_bytes=16384,
+                       open_stream=lambda path: QuotaFile(open(path, "wb"), quota=100_000)).open()
     connection = writer.add_topic("/bead", BEAD, [make_qos()])
-    writer._storage.bio = QuotaFile(writer._storage.bio, quota=100_000)
     committed = 0
     with pytest.raises(DiskFull):
         for i in range(10_000):
@@ -201,8 +207,9 @@ def test_disk_full_rolls_back_to_the_last_chunk_and_closes(tmp_path, types, mess
     assert summary.counts == {"/bead": committed} and committed > 100
     frames = [types.deserialize(d, BEAD).frame_index for _, _, _, d in _read(tmp_path / "bag")]
     assert frames == list(range(committed))  # every message up to the last complete chunk, nothing after
-    assert "rolled back" in open_info(tmp_path / "bag").custom_data["hexapole.stop_reason"]
-    assert scan(tmp_path / "bag" / "bag.mcap").error == ""  # no partial chunk left behind the footer
+    assert "cut back to its last complete chunk" in open_info(tmp_path / "bag").custom_data["hexapole.stop_reason"]
+    assert scan(tmp_path / "bag" / "bag_0.mcap").error == ""  # no partial chunk left behind the footer
+    assert not list((tmp_path / "bag").glob("*.partial"))
 
 
 def test_free_space_reserve_stops_before_the_disk_is_full(tmp_path, types, messages):
@@ -251,8 +258,8 @@ def test_a_killed_recording_keeps_every_complete_chunk(tmp_path):
         process.wait(timeout=10)
     assert 0 < committed < 600
     assert not (tmp_path / "bag" / "metadata.yaml").exists()
-    result, summary = recover(tmp_path / "bag", tmp_path / "recovered")
-    assert result.error and len(result.messages) == committed
+    report, summary = recover(tmp_path / "bag", tmp_path / "recovered")
+    assert report.scans[0].error and report.kept == committed
     assert summary.counts == {"/bead": committed}
     info = open_info(tmp_path / "recovered")
     assert info.message_count == committed and info.topics["/bead"].offered_qos[0].durability == QosDurability.VOLATILE
@@ -262,3 +269,49 @@ def test_a_killed_recording_keeps_every_complete_chunk(tmp_path):
 def _read(path):
     from hexapole_bag.bag_reader import read_messages
     return list(read_messages(path))
+
+
+@pytest.mark.parametrize("compression", ["none", "zstd"])
+def test_split_files_pass_the_mcap_checks_and_read_back_message_for_message(tmp_path, types, messages, compression):
+    written = write_sample_bag(tmp_path / "bag", types, messages, n=600, chunk_bytes=8192, max_file_bytes=120_000,
+                               compression=compression)
+    files = sorted((tmp_path / "bag").glob("*.mcap"), key=lambda p: int(p.stem.rsplit("_", 1)[1]))
+    assert len(files) >= 2 and [f.name for f in files] == [f"bag_{i}.mcap" for i in range(len(files))]
+    info = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["relative_file_paths"] == [f.name for f in files]
+    assert [f["message_count"] for f in info["files"]] == [check_mcap(f)["messages"] for f in files]
+    assert all(f.stat().st_size <= 120_000 for f in files)
+    hashes = {t["topic_metadata"]["name"]: t["topic_metadata"]["type_description_hash"] for t in info["topics_with_message_count"]}
+    for f in files:
+        with open(f, "rb") as stream:
+            reader = make_reader(stream)
+            summary = reader.get_summary()
+            assert {c.topic: c.metadata["topic_type_hash"] for c in summary.channels.values()} == hashes
+            assert {i.compression for i in summary.chunk_indexes} == {"" if compression == "none" else "zstd"}
+            metadata = next(reader.iter_metadata())
+            assert metadata.name == "rosbag2" and "serialized_metadata" in metadata.metadata
+    got = {}
+    for topic, msgtype, timestamp, data in _read(tmp_path / "bag"):
+        got.setdefault(topic, []).append((timestamp, msgtype, data))
+    assert got == written
+
+
+def test_split_by_duration(tmp_path, types, messages):
+    write_sample_bag(tmp_path / "bag", types, messages, n=400, max_file_duration_s=0.5)  # 400 x 5 ms = 2 s
+    info = open_info(tmp_path / "bag")
+    assert len(info.files) == 4 and info.message_count == 400 * 3 + 134
+    for f in info.files:
+        times = check_mcap(f)["log_times"]
+        assert times[-1] - times[0] <= 0.5e9
+
+
+def test_log_time_is_monotonic_per_file_and_the_stamp_stays_in_publish_time(tmp_path, types, messages):
+    stamps = [100, 300, 200, 400, 250, 500]  # receive times of two DDS readers, interleaved by the executor
+    with BagWriter(tmp_path / "bag", types) as writer:
+        connection = writer.add_topic("/bead", BEAD, [make_qos()])
+        for i, t in enumerate(stamps):
+            writer.write(connection, t, messages.cdr(messages.bead(i), BEAD))
+    with open(tmp_path / "bag" / "bag_0.mcap", "rb") as f:
+        pairs = [(m.log_time, m.publish_time) for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
+    assert pairs == [(100, 100), (300, 300), (300, 200), (400, 400), (400, 250), (500, 500)]
+    assert check_mcap(tmp_path / "bag" / "bag_0.mcap")["messages"] == 6
