@@ -10,6 +10,13 @@ writer thread appends the queue to the bag (bag_writer.BagWriter: log times
 never go backwards within a file), so disk stalls do not block the DDS
 callbacks. Files are split with --max-bag-size / --max-bag-duration.
 
+Lock-step (--use-sim-time --lockstep-lead S): the recorder is a lock-step session
+(hexapole_control.lockstep_actions): it holds the simulator's first tick until
+every wanted topic is subscribed and matched with its publishers, then keeps
+the simulator at most S of simulated time ahead of the newest /clock its own
+callbacks have handled. So a lock-step recording loses no message to
+discovery at the start nor to a queue overflow on a loaded machine.
+
 SIGINT / SIGTERM: take what DDS has already delivered, write the queue out,
 close the bag (summary, indexes, metadata.yaml), exit 0. A size or disk limit,
 or a failed write, closes the bag the same way and exits 3.
@@ -33,6 +40,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
+from hexapole_control.lockstep_actions import LockstepActions
 from hexapole_control.ros_conventions import (
     TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_IMAGE, TOPIC_SETPOINT,
 )
@@ -62,6 +70,8 @@ class RecorderOptions:
     max_file_bytes: int | None = None
     max_file_duration_s: float | None = None
     compression: str = "none"
+    lockstep_lead_s: float | None = None  # lock-step: hold the simulator at most this far (simulated s) ahead of the recording
+    lockstep_start_wait_s: float = 10.0  # wall time the first tick waits for every wanted topic's publishers to match
 
 
 @dataclass
@@ -89,6 +99,12 @@ class Recorder(Node):
         self.skipped: dict[str, str] = {}
         self._thread = threading.Thread(target=self._write_loop, name="bag-writer", daemon=True)
         self._thread.start()
+        self.holds = None
+        if options.lockstep_lead_s is not None:  # lock-step: the simulator waits for this recorder (lockstep_actions)
+            self.holds = LockstepActions(self, "hexapole_recorder")
+            self.holds.hold(0.0)  # the first tick waits until every wanted topic is matched: no first message is missed
+            self._held_until_s: float | None = None
+            self._hold_since = time.monotonic()
 
     # --- discovery ------------------------------------------------------
     def discover(self) -> None:
@@ -137,6 +153,34 @@ class Recorder(Node):
             self.skipped.update(new_skipped)
             self.get_logger().warning("skipping topics of unknown message types (no Python package or no .msg definition): "
                                       + ", ".join(f"{t} ({m})" for t, m in sorted(new_skipped.items())))
+
+    def _all_matched(self) -> bool:
+        """Every wanted topic is recorded, and each subscription is matched with every publisher seen (no message lost to discovery)."""
+        wanted = self.options.topics if not self.options.all_topics else tuple(self.recordings)
+        return all(t in self.recordings and self.recordings[t].subscription.get_publisher_count() >= len(self.recordings[t].publisher_gids)
+                   for t in wanted if t not in self.skipped)
+
+    def update_hold(self) -> None:
+        """Lock-step: keep the simulator at most lockstep_lead_s ahead of the newest /clock this node's callbacks have seen.
+
+        The executor takes one message per ready subscription in turn, so the clock's progress here is the recording's:
+        no subscription's queue (qos_depth) can overflow, whatever the load. Until every wanted topic is matched (at most
+        lockstep_start_wait_s of wall time) the first tick waits."""
+        if self.holds is None or self.holds.time_s is None:  # not in lock-step, or no /clock seen yet (the loop has not started)
+            return
+        if self._held_until_s is None:
+            if not self._all_matched() and time.monotonic() - self._hold_since < self.options.lockstep_start_wait_s:
+                return
+            if not self._all_matched():
+                missing = [t for t in self.options.topics if t not in self.recordings and t not in self.skipped]
+                self.get_logger().warning(f"lock-step: starting without {missing or 'the match of every publisher'} "
+                                          f"after {self.options.lockstep_start_wait_s} s")
+            self._held_until_s = -1.0
+        now_s = self.holds.time_s
+        lead = float(self.options.lockstep_lead_s)
+        if now_s + lead - self._held_until_s >= lead / 4:  # moved on by a quarter of the lead: move the hold
+            self._held_until_s = now_s + lead
+            self.holds.hold(self._held_until_s)
 
     def _check_new_publishers(self, topic: str, infos) -> None:
         recording = self.recordings[topic]
@@ -195,6 +239,8 @@ class Recorder(Node):
             executor.spin_once(timeout_sec=0.05)
             if self.received == before:
                 break
+        if self.holds is not None:
+            self.holds.done(delivery_timeout_s=2.0)
         for recording in self.recordings.values():
             self.destroy_subscription(recording.subscription)
         self.queue.put(None)
@@ -225,6 +271,7 @@ def record(options: RecorderOptions, ros_args: list[str] | None = None) -> int:
         while not stop.is_set():
             if time.monotonic() >= next_poll:
                 node.discover()
+                node.update_hold()
                 next_poll = time.monotonic() + options.poll_interval_s
             executor.spin_once(timeout_sec=options.poll_interval_s)
         node.finish(executor)
@@ -280,6 +327,9 @@ def main(argv=None) -> int:
                         help="close an MCAP chunk at least this often, s: what a killed recorder can lose (default 1)")
     parser.add_argument("--qos-depth", type=int, default=1000, help="subscription history depth (default 1000)")
     parser.add_argument("--use-sim-time", action="store_true", help="stamp messages with /clock time instead of wall time")
+    parser.add_argument("--lockstep-lead", type=float, metavar="S", default=None,
+                        help="lock-step graph: hold the simulator until every topic is matched, then at most S of simulated "
+                             "time ahead of the recording, so nothing is lost however loaded the machine (needs --use-sim-time)")
     parser.add_argument("--recover", nargs=2, metavar=("BAG", "NEW_BAG"),
                         help="no recording: rewrite the readable part of a killed or damaged bag as a new complete bag")
     args = parser.parse_args(argv)
@@ -291,7 +341,9 @@ def main(argv=None) -> int:
                               max_bytes=args.max_bytes, min_free_bytes=args.min_free_bytes,
                               chunk_interval_s=args.chunk_interval, qos_depth=args.qos_depth, use_sim_time=args.use_sim_time,
                               max_file_bytes=args.max_bag_size, max_file_duration_s=args.max_bag_duration,
-                              compression=args.compression)
+                              compression=args.compression, lockstep_lead_s=args.lockstep_lead)
+    if options.lockstep_lead_s is not None and not (options.use_sim_time and options.lockstep_lead_s > 0):
+        parser.error("--lockstep-lead needs --use-sim-time and a positive lead")
     return record(options, ros_args=[sys.argv[0], *ros_args])
 
 

@@ -63,6 +63,8 @@ DEFAULT_PARAMS = REPO / "config" / "graph.yaml"
 RECORDER = "hexapole_recorder"
 RECORDED_TOPICS = (TOPIC_BEAD_POSITION, TOPIC_TRUE_POSITION, TOPIC_CONTROLLER_STATUS, TOPIC_COMMAND, TOPIC_APPLIED, TOPIC_SETPOINT)
 SAMPLE_TIME_S = 0.005
+RECORDER_LEAD_S = 1.0
+"""Lock-step: the simulator runs at most this far (simulated s) ahead of the recorder, so no message is lost under load."""
 
 
 @dataclass
@@ -131,7 +133,7 @@ def run_plan(plan: Plan, out_dir: str | Path, options: SessionOptions = SessionO
         raise ValueError(f"measurement must be 'position' or 'camera', got {options.measurement!r}")
     lockstep = options.time_mode == "lockstep"
     if lockstep:
-        simulator.update(_subscribers(options), lockstep_sessions=1)
+        simulator.update(_subscribers(options), lockstep_sessions=2)  # this session and the recorder
     params = write_with_overrides(options.params_file, overrides, out / "graph.yaml")
     start_s = node_parameters(params, SIMULATOR, SIMULATOR_DEFAULTS)["start_time_s"]
     record = {"plan": asdict(plan), "time_mode": options.time_mode, "measurement": options.measurement,
@@ -143,7 +145,7 @@ def run_plan(plan: Plan, out_dir: str | Path, options: SessionOptions = SessionO
     topics = RECORDED_TOPICS + ((TOPIC_IMAGE,) if options.record_images else ())
     recorder = [sys.executable, "-m", "hexapole_bag.recorder_node", "-o", str(out / "bag"), *topics]
     if options.time_mode == "lockstep":
-        recorder.append("--use-sim-time")
+        recorder += ["--use-sim-time", "--lockstep-lead", str(RECORDER_LEAD_S)]
     graph.nodes[RECORDER] = NodeProcess(RECORDER, recorder, out / "logs" / f"{RECORDER}.log")
 
     owns_rclpy = not rclpy.ok()
