@@ -40,7 +40,6 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
-from hexapole_control.lockstep_actions import LockstepActions
 from hexapole_control.ros_conventions import (
     TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_IMAGE, TOPIC_SETPOINT,
 )
@@ -101,6 +100,9 @@ class Recorder(Node):
         self._thread.start()
         self.holds = None
         if options.lockstep_lead_s is not None:  # lock-step: the simulator waits for this recorder (lockstep_actions)
+            # imported here: it needs hexapole_msgs, which a recorder of other topics may run without
+            from hexapole_control.lockstep_actions import LockstepActions
+
             self.holds = LockstepActions(self, "hexapole_recorder")
             self.holds.hold(0.0)  # the first tick waits until every wanted topic is matched: no first message is missed
             self._held_until_s: float | None = None

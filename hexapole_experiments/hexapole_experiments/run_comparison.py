@@ -4,7 +4,10 @@ Two seeded lock-step runs of the same plan must record the same messages on
 every loop topic, in the same order, field for field, stamps included. Two
 things may differ and are not compared: the bags' log times (when the
 recorder received each message) and ControllerStatus.compute_time_s, which
-measures the controller's wall-clock time per tick.
+measures the controller's wall-clock time per tick. Messages stamped zero were
+published before the loop's first tick (the coil output's start-up safe state):
+whether a recorder had discovered their publisher by then is a matter of
+discovery, not of the run, so they are left out.
 """
 
 from __future__ import annotations
@@ -33,6 +36,9 @@ def _by_topic(bag: Path, topics: tuple[str, ...]) -> dict[str, list]:
     messages: dict[str, list] = {topic: [] for topic in topics}
     generated, _skipped = decode_messages(bag, topics)
     for topic, msgtype, _log_time_ns, msg in generated:
+        header = getattr(msg, "header", None)
+        if header is not None and header.stamp.sec == 0 and header.stamp.nanosec == 0:
+            continue  # before the first tick
         wall = WALL_CLOCK_FIELDS.get(msgtype)
         messages[topic].append(dataclasses.replace(msg, **{name: 0.0 for name in wall}) if wall else msg)
     return messages

@@ -232,6 +232,7 @@ class SimulatorNode(Node):
                     and self.count_subscribers(TOPIC_APPLIED) >= self.params["min_applied_subscribers"]
                     and measurement and self.clock_pub.get_subscription_count() >= 1
                     and len(self._sessions_seen) >= self.params["lockstep_sessions"]):
+                time.sleep(0.5)  # the others see each other (and /clock) as we see them, give or take discovery
                 return True
             time.sleep(0.05)
         return False
@@ -245,8 +246,8 @@ class SimulatorNode(Node):
         while not self._stopping.is_set() and rclpy.ok() and not self._done():
             now = start + self.plant.tick * self.ts
             self.clock_pub.publish(Clock(clock=time_to_msg(now)))
-            if self.plant.tick == 0:  # the others see each other as we see them, give or take discovery; and their clocks show tick 0
-                time.sleep(0.5)
+            if self.plant.tick == 0:  # every node's clock shows tick 0 before frame 0 (rclpy reads /clock best-effort)
+                time.sleep(0.1)
             frame_stamp = time_to_msg(start + self.plant.measurement.frame_index * self.ts)
             key = stamp_key(frame_stamp)
             self._wait_for_holds(now)
