@@ -149,7 +149,7 @@ def test_video_through_the_camera_node_gives_the_positions_of_the_direct_frames(
     assert np.all(np.abs(error[:, :2]) < 3e-9) and np.all(np.abs(error[:, 2]) < 10e-9)
 
 
-def test_the_camera_node_roi_follows_a_moving_bead(probe, tmp_path, z_model_file):
+def test_the_camera_node_roi_follows_a_moving_bead(probe, tmp_path, static_z_model_file):
     """Issue 10 with a real backend: a TIFF stack of 256 x 384 px frames (the sensor) in which the bead walks 12 um
     along x and 4 um along y; with roi_follows_bead the camera node cuts each frame to a 128 x 128 px ROI about the
     tracker's last position, so the bead is tracked across a field larger than the ROI: every frame whose ROI was
@@ -165,7 +165,7 @@ def test_the_camera_node_roi_follows_a_moving_bead(probe, tmp_path, z_model_file
     infos = probe.collect(CameraInfo, TOPIC_CAMERA_INFO, CONTROL_QOS)
     log = open(tmp_path / "nodes.log", "ab")
     # the tracker subscribes to images once the camera node and the probe read its positions; the camera plays once the tracker reads
-    tracker = node("hexapole_tracker.tracker_node", log, z_model_file=str(z_model_file), min_position_subscribers=2)
+    tracker = node("hexapole_tracker.tracker_node", log, z_model_file=str(static_z_model_file), min_position_subscribers=2)  # still frames
     camera_node = node("hexapole_camera.camera_node", log, backend="tiff_stack", path=str(stack), roi_follows_bead="true",
                        frame_rate_hz=RATE_HZ, start_time_s=CAMERA_START_S, min_subscribers=1)
     try:

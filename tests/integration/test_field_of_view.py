@@ -37,9 +37,12 @@ TARGETS_UM = [(20.0, 0.0, 0.0), (-20.0, 15.0, 5.0), (45.0, -45.0, -8.0)]
 
 @pytest.fixture(scope="module")
 def full_range_z_model(tmp_path_factory):
-    """A z model over +-9.4 um (the workspace's axial range), 6 frames per 200 nm step."""
+    """A z model over +-9.4 um (the workspace's axial range), 6 frames per 200 nm step, each at its own position and with
+    the motion blur of a Brownian bead (as conftest.py's: the acceptance thresholds the calibration measures must have
+    seen the loop's blurred frames)."""
     path = tmp_path_factory.mktemp("z_model_full") / "z_model.npz"
-    calibrate_offline(BeadCamera(), stage_steps_m(9.4e-6), frames_per_step=6, positions=2, seed=5).save(path, {"source": "test_field_of_view.py"})
+    calibrate_offline(BeadCamera(), stage_steps_m(9.4e-6), frames_per_step=6, positions=6, seed=5, blur_m=30e-9).save(
+        path, {"source": "test_field_of_view.py"})
     return path
 
 
