@@ -11,7 +11,7 @@ centre (eq. 7):
     dI   = J_dI^-1 (F_hat_d - J_p p_hat)                                     (eq. 9)
 
 Our choice of bias: c = (1, 1, -1). It gives J_dI = diag(4, 4, -8) (the ratio
-s, s, -2s of physics.md), leaves |dI| <= 1 of headroom on every axis, and so
+s, s, -2s of the paper's eq. 9), leaves |dI| <= 1 of headroom on every axis, and so
 a force capacity of 4 k_Ihat along x_a and y_a and 8 k_Ihat along z_a at the
 centre (2.1 pN and 4.2 pN at k_Ihat = 0.53 pN). Among biases with this ratio
 it maximises the smallest capacity. Desired forces beyond capacity are scaled

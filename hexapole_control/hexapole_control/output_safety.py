@@ -1,6 +1,6 @@
 """Safety layer between the controller and the coil amplifiers.
 
-Invariants (architecture.md): never a current beyond the configured limit,
+Invariants (docs/graph.md, safety): never a current beyond the configured limit,
 never a NaN or an infinity, and a safe state (zero current, or a configured
 hold) when commands stop arriving for longer than a timeout or the tracker
 reports the bead lost. Every rejection is counted and carries a reason.

@@ -1,6 +1,6 @@
 """The offline closed loop: plant, servo and output clamp in a plain Python loop.
 
-This is mode (1) of architecture.md: fast, seeded, batched over independent
+This is the offline mode of the three ways the cores run (offline, lock-step graph, real-time graph; README "Layout"): fast, seeded, batched over independent
 beads. The ROS graph runs the very same objects, one per node, with messages
 in between; for one seed both give the same trajectory sample by sample.
 Per tick k: the plant delivers frame k - d, the servo turns it into currents,

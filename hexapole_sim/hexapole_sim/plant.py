@@ -9,7 +9,7 @@ The camera integrates the path: the mean of x over a substep is exactly
 x + F dt / (2 gamma) + h / 2 + b, with the Brownian-bridge term
 b ~ N(0, 2 D dt / 12) independent of h, so exposure averages are exact.
 
-Timing (physics.md): frame n is exposed over [n - E/2, n + E/2] t_s-ticks,
+Timing (docs/graph.md, the lock-step protocol): frame n is exposed over [n - E/2, n + E/2] t_s-ticks,
 i.e. half a tick out of phase with the control ticks when E = t_s. The
 measurement handed to the controller at tick k is frame k - d (default d = 2:
 half an exposure, one frame of transfer and half a frame of processing),
