@@ -180,7 +180,7 @@ class Recorder(Node):
             self._held_until_s = -1.0
         now_s = self.holds.time_s
         lead = float(self.options.lockstep_lead_s)
-        if now_s + lead - self._held_until_s >= lead / 4:  # moved on by a quarter of the lead: move the hold
+        if now_s + lead > self._held_until_s + 1e-9:  # the clock moved on (at most once a poll): the hold follows it
             self._held_until_s = now_s + lead
             self.holds.hold(self._held_until_s)
 

@@ -47,11 +47,12 @@ import rclpy
 from rclpy.node import Node
 
 from hexapole_control.lockstep_actions import LockstepActions
+from hexapole_msgs.msg import LockstepHold
 from hexapole_control.parameter_client import set_parameter
 from hexapole_control.parameters_file import node_parameters, write_with_overrides
 from hexapole_control.ros_conventions import (
     CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_IMAGE, TOPIC_SETPOINT,
-    TOPIC_TRUE_POSITION, msg_to_time,
+    LATCHED_QOS, TOPIC_LOCKSTEP_HOLD, TOPIC_TRUE_POSITION, msg_to_time,
 )
 from hexapole_control.setpoint_publisher import SetpointPublisher
 from hexapole_sim.graph import CONTROLLER, SIMULATOR, TRACKER, Graph, NodeProcess
@@ -174,7 +175,9 @@ def run_plan(plan: Plan, out_dir: str | Path, options: SessionOptions = SessionO
         interrupted = True
         record["interrupted_at_s"] = driver.time_s
     finally:
-        codes = graph.stop()
+        if lockstep and record.get("complete"):
+            driver.wait_for_recorder(RECORDER, 10.0)  # it has heard the last tick (it holds the loop up to 1 s behind)
+        codes = graph.stop(last=(RECORDER,))  # the recorder last: it hears the coil output's final message too
         record["exit_codes"] = codes
         param_node.destroy_node()
         collector.close()
@@ -211,6 +214,8 @@ class _LockstepDriver:
     def __init__(self, collector: TopicCollector, start_s: float, stall_timeout_s: float) -> None:
         self.start_s, self.stall_timeout_s = start_s, stall_timeout_s
         self.holds = LockstepActions(collector.node)
+        self._holds_seen: dict[str, tuple[bool, float]] = {}  # every session's newest hold (the recorder's among them)
+        collector.node.create_subscription(LockstepHold, TOPIC_LOCKSTEP_HOLD, self._on_hold, LATCHED_QOS)
 
     @property
     def time_s(self) -> float:
@@ -223,6 +228,19 @@ class _LockstepDriver:
 
     def _tick_time(self, tick: int) -> float:
         return self.start_s + tick * SAMPLE_TIME_S
+
+    def _on_hold(self, msg) -> None:
+        self._holds_seen[msg.session] = (msg.done, msg_to_time(msg.until))
+
+    def wait_for_recorder(self, name: str, timeout_s: float) -> bool:
+        """Wait until the recorder has handled the loop's last /clock (its hold is then that clock plus its lead) or is done."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            done, until_s = self._holds_seen.get("/" + name, self._holds_seen.get(name, (False, -1.0)))
+            if done or (self.holds.time_s is not None and until_s >= self.holds.time_s + RECORDER_LEAD_S - 1e-7):
+                return True
+            time.sleep(0.02)
+        return False
 
     def announce(self, actions: list[Action]) -> None:
         due = action_ticks(actions)

@@ -141,10 +141,18 @@ class Graph:
     def running(self) -> dict[str, bool]:
         return {n: (p.process is not None and p.process.poll() is None) for n, p in self.nodes.items()}
 
-    def stop(self, timeout_s: float = 5.0) -> dict[str, int | None]:
-        """SIGINT to all, then SIGTERM, then SIGKILL for any still alive; returns exit codes."""
+    def stop(self, timeout_s: float = 5.0, last: tuple[str, ...] = ()) -> dict[str, int | None]:
+        """SIGINT to all, then SIGTERM, then SIGKILL for any still alive; returns exit codes.
+
+        Nodes named in `last` (a recorder) are stopped only after all others have exited, so they hear everything
+        the others publish on their way out (the coil output's final zero-current message)."""
+        for group in ([n for n in self.nodes if n not in last], [n for n in self.nodes if n in last]):
+            self._stop_group(group, timeout_s)
+        return {n: (p.process.returncode if p.process else None) for n, p in self.nodes.items()}
+
+    def _stop_group(self, names: list[str], timeout_s: float) -> None:
         for sig, wait in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
-            alive = [p.process for p in self.nodes.values() if p.process is not None and p.process.poll() is None]
+            alive = [self.nodes[n].process for n in names if self.nodes[n].process is not None and self.nodes[n].process.poll() is None]
             if not alive:
                 break
             for process in alive:
@@ -158,7 +166,6 @@ class Graph:
                     process.wait(timeout=max(0.0, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:
                     pass
-        return {n: (p.process.returncode if p.process else None) for n, p in self.nodes.items()}
 
     def __enter__(self) -> "Graph":
         self.start()
