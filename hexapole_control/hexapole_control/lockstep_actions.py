@@ -65,6 +65,13 @@ class LockstepActions:
         """Ask the simulator not to publish the frame of the tick at until_s (s) before the next hold or done()."""
         self._publisher.publish(LockstepHold(session=self.session, until=time_to_msg(until_s), done=False))
 
+    def hold_delivered(self, until_s: float, timeout_s: float) -> bool:
+        """hold(until_s), then wait until every matched reader (the simulator) has acknowledged it (about a heartbeat, ~1 s).
+
+        For a session that joins a running loop: once delivered, a hold still ahead of /clock is sure to stop the loop there."""
+        self.hold(until_s)
+        return self._publisher.wait_for_all_acked(Duration(seconds=timeout_s))
+
     def done(self, delivery_timeout_s: float = 0.0) -> bool:
         """No more actions: the simulator forgets this session's hold.
 

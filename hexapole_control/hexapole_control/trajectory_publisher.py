@@ -8,10 +8,10 @@ sample time). Lock-step (--use-sim-time): the trajectory starts
 LOCKSTEP_LEAD_S of simulated time after the first /clock this tool sees, and
 the tool holds the simulator at every tick where the setpoint changes until
 the controller has acknowledged it (hexapole_control.lockstep_actions), so
-each setpoint lands exactly at its planned tick. Only the start can be late:
-if the simulator passes the start before the first hold reaches it (a machine
-so busy that LOCKSTEP_LEAD_S of simulated time goes by first), the tool says
-by how much, and the whole trajectory starts there.
+each setpoint lands exactly at its planned tick. The first hold is sent with
+LOCKSTEP_LEAD_S of simulated time to spare and confirmed delivered while the
+loop is still before it; if the loop got there first, the tool says so and
+tries again further on.
 """
 
 from __future__ import annotations
@@ -52,8 +52,9 @@ def build(args) -> Trajectory:
     return through_waypoints(waypoints, dwell, speed, args.sample_time, start_m=start)
 
 
-LOCKSTEP_LEAD_S = 1.0
-"""Lock-step: simulated time between the first /clock seen and the trajectory's start, s (room for the first hold)."""
+LOCKSTEP_LEAD_S = 5.0
+"""Lock-step: simulated time between the /clock seen on joining and the trajectory's start, s: room for the first hold's
+delivery (about a second of wall time, which a fast loop turns into a few hundred ticks)."""
 
 
 def play(trajectory: Trajectory, use_sim_time: bool, timeout_s: float = 10.0) -> None:
@@ -90,16 +91,19 @@ def play_lockstep(trajectory: Trajectory, node: Node, sender: SetpointPublisher,
     try:
         if not holds.wait_for_match(timeout_s):
             raise TimeoutError(f"no lock-step simulator on /hexapole/lockstep/hold after {timeout_s} s (is the graph in lock-step?)")
-        start_s = holds.wait_until(0.0, timeout_s) + LOCKSTEP_LEAD_S
         changes = change_points(trajectory)
-        holds.hold(start_s + changes[0][0])
+        holds.wait_until(0.0, timeout_s)  # the loop is running
+        for _attempt in range(5):  # the first hold must reach the simulator before the loop gets there
+            start_s = holds.time_s + LOCKSTEP_LEAD_S
+            if not holds.hold_delivered(start_s + changes[0][0], timeout_s):
+                raise TimeoutError(f"the simulator did not acknowledge the hold within {timeout_s} s")
+            if holds.time_s < start_s + changes[0][0] - 1e-7:
+                break  # delivered ahead of the loop: it stops there
+            print(f"send-trajectory: the loop passed {start_s:.3f} s before the hold reached it; trying later", file=sys.stderr)
+        else:
+            raise RuntimeError(f"the loop ran more than {LOCKSTEP_LEAD_S} s of simulated time ahead of every hold")
         for i, (at_s, point) in enumerate(changes):
-            planned_s = start_s + at_s
-            clock_s = holds.wait_until(planned_s, timeout_s)
-            if i == 0 and clock_s > planned_s + 1e-7:
-                print(f"send-trajectory: the simulator passed the planned start before the first hold reached it; "
-                      f"the trajectory starts {clock_s - planned_s:.3f} s of simulated time late, at {clock_s:.3f} s", file=sys.stderr)
-                start_s += clock_s - planned_s
+            clock_s = holds.wait_until(start_s + at_s, timeout_s)
             sender.wait_for_ack(sender.send(point, clock_s), point, timeout_s)
             if i + 1 < len(changes):
                 holds.hold(start_s + changes[i + 1][0])  # releases this tick
