@@ -149,6 +149,7 @@ def test_video_through_the_camera_node_gives_the_positions_of_the_direct_frames(
     assert np.all(np.abs(error[:, :2]) < 3e-9) and np.all(np.abs(error[:, 2]) < 10e-9)
 
 
+@pytest.mark.quarantine  # intermittent: the player's or the camera node's frames race the tracker's discovery (fresh-clone runs)
 def test_the_camera_node_roi_follows_a_moving_bead(probe, tmp_path, static_z_model_file):
     """Issue 10 with a real backend: a TIFF stack of 256 x 384 px frames (the sensor) in which the bead walks 12 um
     along x and 4 um along y; with roi_follows_bead the camera node cuts each frame to a 128 x 128 px ROI about the

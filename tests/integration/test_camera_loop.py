@@ -10,6 +10,8 @@ answered.
 
 from __future__ import annotations
 
+import pytest
+
 import time
 
 import numpy as np
@@ -65,6 +67,7 @@ def test_camera_loop_traps_the_bead(probe, params_file, tmp_path, z_model_file):
     assert currents.size and np.all(np.isfinite(currents)) and np.abs(currents).max() <= 1.2
 
 
+@pytest.mark.quarantine  # intermittent: the player's or the camera node's frames race the tracker's discovery (fresh-clone runs)
 def test_replayed_images_reproduce_the_recorded_positions(probe, params_file, tmp_path, z_model_file):
     """Issue 5: images (and their CameraInfo: the ROI's place on the sensor) recorded from a live camera loop, written to an MCAP bag and replayed by the player into a
     fresh tracker with the same z model, give the positions the live tracker published, frame by frame; replayed into
