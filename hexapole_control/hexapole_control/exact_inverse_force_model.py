@@ -72,14 +72,14 @@ def quadratic_force_terms(p_hat: np.ndarray, bias: np.ndarray) -> tuple[np.ndarr
     so that the Jacobian is L + sum_a dI_a S_a.
     """
     u = p_hat[:, None, :] - POLE_DIRECTIONS  # (n, 6, 3)
-    r2 = np.einsum("njk,njk->nj", u, u)
+    r2 = (u * u).sum(axis=-1)
     inv_r3 = r2 ** -1.5
     v = u * inv_r3[..., None]  # field per unit charge
     m = np.eye(3) * inv_r3[..., None, None] - (3.0 * inv_r3 / r2)[..., None, None] * (u[..., :, None] * u[..., None, :])  # (n, 6, 3, 3)
     q0 = FLUX_DISTRIBUTION @ np.repeat(np.asarray(bias, dtype=float) / 2.0, 2)
     b0 = q0 @ v  # (n, 3)
     b = 0.5 * (v[:, 0::2] - v[:, 1::2]).transpose(0, 2, 1)  # (n, 3, 3): db/d dI = V^T A
-    j0 = np.tensordot(m, q0, axes=([1], [0]))  # (n, 3, 3)
+    j0 = (q0 @ m.reshape(-1, 6, 9)).reshape(-1, 3, 3)  # sum_j q_0j M_j
     n_a = 0.5 * (m[:, 0::2] - m[:, 1::2])  # (n, 3, 3, 3): N_a = sum_j A_ja M_j
     f0 = 2.0 * (j0 @ b0[..., None])[..., 0]
     linear = 2.0 * (j0 @ b + (n_a @ b0[:, None, :, None])[..., 0].transpose(0, 2, 1))
@@ -87,16 +87,21 @@ def quadratic_force_terms(p_hat: np.ndarray, bias: np.ndarray) -> tuple[np.ndarr
     return f0, linear, quadratic + quadratic.transpose(0, 3, 2, 1)
 
 
+def _curvature(d_i: np.ndarray, symmetric: np.ndarray) -> np.ndarray:
+    """sum_a dI_a S_a (n, 3, 3); matmul rather than einsum, which costs more than the sum for one row."""
+    n = d_i.shape[0]
+    return (d_i[:, None, :] @ symmetric.reshape(n, 3, 9)).reshape(n, 3, 3)
+
+
 def _force(terms, d_i: np.ndarray) -> np.ndarray:
     f0, linear, symmetric = terms
-    half = linear + 0.5 * np.einsum("na,naic->nic", d_i, symmetric)
-    return f0 + np.einsum("nic,nc->ni", half, d_i)
+    return f0 + ((linear + 0.5 * _curvature(d_i, symmetric)) @ d_i[..., None])[..., 0]
 
 
 def _force_and_jacobian(terms, d_i: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     f0, linear, symmetric = terms
-    curvature = np.einsum("na,naic->nic", d_i, symmetric)
-    force = f0 + np.einsum("nic,nc->ni", linear + 0.5 * curvature, d_i)
+    curvature = _curvature(d_i, symmetric)
+    force = f0 + ((linear + 0.5 * curvature) @ d_i[..., None])[..., 0]
     return force, linear + curvature
 
 
