@@ -7,7 +7,8 @@ minus the error, with the law and gain the controller used). Every update
 (about 5 s, once a full window is in) it publishes on /diagnostics the
 estimate `force_gain_n`, its standard error `force_gain_se_n`, the configured
 value and the deviation in standard errors, at level WARN (and a log warning)
-when that deviation exceeds `threshold_se`, else OK. The loop is described by
+when that deviation has exceeded `threshold_se`, on one side, for `confirm_s`
+(half a window by default), else OK. The loop is described by
 the parameters below (the simulator's and the controller's defaults: on a
 rig, set them to the rig's timing, bead and calibration). Not part of
 scripts/run-graph by default; start it beside a running graph.
@@ -24,7 +25,7 @@ from hexapole_control.ros_conventions import CONTROL_QOS, TOPIC_CONTROLLER_STATU
 from hexapole_control.ros_diagnostics import OK, WARN, NodeDiagnostics
 from hexapole_sim import simulator_parameters
 
-from .force_gain_monitor import DEFAULT_THRESHOLD_SE, DEFAULT_UPDATE_PERIOD_S, DEFAULT_WINDOW_S, ForceGainMonitor
+from .force_gain_monitor import DEFAULT_CONFIRM_S, DEFAULT_THRESHOLD_SE, DEFAULT_UPDATE_PERIOD_S, DEFAULT_WINDOW_S, ForceGainMonitor
 
 LOOP_KEYS_SIM = ("sample_time_s", "exposure_time_s", "measurement_delay_steps", "measurement_noise_m",
                  "bead_radius_m", "bead_density_kg_m3", "viscosity_pa_s", "temperature_k")
@@ -33,6 +34,7 @@ DEFAULTS = {
     "window_s": DEFAULT_WINDOW_S,
     "update_period_s": DEFAULT_UPDATE_PERIOD_S,
     "threshold_se": DEFAULT_THRESHOLD_SE,
+    "confirm_s": DEFAULT_CONFIRM_S,
     **{k: simulator_parameters.DEFAULTS[k] for k in LOOP_KEYS_SIM},
     **{k: controller_parameters.DEFAULTS[k] for k in LOOP_KEYS_CTRL},
 }
@@ -40,6 +42,7 @@ DESCRIPTIONS = {
     "window_s": "sliding window of the fit, s (rounded to whole 256-sample PSD blocks)",
     "update_period_s": "time between estimates, s (rounded to whole blocks)",
     "threshold_se": "warn when the estimate is this many standard errors from force_gain_n",
+    "confirm_s": "... and has stayed beyond that, on one side, for this long, s (rounded to whole updates; 0: at once)",
     "force_gain_n": "the controller's configured k_Ihat, N (what the estimate is compared with)",
 }
 
@@ -50,7 +53,8 @@ class ForceGainMonitorNode(Node):
         self.params = declare_parameters(self, DEFAULTS, DESCRIPTIONS)
         p_sim = {**simulator_parameters.DEFAULTS, **{k: self.params[k] for k in LOOP_KEYS_SIM}}
         p_ctrl = {**controller_parameters.DEFAULTS, **{k: self.params[k] for k in LOOP_KEYS_CTRL}}
-        self.monitor = ForceGainMonitor(p_sim, p_ctrl, self.params["window_s"], self.params["update_period_s"], self.params["threshold_se"])
+        self.monitor = ForceGainMonitor(p_sim, p_ctrl, self.params["window_s"], self.params["update_period_s"], self.params["threshold_se"],
+                                        confirm_s=self.params["confirm_s"])
         self.create_subscription(ControllerStatus, TOPIC_CONTROLLER_STATUS, self._on_status, CONTROL_QOS)
         self.diagnostics = NodeDiagnostics(self, self._values, self._level)
         self.get_logger().info(f"monitoring k_Ihat = {p_ctrl['force_gain_n']:.4g} N over {self.monitor.window * self.monitor.sample_time_s:.1f} s windows")
@@ -63,7 +67,11 @@ class ForceGainMonitorNode(Node):
         if estimate is not None:
             text = (f"k_Ihat {estimate.force_gain_n * 1e12:.4f} +- {estimate.force_gain_se_n * 1e12:.4f} pN "
                     f"(configured {estimate.configured_force_gain_n * 1e12:.4f} pN, {estimate.deviation_in_se:+.1f} SE)")
-            (self.get_logger().warning if estimate.warning else self.get_logger().info)(text)
+            # two call sites: rclpy refuses a change of severity between calls of one site
+            if estimate.warning:
+                self.get_logger().warning(text)
+            else:
+                self.get_logger().info(text)
 
     def _values(self) -> dict:
         last = self.monitor.last

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hexapole_control import controller_parameters
-from hexapole_experiments.force_gain_monitor import DEFAULT_UPDATE_PERIOD_S, DEFAULT_WINDOW_S, ForceGainMonitor
+from hexapole_experiments.force_gain_monitor import DEFAULT_UPDATE_PERIOD_S, DEFAULT_WINDOW_S, ForceGainEstimate, ForceGainMonitor
 from hexapole_sim import simulator_parameters
 from hexapole_sim.closed_loop import run_offline_loop
 
@@ -62,31 +62,50 @@ def test_a_ten_percent_gain_change_is_flagged_within_the_predicted_time_and_not_
         share = 3 * relative_se / 0.1  # share of the window that must hold new data (module doc)
         assert 0 < share < 1
         monitor = ForceGainMonitor(P_SIM, P_CTRL)
-        latest = change_s + (monitor.window + monitor.update_every) * TS  # a full window of new data, at the next update
+        # first beyond the threshold after share x window, warned confirm_updates - 1 updates later (module doc),
+        # within the next update of each: the prediction, and within one window plus one update as the issue asks
+        predicted = change_s + (share * monitor.window + monitor.confirm_updates * monitor.update_every) * TS
+        latest = change_s + (monitor.window + monitor.update_every) * TS
         flagged = [e.time_s for e in after if e.warning]
-        assert flagged and flagged[0] <= latest, (bead, [(e.time_s, round(e.deviation_in_se, 2)) for e in after])
+        assert flagged and flagged[0] <= min(predicted + monitor.update_every * TS, latest), \
+            (bead, predicted, [(e.time_s, round(e.deviation_in_se, 2)) for e in after])
         full = [e for e in after if e.time_s >= change_s + monitor.window * TS]
         for e in full:  # a window of new data only: the new gain within 4 SE
             assert e.force_gain_n == pytest.approx(1.1 * P_CTRL["force_gain_n"], abs=4 * e.force_gain_se_n)
 
 
 @pytest.mark.slow
-def test_false_alarms_over_ten_minutes_at_the_true_gain_are_as_rare_as_the_threshold_says():
-    """Five beads for two minutes each (independent monitors): 10 minutes of record at the true gain.
+def test_no_false_alarm_over_ten_minutes_at_the_true_gain():
+    """One bead held for 11 minutes at the true gain: every update of the 10 minutes after the first full window.
 
-    The issue asks for no false alarm at all; with a 3 SE threshold each independent window alarms with
-    probability 0.27 %, and the monitor evaluates every 5 s (overlapping windows), so some alarm in 10
-    minutes is a several-per-cent event; with this seed one overlapping evaluation of one bead reaches
-    -3.2 SE (reported, not hidden). What the statistics do promise, and this asserts: at most
-    one of the non-overlapping windows alarms (two or more has probability 0.03 % under the threshold's
-    own rate), and the estimates carry no bias beyond their standard errors."""
-    record = deviations(beads=5, seconds=125.0, seed=62)  # two non-overlapping windows per bead
-    apart = monitor_windows_apart()
-    z = []
-    for bead in range(record.shape[1]):
-        estimates = monitor_run(record[:, bead])
-        z.extend(e.deviation_in_se for e in estimates[::apart])
-    z = np.array(z)
-    assert len(z) == 10
-    assert np.sum(np.abs(z) > 3.0) <= 1, z
+    A warning needs the estimate beyond 3 SE on one side for half a window (6 successive updates); the
+    Gaussian approximation of the overlapping windows puts a false alarm somewhere in 10 minutes at 0.8 %
+    (2.9 % if the SEs are 14 % optimistic; `python -m hexapole_experiments.force_gain_monitor`), so this fails
+    by chance about once in 35-130 seeds. Without the confirmation a single crossing would already warn:
+    13-33 %, which is why the rule exists. The estimates also carry no bias beyond their standard errors
+    (their non-overlapping windows are independent)."""
+    record = deviations(beads=1, seconds=DEFAULT_WINDOW_S + 600.0 + DEFAULT_UPDATE_PERIOD_S, seed=62)
+    estimates = monitor_run(record[:, 0])
+    assert len(estimates) >= int(600.0 / (DEFAULT_UPDATE_PERIOD_S * 1.03)), len(estimates)
+    assert not any(e.warning for e in estimates), [(e.time_s, round(e.deviation_in_se, 2)) for e in estimates if e.beyond_threshold]
+    z = np.array([e.deviation_in_se for e in estimates[::monitor_windows_apart()]])
+    assert len(z) >= 10
     assert abs(z.mean()) < 3 / np.sqrt(len(z)) * max(1.0, z.std(ddof=1))
+
+
+def test_the_warning_needs_the_crossing_to_persist_on_one_side(monkeypatch):
+    """The confirmation rule alone, with the fits replaced by given deviations: a crossing that flips sides or
+    pauses starts the count again."""
+    monitor = ForceGainMonitor(P_SIM, P_CTRL, confirm_s=3 * 1024 * TS)
+    assert monitor.confirm_updates == 3
+    configured = monitor.configured_force_gain_n
+    deviations_se = iter([4.0, 4.0, -4.0, -4.0, -4.0, 2.0, 5.0, 5.0, 5.0, 5.0])
+    monkeypatch.setattr(monitor, "estimate", lambda record, law, gain, time_s: ForceGainEstimate(
+        time_s, configured * (1 + 0.01 * next(deviations_se)), 0.01 * configured, configured, record.shape[0], 3.0))
+    warnings = []
+    for k in range(monitor.window + 9 * monitor.update_every):
+        estimate = monitor.add(k * TS, np.zeros(3), "minimum_variance", GAIN, np.zeros(3))
+        if estimate is not None:
+            warnings.append((estimate.beyond_for, estimate.warning))
+    assert warnings == [(1, False), (2, False), (1, False), (2, False), (3, True), (0, False), (1, False), (2, False),
+                        (3, True), (4, True)]
