@@ -18,14 +18,20 @@ def write_report(path: Path, results: dict[str, tuple[str, Result]], header: lis
     total = sum(1 for _, r in results.values() for row in r.rows if row.ok is not None)
     passed = sum(1 for _, r in results.values() for row in r.rows if row.ok)
     lines += [f"**{passed} of {total} judged quantities match.**", ""]
-    for name, (title, result) in results.items():
-        lines += [f"## {title}", "", "| quantity | paper | theory | this run | tolerance | match |", "| --- | --- | --- | --- | --- | --- |"]
-        lines += [f"| {r.quantity} | {r.paper} | {r.theory} | {r.measured} | {r.tolerance} | {verdict(r.ok)} |" for r in result.rows]
-        lines.append("")
-        lines += [f"![{f.stem}]({f.name})" for f in result.figures]
-        if result.notes:
-            lines += ["", "<details><summary>details</summary>", "", *[f"- {n}" for n in result.notes], "", "</details>"]
-        lines.append("")
+    for title, result in results.values():
+        lines += section_lines(title, result)
     text = "\n".join(lines)
     path.write_text(text)
     return text
+
+
+def section_lines(title: str, result: Result) -> list[str]:
+    """One experiment's section: its table of quantities, figures and details."""
+    lines = [f"## {title}", "", "| quantity | paper | theory | this run | tolerance | match |", "| --- | --- | --- | --- | --- | --- |"]
+    lines += [f"| {r.quantity} | {r.paper} | {r.theory} | {r.measured} | {r.tolerance} | {verdict(r.ok)} |" for r in result.rows]
+    lines.append("")
+    lines += [f"![{f.stem}]({f.name})" for f in result.figures]
+    if result.notes:
+        lines += ["", "<details><summary>details</summary>", "", *[f"- {n}" for n in result.notes], "", "</details>"]
+    lines.append("")
+    return lines

@@ -4,7 +4,7 @@
     scripts/reproduce-paper --quick              # fewer points, shorter dwell (the test suite runs this)
     scripts/reproduce-paper --only p_gain_sweep stepping
     scripts/reproduce-paper --from results/paper # re-analyse saved runs (their bags) without simulating
-    scripts/reproduce-paper --quick --beyond-paper   # plus the section "beyond the paper" (offline whole-box raster, ~30 s)
+    scripts/reproduce-paper --quick --beyond-paper   # plus the section "beyond the paper" (whole-box raster through the graph and offline)
 
 Each experiment's runs go to OUT/<experiment>/<run>/ (bag/, graph.yaml,
 run.json, logs/); figures and report.md to OUT. Ctrl-C stops the running
@@ -20,10 +20,10 @@ import sys
 import time
 from pathlib import Path
 
-from . import cube_outline, force_gain_saturation, mv_gain_sweep, p_gain_sweep, raster_scan, stepping
+from . import cube_outline, force_gain_saturation, mv_gain_sweep, p_gain_sweep, raster_scan, stepping, whole_box_raster
 from .experiment import Result
 from .graph_session import RunInterrupted, SessionOptions, run_plan
-from .report import write_report
+from .report import section_lines, write_report
 from .run_data import MissingTopics, load_run
 
 class MissingRuns(FileNotFoundError):
@@ -61,25 +61,34 @@ def run_experiment(module, out: Path, options: SessionOptions, quick: bool, simu
     return result, {"frames": frames, "wall_s": wall}
 
 
+def _print_rows(result: Result) -> None:
+    for row in result.rows:
+        mark = {True: "ok ", False: "NO ", None: "   "}[row.ok]
+        print(f"  {mark} {row.quantity}: {row.measured}  (theory {row.theory}; {row.tolerance})", flush=True)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="scripts/reproduce-paper", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("results/paper"), help="output folder (default results/paper)")
     parser.add_argument("--quick", action="store_true", help="fewer points and shorter dwell (about 2 min)")
-    parser.add_argument("--only", nargs="+", choices=sorted(EXPERIMENTS), help="run these experiments only")
+    parser.add_argument("--only", nargs="+", choices=sorted([*EXPERIMENTS, whole_box_raster.NAME]),
+                        help=f"run these experiments only ({whole_box_raster.NAME}: the graph part of --beyond-paper)")
     parser.add_argument("--from", dest="from_dir", type=Path, help="re-analyse the runs saved in this folder; no simulation")
     parser.add_argument("--time-mode", choices=("lockstep", "realtime"), default="lockstep")
     parser.add_argument("--camera", metavar="Z_MODEL", help="measure through images and the tracker with this z model (slower)")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--beyond-paper", action="store_true",
-                        help="append the section 'beyond the paper': the whole-box raster with both inverse models and the "
-                             "buoyancy offset with and without disturbance rejection (offline loop, about 30 s)")
+                        help="append the section 'beyond the paper': the whole-box raster with both inverse models through the "
+                             "graph (quick: the 8 corners, about 2 min; full: 5 x 5 x 3 points, about 20 min), and offline with the "
+                             "buoyancy offset with and without disturbance rejection (about 30 s); not counted among the paper's quantities")
     args = parser.parse_args(argv)
     out = args.from_dir or args.out
     out.mkdir(parents=True, exist_ok=True)
     options = SessionOptions(time_mode=args.time_mode, measurement="camera" if args.camera else "position",
                              z_model_file=args.camera, seed=args.seed)
-    chosen = args.only or list(EXPERIMENTS)
+    chosen = [name for name in args.only or EXPERIMENTS if name in EXPERIMENTS]
+    beyond_paper = args.beyond_paper or whole_box_raster.NAME in (args.only or ())
     results, timing = {}, {}
     started = time.monotonic()
     interrupted = None
@@ -96,9 +105,7 @@ def main(argv=None) -> int:
             print(f"{name}: {missing}", file=sys.stderr)
             return 2
         results[name] = (module.TITLE, result)
-        for row in result.rows:
-            mark = {True: "ok ", False: "NO ", None: "   "}[row.ok]
-            print(f"  {mark} {row.quantity}: {row.measured}  (theory {row.theory}; {row.tolerance})", flush=True)
+        _print_rows(result)
     total = time.monotonic() - started
     header = [f"Mode: {'quick' if args.quick else 'full'}, {args.time_mode}, measurement "
               f"{'camera images + tracker' if args.camera else 'position backend'}, seed {args.seed}; wall time {total:.0f} s.",
@@ -108,12 +115,23 @@ def main(argv=None) -> int:
     if interrupted:
         header += ["", f"**{interrupted}**"]
     write_report(out / "report.md", results, header)
-    if args.beyond_paper and not interrupted:
-        from .whole_box_raster import beyond_the_paper_markdown
+    beyond_failed = []
+    if beyond_paper and not interrupted:
+        print(f"== {whole_box_raster.TITLE}", flush=True)
+        try:
+            beyond, timing[whole_box_raster.NAME] = run_experiment(whole_box_raster, out, options, args.quick,
+                                                                   simulate=args.from_dir is None)
+        except (RunInterrupted, KeyboardInterrupt) as stop:
+            print(f"interrupted during {whole_box_raster.NAME}: {stop}", file=sys.stderr)
+            return 130
         with open(out / "report.md", "a") as report:
-            report.write("\n" + beyond_the_paper_markdown(seed=args.seed) + "\n")
+            report.write("\n" + "\n".join(section_lines(whole_box_raster.TITLE, beyond)) + "\n")
+            if args.beyond_paper:
+                report.write(whole_box_raster.beyond_the_paper_markdown(seed=args.seed) + "\n")
+        _print_rows(beyond)
+        beyond_failed = [row.quantity for row in beyond.rows if row.ok is False]
     print(f"report: {out / 'report.md'}")
-    failed = [r.quantity for _, res in results.values() for r in res.rows if r.ok is False]
+    failed = [r.quantity for _, res in results.values() for r in res.rows if r.ok is False] + beyond_failed
     if failed:
         print(f"{len(failed)} quantities outside their tolerance: {'; '.join(failed)}")
     return 130 if interrupted else (1 if failed else 0)
