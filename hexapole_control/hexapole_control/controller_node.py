@@ -70,7 +70,9 @@ class ControllerNode(Node):
             return SetParametersResult(successful=False, reason=problem)
         self.params = proposed
         self.inverse_model = cp.make_inverse_model(proposed)
-        self.servo = cp.make_servo(proposed, self.inverse_model)
+        servo = cp.make_servo(proposed, self.inverse_model)
+        servo.carry_history_from(self.servo)  # a gain change keeps the minimum-variance law's forces in flight
+        self.servo = servo
         self.shaper.set_speed(proposed["setpoint_max_speed_m_per_s"])
         self.get_logger().info(f"now mode {proposed['mode']}, gains P {proposed['proportional_gain_n_per_m']:.4g}, MV {proposed['minimum_variance_gain_n_per_m']:.4g} N/m")
         return SetParametersResult(successful=True)

@@ -201,6 +201,23 @@ def make_controller(law: str, gain_n_per_m, delay_steps: int = 2, observer_time_
     return plain
 
 
+def carry_history(source, target) -> bool:
+    """Give `target` the state of `source` (the forces in flight, the observer's estimate and its last position) when it
+    means the same there: the same law, delay and observer, so only gains or the observer's time constant changed.
+    Returns whether it did; a P law has no history to carry."""
+    if type(source) is not type(target) or source.delay_steps != target.delay_steps:
+        return False
+    if isinstance(target, DisturbanceRejectingController):
+        if not carry_history(source.law, target.law):
+            return False
+        target.observer.estimate_n, target.observer._previous_m = source.observer.estimate_n, source.observer._previous_m
+        target.observer._applied = list(source.observer._applied)
+        target._estimate = source._estimate
+    elif isinstance(target, MinimumVarianceController):
+        target._history = list(source._history)
+    return True
+
+
 def paper_stability_bound_n_per_m(law: str, delay_steps: int, sample_time_s: float, drag_n_s_per_m: float) -> float:
     """Largest stable gain of the paper's point-sampled discrete model (3.27e-6 N/m for P, d = 2)."""
     return stability_bound_n_per_m(law, delay_steps, sample_time_s, drag_n_s_per_m, exposure_time_s=0.0)

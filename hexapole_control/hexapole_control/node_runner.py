@@ -3,7 +3,9 @@
 rclpy's own signal handler is off: SIGINT and SIGTERM only end the spin, so
 the node's `stop(reason)` still runs with the ROS context alive (the coil
 output publishes its final zero-current message there), then the node is
-destroyed and rclpy shut down.
+destroyed and rclpy shut down. A ValueError from the node's constructor is a
+refused configuration (its message on stderr, exit status 2); an exception
+raised while spinning is a bug and propagates with its traceback.
 """
 
 from __future__ import annotations
@@ -29,20 +31,20 @@ def run_node(node_class, args=None) -> None:
         reason[0] = f"shutdown ({signal.Signals(number).name})"
         stopping.set()
 
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, on_signal)
+    previous_handlers = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     node = None
     try:
-        node = node_class()
+        try:
+            node = node_class()
+        except ValueError as error:  # a refused configuration at start-up: say why and exit non-zero
+            print(f"{node_class.__name__}: {error}", file=sys.stderr)
+            sys.exit(2)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         while not stopping.is_set() and rclpy.ok():
-            executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+            executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)  # an error raised in a callback is a bug: it propagates
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ValueError as error:  # a refused configuration: say why and exit non-zero
-        print(f"{node_class.__name__}: {error}", file=sys.stderr)
-        sys.exit(2)
     finally:
         if node is not None:
             stop = getattr(node, "stop", None)
@@ -50,3 +52,5 @@ def run_node(node_class, args=None) -> None:
                 stop(reason[0]) if inspect.signature(stop).parameters else stop()
             node.destroy_node()
         rclpy.try_shutdown()
+        for sig, handler in previous_handlers.items():
+            signal.signal(sig, handler)

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controllers import make_controller
+from .controllers import carry_history, make_controller
 from .inverse_force_model import Allocation, InverseForceModel
 from .stability import MINIMUM_VARIANCE, PROPORTIONAL
 
@@ -66,6 +66,13 @@ class VisualServo:
         law = lateral_law if mode == LATERAL else mode
         observer = observer_time_constant_s if mode in (PROPORTIONAL, MINIMUM_VARIANCE) else 0.0
         self.controller = None if mode == OFF else make_controller(law, gain_n_per_m, delay_steps, observer, drag_n_s_per_m, sample_time_s)
+
+    def carry_history_from(self, previous: "VisualServo") -> bool:
+        """After a live parameter change: keep the previous servo's forces in flight when they mean the same here (same
+        mode, law, delay and observer; a new gain or inverse model does not change what was applied). Returns whether it did."""
+        if previous.mode != self.mode or previous.controller is None or self.controller is None:
+            return False
+        return carry_history(previous.controller, self.controller)
 
     @property
     def needs_z(self) -> bool:

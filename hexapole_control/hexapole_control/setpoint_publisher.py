@@ -8,6 +8,7 @@ import time
 import numpy as np
 import rclpy
 from geometry_msgs.msg import PointStamped
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
 from .actuator_geometry import MEASUREMENT_FRAME_ID
@@ -70,16 +71,22 @@ class SetpointPublisher:
 
 
 def send_once(point_m, frame_id: str = MEASUREMENT_FRAME_ID, timeout_s: float = 10.0) -> None:
-    """Start a short-lived node, publish one setpoint once the controller is matched, and exit."""
+    """Start a short-lived node, publish one setpoint once the controller is matched, wait for the controller's
+    acknowledgement (SetpointRefused if it kept another setpoint, TimeoutError if none came), and exit."""
     rclpy.init()
     node = Node("hexapole_setpoint_sender")
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
     try:
         sender = SetpointPublisher(node, frame_id)
         if not sender.wait_for_controller(timeout_s):
             raise TimeoutError(f"no subscriber on {TOPIC_SETPOINT} after {timeout_s} s: is the controller running (same ROS_DOMAIN_ID)?")
-        sender.send(point_m)
-        time.sleep(0.2)  # let the reliable writer deliver before the participant goes away
+        sender.wait_for_ack(sender.send(point_m), point_m, timeout_s)
     finally:
+        executor.shutdown()
+        spinner.join(timeout=5.0)
         node.destroy_node()
         rclpy.try_shutdown()
 
@@ -100,10 +107,10 @@ def main(argv=None) -> int:
     point = [args.x * scale, args.y * scale, args.z * scale]
     try:
         send_once(point, args.frame_id, args.timeout)
-    except TimeoutError as error:
+    except (TimeoutError, SetpointRefused) as error:
         print(f"send-setpoint: {error}")
         return 1
-    print(f"sent setpoint {point} m in {args.frame_id}")
+    print(f"setpoint {point} m in {args.frame_id} acknowledged by the controller")
     return 0
 
 

@@ -1,7 +1,10 @@
 """`scripts/send-trajectory`: play a setpoint trajectory into /hexapole/setpoint.
 
 Subcommands: point, csv, steps, raster, cube (trajectory.py builds them). A
-setpoint is published whenever it changes.
+setpoint is published whenever it changes. Every trajectory starts at --start
+(where the bead is held now; default the origin) and moves from there at the
+speed limit: the controller's own shaper (setpoint_max_speed_m_per_s) is off
+by default, so a trajectory that began elsewhere would be an unshaped jump.
 
 Real time: the setpoints follow the wall clock (a timer at the trajectory's
 sample time). Lock-step (--use-sim-time): the trajectory starts
@@ -48,8 +51,7 @@ def build(args) -> Trajectory:
     else:
         waypoints, dwell = cube_outline(args.edge), 0.0
     speed = args.speed if args.speed else speed_limit_m_per_s(InverseForceModel().capacity_n().min(), BeadProperties().drag_n_s_per_m)
-    start = waypoints[0] if args.shape == "cube" else np.array(args.start)
-    return through_waypoints(waypoints, dwell, speed, args.sample_time, start_m=start)
+    return through_waypoints(waypoints, dwell, speed, args.sample_time, start_m=np.array(args.start))  # every shape from --start
 
 
 LOCKSTEP_LEAD_S = 5.0

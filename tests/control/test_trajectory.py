@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from hexapole_control import trajectory_publisher
 from hexapole_control.bead import BeadProperties
 from hexapole_control.inverse_force_model import InverseForceModel
 from hexapole_control.trajectory import cube_outline, raster_grid, read_csv, speed_limit_m_per_s, steps_along, through_waypoints
@@ -52,3 +53,15 @@ def test_refuses_waypoints_outside_the_workspace_and_bad_csv(tmp_path):
     bad.write_text("x,y\n1,2\n")
     with pytest.raises(ValueError, match="needs a header"):
         read_csv(bad)
+
+
+@pytest.mark.parametrize("shape", [["cube"], ["raster"], ["steps"], ["point", "5", "0", "0", "--unit", "um"]])
+def test_send_trajectory_starts_where_the_bead_is_and_never_jumps(shape):
+    """Every shape starts at --start (default the origin), so even the cube's first corner is reached at the speed limit:
+    the controller does not shape setpoints by default (setpoint_max_speed_m_per_s = inf), a first corner would be a jump."""
+    for start in ([], ["--start", "1e-6", "-0.000002", "5e-7"]):
+        args = trajectory_publisher.parse_args(shape + start)
+        trajectory = trajectory_publisher.build(args)
+        step_m = np.linalg.norm(np.diff(np.vstack([args.start, trajectory.point_m]), axis=0), axis=1)
+        assert np.allclose(trajectory.point_m[0], args.start, atol=args.speed * TS if args.speed else LIMIT * TS)
+        assert step_m.max() <= (args.speed or LIMIT) * TS * (1 + 1e-9)
