@@ -53,8 +53,8 @@ def main():
         seen = set()
         for i, p in enumerate(paths):
             closure = resolve(tmp[:i + 1])
-            direct = {canon(re.split(r'[\[=<>!~ ;]', l.strip())[0])
-                      for l in direct_lines(p) if l.strip() and not l.startswith('#')}
+            direct = {canon(re.split(r'[\[=<>!~ ;]', line.strip())[0])
+                      for line in direct_lines(p) if line.strip() and not line.startswith('#')}
             extra = sorted(set(closure) - seen - direct, key=str.lower)
             seen |= set(closure)
             body = direct_lines(p)

@@ -19,7 +19,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import rclpy
 from hexapole_msgs.msg import BeadPosition, CoilCurrents
 from rclpy.duration import Duration
 from rclpy.node import Node

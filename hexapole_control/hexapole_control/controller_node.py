@@ -12,7 +12,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PointStamped
 from hexapole_msgs.msg import BeadPosition, CoilCurrents, ControllerStatus
 from rcl_interfaces.msg import SetParametersResult

@@ -79,7 +79,8 @@ def table_markdown(n_steps: int = 2000, seed: int = 81) -> str:
             std_z = deviation.std(axis=0)[:, 2]
             rows.append(f"| {name} | {'tau = %g s' % tau if tau else 'off'} | {'on' if buoyancy else 'off'} | "
                         f"{np.linalg.norm(mean, axis=1).max() * 1e9:.1f} | {np.linalg.norm(predicted, axis=1).max() * 1e9:.1f} | "
-                        f"{mean_se.max() * 1e9:.2f} | {np.max(np.abs(mean - predicted) / mean_se):.1f} | {std_z.min() * 1e9:.1f} - {std_z.max() * 1e9:.1f} | {std_expected[2] * 1e9:.1f} |")
+                        f"{mean_se.max() * 1e9:.2f} | {np.max(np.abs(mean - predicted) / mean_se):.1f} | "
+                        f"{std_z.min() * 1e9:.1f} - {std_z.max() * 1e9:.1f} | {std_expected[2] * 1e9:.1f} |")
     return "\n".join(rows)
 
 

@@ -45,7 +45,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image
 
 from hexapole_control.ros_conventions import (
-    CONTROL_QOS, LATCHED_QOS, TOPIC_APPLIED, TOPIC_LOCKSTEP_HOLD, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_COMMAND, TOPIC_IMAGE, TOPIC_STAGE_COMMAND, TOPIC_STAGE_STATE, TOPIC_TRUE_POSITION,
+    CONTROL_QOS, LATCHED_QOS, TOPIC_APPLIED, TOPIC_LOCKSTEP_HOLD, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_COMMAND, TOPIC_IMAGE, TOPIC_STAGE_COMMAND,
+    TOPIC_STAGE_STATE, TOPIC_TRUE_POSITION,
     declare_parameters, fill_xyz, msg_to_time, point_to_array, stamp_key, time_to_msg,
 )
 

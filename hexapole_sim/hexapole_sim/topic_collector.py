@@ -8,7 +8,6 @@ from __future__ import annotations
 import threading
 import time
 
-import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 

@@ -45,7 +45,7 @@ import numpy as np
 from hexapole_sim.camera import BeadCamera, camera_config
 from .calibration import build_z_model
 from .cramer_rao import cramer_rao_std, fisher_information
-from .tracker import Tracker, TrackerConfig, TrackStatus
+from .tracker import Tracker, TrackerConfig
 
 ROOT = Path(__file__).resolve().parents[2]  # the repository (colcon's --symlink-install links back to the sources)
 CALIBRATION_Z_M = np.round(np.arange(-9.4, 9.4001, 0.2), 4) * 1e-6

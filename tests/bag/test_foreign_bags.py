@@ -11,7 +11,7 @@ import logging
 import pytest
 import zstandard
 from bag_samples import BEAD, CLOCK, CURRENTS
-from rosbag2_layouts import ZERO, Topic, compress_file, metadata_yaml, qos, qos_string, write_db3, write_mcap
+from rosbag2_layouts import ZERO, Topic, compress_file, metadata_yaml, qos, write_db3, write_mcap
 from rosbags.interfaces import QosDurability, QosReliability
 
 from hexapole_bag.bag_reader import BagReadError, decode_messages, format_info, open_info, read_messages

@@ -229,7 +229,8 @@ def test_continuous_eq15_fit_is_biased_by_what_its_approximations_predict(simula
 
 
 def test_force_gain_from_a_fit():
-    fit = fit_discrete_psd(blocked_psd(model_records(SampledLoop(bead.drag_n_s_per_m, bead.diffusion_m2_per_s), 1e-6, 4096, 1, seed=3)[:, 0], TS, BLOCK), SampledLoop(bead.drag_n_s_per_m, bead.diffusion_m2_per_s))
+    loop = SampledLoop(bead.drag_n_s_per_m, bead.diffusion_m2_per_s)
+    fit = fit_discrete_psd(blocked_psd(model_records(loop, 1e-6, 4096, 1, seed=3)[:, 0], TS, BLOCK), loop)
     k_ihat, se = force_gain_n(fit, commanded_gain_n_per_m=1e-6, model_force_gain_n=0.5e-12)
     assert k_ihat == pytest.approx(fit.gain_n_per_m * 0.5e-12 / 1e-6)
     assert se == pytest.approx(fit.gain_se_n_per_m * 0.5e-12 / 1e-6)

@@ -9,7 +9,6 @@ import sys
 import time
 
 import psutil
-import pytest
 
 from hexapole_sim.graph import NODE_MODULES
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 
 import numpy as np
-import pytest
 from geometry_msgs.msg import PointStamped
 from hexapole_msgs.msg import BeadPosition, CoilCurrents, ControllerStatus
 
@@ -16,7 +15,7 @@ from hexapole_control.ros_conventions import (
 from hexapole_control.setpoint_publisher import SetpointPublisher
 from hexapole_sim import simulator_parameters
 from hexapole_sim.closed_loop import run_offline_loop
-from hexapole_sim.graph import CONTROLLER, COIL_OUTPUT, SIMULATOR, Graph
+from hexapole_sim.graph import CONTROLLER, SIMULATOR, Graph
 
 TS = 0.005
 

@@ -10,7 +10,6 @@ import threading
 import time
 
 import pytest
-import rclpy
 from hexapole_msgs.msg import CoilCurrents
 from rcl_interfaces.srv import DescribeParameters
 from rclpy.node import Node

@@ -9,7 +9,8 @@ from hexapole_tracker.radial_profile import RadialProfiler
 
 
 def test_naive_centroid_is_biased_and_the_refinement_is_not(camera):
-    """Noise-free images (mu) at an off-centre bead: the naive centroid misses by pixels, the refined centre by < 1 nm (0.01 px; measured <= 0.4 nm, largest near the ball-lens focus at z = +3 um)."""
+    """Noise-free images (mu) at an off-centre bead: the naive centroid misses by pixels, the refined centre by < 1 nm
+    (0.01 px; measured <= 0.4 nm, largest near the ball-lens focus at z = +3 um)."""
     c = camera.config
     profiler = RadialProfiler(c.roi_px, 0.25)
     for z in (-6e-6, 0.0, 3e-6, 8e-6):
