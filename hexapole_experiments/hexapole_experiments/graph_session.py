@@ -2,7 +2,7 @@
 
 A plan is a duration and a list of timed actions (controller parameters to
 set, setpoints to send) on the simulated time line. `run_plan` writes the
-parameters file (config/graph.yaml plus the plan's overrides), starts the
+parameters file (hexapole_sim/config/graph.yaml plus the plan's overrides), starts the
 graph (simulator, [tracker,] controller, coil output) and the recorder
 (hexapole_bag, one more process), waits for the loop's simulated time to
 reach each action's time and carries it out, and stops everything after the
@@ -55,12 +55,10 @@ from hexapole_control.ros_conventions import (
     LATCHED_QOS, TOPIC_LOCKSTEP_HOLD, TOPIC_TRUE_POSITION, msg_to_time,
 )
 from hexapole_control.setpoint_publisher import SetpointPublisher
-from hexapole_sim.graph import CONTROLLER, SIMULATOR, TRACKER, Graph, NodeProcess
+from hexapole_sim.graph import CONTROLLER, SIMULATOR, TRACKER, Graph, NodeProcess, graph_params_file
 from hexapole_sim.simulator_parameters import DEFAULTS as SIMULATOR_DEFAULTS
 from hexapole_sim.topic_collector import TopicCollector
 
-REPO = Path(__file__).resolve().parents[2]
-DEFAULT_PARAMS = REPO / "config" / "graph.yaml"
 RECORDER = "hexapole_recorder"
 RECORDED_TOPICS = (TOPIC_BEAD_POSITION, TOPIC_TRUE_POSITION, TOPIC_CONTROLLER_STATUS, TOPIC_COMMAND, TOPIC_APPLIED, TOPIC_SETPOINT)
 SAMPLE_TIME_S = 0.005
@@ -94,7 +92,7 @@ class SessionOptions:
     z_model_file: str | None = None  # needed for 'camera'
     seed: int = 0
     record_images: bool = False
-    params_file: Path = DEFAULT_PARAMS
+    params_file: Path = field(default_factory=graph_params_file)  # hexapole_sim's config/graph.yaml
     stall_timeout_s: float = 30.0
 
 

@@ -19,8 +19,17 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
+from ament_index_python.packages import get_package_share_directory
 
 SIMULATOR = "hexapole_simulator"
+PARAMS_PACKAGE = "hexapole_sim"  # installs config/graph.yaml as share/hexapole_sim/config/graph.yaml
+
+
+def graph_params_file() -> Path:
+    """The graph's parameters file (only the overrides of the nodes' declared defaults), found through the ament index."""
+    return Path(get_package_share_directory(PARAMS_PACKAGE)) / "config" / "graph.yaml"
+
+
 CONTROLLER = "hexapole_controller"
 COIL_OUTPUT = "hexapole_coil_output"
 NODE_MODULES = {
@@ -180,7 +189,7 @@ def main(argv=None) -> int:
     import argparse
 
     parser = argparse.ArgumentParser(description="Start the hexapole simulated graph (simulator, controller, coil output), one process per node.")
-    parser.add_argument("--params", default=str(Path(__file__).resolve().parents[2] / "config" / "graph.yaml"), help="ROS 2 params YAML (default: config/graph.yaml)")
+    parser.add_argument("--params", default=str(graph_params_file()), help="ROS 2 params YAML (default: hexapole_sim's config/graph.yaml)")
     parser.add_argument("--time-mode", choices=("lockstep", "realtime"), default="realtime", help="realtime: 200 Hz wall clock (default); lockstep: /clock from the simulator")
     parser.add_argument("--log-dir", default="log/graph", help="one log file per node (default: log/graph)")
     parser.add_argument("--camera", metavar="Z_MODEL", help="camera backend and tracker node, with this z model (scripts/calibrate-z)")

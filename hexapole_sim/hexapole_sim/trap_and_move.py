@@ -34,11 +34,10 @@ from hexapole_control.setpoint_publisher import SetpointPublisher
 from hexapole_control.trajectory import speed_limit_m_per_s
 
 from . import simulator_parameters
-from .graph import CONTROLLER, SIMULATOR, Graph
+from .graph import CONTROLLER, SIMULATOR, Graph, graph_params_file
 from .loop_theory import expected_loop
 from .topic_collector import TopicCollector
 
-REPO = Path(__file__).resolve().parents[2]
 SCHEDULE_UM = [  # (seconds after the start, setpoint in micrometres, measurement frame)
     (0.0, (0.0, 0.0, 0.0)),
     (2.0, (5.0, 0.0, 0.0)),
@@ -198,8 +197,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--mode", choices=("minimum_variance", "proportional"), default="minimum_variance")
-    parser.add_argument("--params", default=str(REPO / "config" / "graph.yaml"))
-    parser.add_argument("--out", default=str(REPO / "results" / "run-sim"))
+    parser.add_argument("--params", default=str(graph_params_file()), help="ROS 2 params YAML (default: hexapole_sim's config/graph.yaml)")
+    parser.add_argument("--out", default="results/run-sim", help="output folder (default: results/run-sim; scripts/run-sim runs from the repository)")
     out = run(parser.parse_args(argv))
     print(f"wrote {out / 'trajectory.png'}, {out / 'summary.md'}, {out / 'run.npz'}")
     return 0

@@ -297,9 +297,9 @@ def calibrate_in_graph(output, half_range_m: float = 9.4e-6, step_m: float = 200
     from hexapole_control import controller_parameters as cp
     from hexapole_control.parameters_file import node_parameters, write_with_overrides
     from hexapole_sim import simulator_parameters as sp
-    from hexapole_sim.graph import CONTROLLER, SIMULATOR, Graph
+    from hexapole_sim.graph import CONTROLLER, SIMULATOR, Graph, graph_params_file
 
-    params_file = Path(params_file) if params_file else Path(__file__).resolve().parents[2] / "config" / "graph.yaml"
+    params_file = Path(params_file) if params_file else graph_params_file()
     Path(log_dir).mkdir(parents=True, exist_ok=True)
     base = params_file
     params_file = write_with_overrides(base, graph_overrides(node_parameters(base, SIMULATOR, sp.DEFAULTS), seed),

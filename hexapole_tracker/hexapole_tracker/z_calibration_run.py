@@ -107,7 +107,7 @@ def main(argv=None) -> int:
                                                               "(or use a running one with --attach)")
     parser.add_argument("--time-mode", choices=("lockstep", "realtime"), default="lockstep", help="--graph: time of the simulated graph")
     parser.add_argument("--settle", type=float, default=0.1, help="--graph: frame time after each stage step before averaging, s")
-    parser.add_argument("--params", default=None, help="--graph: ROS params YAML (default: config/graph.yaml)")
+    parser.add_argument("--params", default=None, help="--graph: ROS params YAML (default: hexapole_sim's config/graph.yaml)")
     parser.add_argument("--log-dir", default="log/calibrate-z", help="--graph: one log file per node")
     parser.add_argument("--attach", action="store_true", help="--graph: do not start a graph; calibrate in the running one "
                                                                "(tracker lateral_only, controller mode lateral, output accept_lateral_only)")

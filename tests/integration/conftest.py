@@ -13,6 +13,7 @@ import rclpy
 
 from hexapole_control.parameters_file import write_with_overrides
 from hexapole_sim.camera import BeadCamera
+from hexapole_sim.graph import graph_params_file
 from hexapole_sim.topic_collector import TopicCollector
 from hexapole_tracker.z_calibration_run import calibrate_offline, stage_steps_m
 
@@ -30,10 +31,10 @@ def probe():
 
 @pytest.fixture
 def params_file(tmp_path):
-    """Write a params YAML: the repository's config/graph.yaml with per-node overrides."""
+    """Write a params YAML: the installed config/graph.yaml (hexapole_sim's share folder) with per-node overrides."""
 
     def write(overrides: dict[str, dict]) -> Path:
-        return write_with_overrides(REPO / "config" / "graph.yaml", overrides, tmp_path / "graph.yaml")
+        return write_with_overrides(graph_params_file(), overrides, tmp_path / "graph.yaml")
 
     return write
 

@@ -21,7 +21,7 @@ from hexapole_control.ros_conventions import (
 )
 from hexapole_sim.graph import COIL_OUTPUT, SIMULATOR, Graph
 
-LIMIT_A = 1.2  # current_limit_a of config/graph.yaml
+LIMIT_A = 1.2  # the coil output node's default current_limit_a
 FRAME = "hexapole_measurement"
 BURST = 100  # messages per burst
 BURST_PERIOD_S = 0.0005  # 2 kHz: ten times the 200 Hz loop rate (pacing of the burst, not a wait)

@@ -34,6 +34,7 @@ import pytest
 from hexapole_control.bead import BeadProperties
 from hexapole_control.servo import DEFAULT_PULL_DOWN_FORCE_N
 from hexapole_sim.camera import BeadCamera
+from hexapole_sim.graph import graph_params_file
 from hexapole_tracker.graph_calibration import calibrate_in_graph, summary
 from hexapole_tracker.tracker import Tracker, TrackStatus
 from hexapole_tracker.tracker_node import DEFAULTS, load_tracker
@@ -53,7 +54,7 @@ def graph_model(tmp_path_factory):
     out = tmp_path_factory.mktemp("graph_calibration")
     path = out / "z_model_graph.npz"
     started = time.monotonic()
-    model, meta = calibrate_in_graph(path, HALF_RANGE_M, STEP_M, FRAMES, SETTLE_S, "lockstep", REPO / "config" / "graph.yaml",
+    model, meta = calibrate_in_graph(path, HALF_RANGE_M, STEP_M, FRAMES, SETTLE_S, "lockstep", graph_params_file(),
                                      out / "logs", seed=3, initial_settle_s=0.2, progress=False)
     wall = time.monotonic() - started
     print(f"\ngraph calibration: {wall:.1f} s wall (start-up included)\n{summary(meta)}")

@@ -10,9 +10,9 @@ import time
 
 import psutil
 
-from hexapole_sim.graph import NODE_MODULES
+from hexapole_sim.graph import NODE_MODULES, graph_params_file
 
-REPO_CONFIG = "config/graph.yaml"
+REPO_CONFIG = str(graph_params_file())
 
 
 def node_children(launcher: psutil.Process) -> list[psutil.Process]:

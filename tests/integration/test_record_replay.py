@@ -57,7 +57,7 @@ from hexapole_control.parameters_file import write_with_overrides
 from hexapole_control.ros_conventions import (
     CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, msg_to_time, point_to_array,
 )
-from hexapole_sim.graph import COIL_OUTPUT, CONTROLLER, SIMULATOR, Graph
+from hexapole_sim.graph import COIL_OUTPUT, CONTROLLER, SIMULATOR, Graph, graph_params_file
 from hexapole_sim.topic_collector import TopicCollector
 
 REPO = Path(__file__).resolve().parents[2]
@@ -92,7 +92,7 @@ def recorder(bag: Path, log: Path, *args: str) -> subprocess.Popen:
 def run(tmp_path_factory) -> Run:
     import time
     work = tmp_path_factory.mktemp("record")
-    params = write_with_overrides(REPO / "config" / "graph.yaml", {SIMULATOR: {
+    params = write_with_overrides(graph_params_file(), {SIMULATOR: {
         "seed": 11, "max_ticks": TICKS, "min_position_subscribers": 4, "min_applied_subscribers": 3}}, work / "graph.yaml")
     rclpy.init()
     probe = TopicCollector("record_probe")
