@@ -10,11 +10,11 @@
   <buildtool_depend>ament_python</buildtool_depend>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>hexapole_common</exec_depend>
   <exec_depend>hexapole_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
-  <exec_depend>hexapole_control</exec_depend>
   <exec_depend>hexapole_tracker</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
 

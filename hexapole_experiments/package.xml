@@ -10,6 +10,7 @@
   <buildtool_depend>ament_python</buildtool_depend>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>hexapole_common</exec_depend>
   <exec_depend>hexapole_msgs</exec_depend>
   <exec_depend>hexapole_control</exec_depend>
   <exec_depend>hexapole_sim</exec_depend>

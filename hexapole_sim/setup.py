@@ -10,7 +10,6 @@ setup(
         # ament index marker, so that ROS tools find the package
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', ['config/graph.yaml']),  # graph.graph_params_file() finds it
     ],
     install_requires=['setuptools'],
     zip_safe=True,

@@ -10,7 +10,7 @@ from hexapole_camera import camera_node
 from hexapole_control import coil_output_node, controller_parameters
 from hexapole_experiments import force_gain_monitor_node
 from hexapole_sim import simulator_parameters
-from hexapole_sim.graph import CAMERA, COIL_OUTPUT, CONTROLLER, SIMULATOR, TRACKER, graph_params_file
+from hexapole_bringup.graph import CAMERA, COIL_OUTPUT, CONTROLLER, SIMULATOR, TRACKER, graph_params_file
 from hexapole_tracker import tracker_node
 
 DECLARED = {
@@ -34,7 +34,7 @@ def same_value(given, default) -> bool:
 
 def test_the_parameters_file_is_installed_and_found_through_the_ament_index():
     path = graph_params_file()
-    assert path.is_file() and path.parts[-4:] == ("share", "hexapole_sim", "config", "graph.yaml")
+    assert path.is_file() and path.parts[-4:] == ("share", "hexapole_bringup", "config", "graph.yaml")
 
 
 def test_the_parameters_file_repeats_no_declared_default():

@@ -19,10 +19,6 @@ from ament_index_python.packages import get_packages_with_prefixes
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = sorted(path.parent for path in REPO.glob("hexapole_*/setup.py"))
 ROS_PACKAGES = set(get_packages_with_prefixes())
-UNDECLARED_CYCLES = {"hexapole_tracker": {"hexapole_sim", "hexapole_camera"}}
-"""Known: the tracker's graph calibration, benchmark and offline tools import packages that import the tracker, which
-package.xml cannot declare (colcon refuses a cycle). They go to a bring-up package on top (docs/layout.md);
-then this entry goes: the test fails when the set grows and when it shrinks."""
 
 
 def optional_import_lines(tree: ast.AST) -> set[int]:
@@ -67,7 +63,7 @@ def normalise(distribution: str) -> str:
 def test_every_imported_ros_package_is_declared_in_package_xml(package):
     missing = {name: sorted(files) for name, files in imported_top_levels(package).items()
                if name in ROS_PACKAGES and name != package.name and name not in declared(package)}
-    assert set(missing) == UNDECLARED_CYCLES.get(package.name, set()), f"{package.name}/package.xml does not declare {missing}"
+    assert not missing, f"{package.name}/package.xml does not declare {missing}"
 
 
 @pytest.mark.parametrize("package", PACKAGES, ids=[package.name for package in PACKAGES])

@@ -184,3 +184,20 @@ def write_metadata(directory: str | Path, meta: BagMetadata) -> Path:
     tmp.write_text(dump_metadata(meta))
     tmp.replace(file)
     return file
+
+
+@dataclass
+class TopicInfo:
+    name: str
+    msgtype: str
+    count: int
+    offered_qos: list[Qos]
+    type_hash: str = ""
+    definition: str | None = ""  # ros2msg schema text; None when the storage has no definition at all
+    notes: list[str] = field(default_factory=list)  # QoS differences, unreadable QoS, type mismatches
+
+
+def format_time(ns: int) -> str:
+    """Nanoseconds as seconds with nine decimals, exactly (no float)."""
+    sign = "-" if ns < 0 else ""
+    return f"{sign}{abs(ns) // 1_000_000_000}.{abs(ns) % 1_000_000_000:09d}"

@@ -39,24 +39,14 @@ import zstandard
 from mcap.reader import make_reader
 from rosbags.interfaces import Qos
 
-from .bag_metadata import METADATA_FILE, BagMetadata, MetadataError, load_metadata, parse_offered_qos
+from .bag_metadata import METADATA_FILE, BagMetadata, MetadataError, TopicInfo, format_time, load_metadata, parse_offered_qos
+from .mcap_scan import scan
 from .msg_types import MessageTypes
 
 log = logging.getLogger("hexapole_bag")
 
 RECOVER_HINT = "scripts/record --recover {path} NEW_BAG writes what is readable as a complete bag"
 STORAGE_SUFFIXES = {".mcap": "mcap", ".db3": "sqlite3"}
-
-
-@dataclass
-class TopicInfo:
-    name: str
-    msgtype: str
-    count: int
-    offered_qos: list[Qos]
-    type_hash: str = ""
-    definition: str | None = ""  # ros2msg schema text; None when the storage has no definition at all
-    notes: list[str] = field(default_factory=list)  # QoS differences, unreadable QoS, type mismatches
 
 
 @dataclass
@@ -86,7 +76,6 @@ class BagReadError(Exception):
 
 
 def _scan_or_none(path: Path):
-    from .bag_recovery import scan  # bag_recovery writes bags, so it imports the writer: import it late
     try:
         return scan(path) if path.suffix == ".mcap" and path.is_file() and path.stat().st_size else None
     except OSError:
@@ -459,12 +448,6 @@ def decode_messages(path: str | Path, topics: Iterable[str] | None = None, types
 
 # --- command line -------------------------------------------------------------------
 
-def format_time(ns: int) -> str:
-    """Nanoseconds as seconds with nine decimals, exactly (no float)."""
-    sign = "-" if ns < 0 else ""
-    return f"{sign}{abs(ns) // 1_000_000_000}.{abs(ns) % 1_000_000_000:09d}"
-
-
 def format_info(info: BagInfo) -> str:
     lines = [f"bag: {info.path}",
              f"storage: {info.storage_id}, metadata version {info.metadata_version if info.metadata_version is not None else '- (no metadata.yaml)'}"
@@ -479,34 +462,3 @@ def format_info(info: BagInfo) -> str:
         lines.extend(f"    note: {note}" for note in topic.notes)
     lines.extend(f"warning: {w}" for w in info.warnings)
     return "\n".join(lines)
-
-
-def main(argv=None) -> int:
-    import argparse
-    import sys
-
-    from .bag_recovery import format_recovery, recover
-    from .cli_signals import quiet_exit_on_signals
-
-    quiet_exit_on_signals()
-    parser = argparse.ArgumentParser(description="Inspect a rosbag2 bag, or recover a killed or damaged recording.")
-    sub = parser.add_subparsers(dest="command", required=True)
-    sub.add_parser("info", help="topics, types, counts, QoS, time span").add_argument("bag")
-    rec = sub.add_parser("recover", help="rewrite the intact part of a damaged or unclosed bag as a new bag")
-    rec.add_argument("bag")
-    rec.add_argument("output")
-    args = parser.parse_args(argv)
-    try:
-        if args.command == "info":
-            print(format_info(open_info(args.bag)))
-        else:
-            report, summary = recover(args.bag, args.output)
-            print(format_recovery(report, summary))
-    except BagReadError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

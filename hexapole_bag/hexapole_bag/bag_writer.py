@@ -42,7 +42,9 @@ from rosbags.rosbag2.metadata import dump_qos_v9
 from ruamel.yaml import YAML
 
 from .bag_metadata import BagMetadata, FileMetadata, TopicMetadata, dump_metadata, write_metadata
+from .mcap_scan import scan
 from .msg_types import MessageTypes
+from io import StringIO
 
 ROS_DISTRO = "jazzy"
 CHUNK_BYTES = 2**20
@@ -396,7 +398,6 @@ class BagWriter:
         written again with a summary; if that fails too, the cut-back file is put
         back as it was, without a summary, for scripts/record --recover.
         """
-        from .bag_recovery import scan  # bag_recovery imports this module
         partial = file.path.with_name(file.path.name + ".partial")
         try:
             file.path.replace(partial)
@@ -499,7 +500,6 @@ def _qos_yaml(profiles: Sequence[Qos]) -> str:
     """offered_qos_profiles as rosbag2 Jazzy writes it into an MCAP channel: the version-9 list as a YAML string."""
     if not profiles:
         return ""
-    from io import StringIO
     stream = StringIO()
     YAML(typ="safe").dump(dump_qos_v9(list(profiles)), stream)
     return stream.getvalue().strip()

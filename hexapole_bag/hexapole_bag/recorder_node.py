@@ -11,7 +11,7 @@ never go backwards within a file), so disk stalls do not block the DDS
 callbacks. Files are split with --max-bag-size / --max-bag-duration.
 
 Lock-step (--use-sim-time --lockstep-lead S): the recorder is a lock-step session
-(hexapole_control.lockstep_actions): it holds the simulator's first tick until
+(hexapole_common.lockstep_actions): it holds the simulator's first tick until
 every wanted topic is subscribed and matched with its publishers, then keeps
 the simulator at most S of simulated time ahead of the newest /clock its own
 callbacks have handled. So a lock-step recording loses no message to
@@ -40,13 +40,15 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
-from hexapole_control.ros_conventions import (
+from hexapole_common.ros_conventions import (
     TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_IMAGE, TOPIC_SETPOINT,
 )
 
+from .bag_recovery import main as recovery_main
 from .bag_writer import BagFull, BagWriter, UnknownType
 from .qos import adapted_policies, incompatible
 from .ros_interop import adapted_profile, message_class, qos_to_bag, split_ros_args, stop_on_signals
+from hexapole_common.lockstep_actions import LockstepActions
 
 EXCLUDED_WITH_ALL = ("/rosout", "/parameter_events")
 EXIT_LIMIT = 3
@@ -101,7 +103,6 @@ class Recorder(Node):
         self.holds = None
         if options.lockstep_lead_s is not None:  # lock-step: the simulator waits for this recorder (lockstep_actions)
             # imported here: it needs hexapole_msgs, which a recorder of other topics may run without
-            from hexapole_control.lockstep_actions import LockstepActions
 
             self.holds = LockstepActions(self, "hexapole_recorder")
             self.holds.hold(0.0)  # the first tick waits until every wanted topic is matched: no first message is missed
@@ -336,8 +337,7 @@ def main(argv=None) -> int:
                         help="no recording: rewrite the readable part of a killed or damaged bag as a new complete bag")
     args = parser.parse_args(argv)
     if args.recover:
-        from .bag_reader import main as reader_main
-        return reader_main(["recover", *args.recover])
+        return recovery_main(["recover", *args.recover])
     output = args.output or Path(f"rosbag2_{datetime.datetime.now():%Y_%m_%d-%H_%M_%S}")
     options = RecorderOptions(output=output, topics=tuple(args.topics) or DEFAULT_TOPICS, all_topics=args.all,
                               max_bytes=args.max_bytes, min_free_bytes=args.min_free_bytes,

@@ -2,10 +2,10 @@
 
 Publishes /hexapole/camera/image_raw (sensor_msgs/Image, mono8 or mono16) and
 /hexapole/camera/camera_info, the same messages as the simulator's camera
-backend (hexapole_tracker.image_messages): CameraInfo describes the source's
+backend (hexapole_common.image_messages): CameraInfo describes the source's
 whole frame (the sensor) and CameraInfo.roi the window published, a fixed
 roi_px, or with roi_follows_bead a tracking ROI cut from each whole frame about
-the tracker's last position (hexapole_tracker.roi_follower; a wider search ROI
+the tracker's last position (hexapole_common.roi_follower; a wider search ROI
 after lost frames). The frames come from
 hexapole_camera.image_sources (backend, device or path, ROI); a
 misconfigured source is refused at start with the reason (exit code 2), and
@@ -34,15 +34,16 @@ from sensor_msgs.msg import CameraInfo, Image
 
 from hexapole_msgs.msg import BeadPosition
 
-from hexapole_control.ros_conventions import (
+from hexapole_common.ros_conventions import (
     CONTROL_QOS, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_IMAGE, declare_parameters, msg_to_time, point_to_array, time_to_msg,
 )
-from hexapole_control.ros_diagnostics import OK, WARN, NodeDiagnostics
-from hexapole_tracker.image_messages import IMAGE_QOS, camera_info_message, image_message
-from hexapole_tracker.roi_follower import RoiFollower
-from hexapole_tracker.sensor_geometry import SensorGeometry
+from hexapole_common.ros_diagnostics import OK, WARN, NodeDiagnostics
+from hexapole_common.image_messages import IMAGE_QOS, camera_info_message, image_message
+from hexapole_common.roi_follower import RoiFollower
+from hexapole_common.sensor_geometry import SensorGeometry
 
 from .image_sources import BACKENDS, CameraFrames, ImageSourceError, Roi, make_source
+from hexapole_common.node_runner import run_node
 
 SETTLE_S = 0.5  # after the subscribers appear, before the first frame of a file: the readers see us as we see them
 
@@ -240,7 +241,6 @@ class CameraNode(Node):
 
 
 def main(args=None) -> None:
-    from hexapole_control.node_runner import run_node
     run_node(CameraNode, args)
 
 

@@ -8,7 +8,7 @@ Backends (`make_source`):
   harvesters  a GenICam camera through the optional `harvesters` package and the vendor's GenTL producer (.cti)
 
 `CameraFrames` starts a source and turns its frames into what the tracker
-reads: 2-D uint8 (mono8) or uint16 (mono16) arrays (hexapole_tracker.image_format),
+reads: 2-D uint8 (mono8) or uint16 (mono16) arrays (hexapole_common.image_format),
 cropped to a fixed ROI or to one centred on the bead of the first frame
 (`find_bead_rc`). Anything that cannot work is refused at start with the
 reason (ImageSourceError, a ValueError): an unknown backend or device, an
@@ -26,8 +26,8 @@ import cv2
 import numpy as np
 
 from hexapole_tracker.bead_search import find_bead_rc
-from hexapole_tracker.image_format import encoding_format
-from hexapole_tracker.sensor_geometry import Roi
+from hexapole_common.image_format import encoding_format
+from hexapole_common.sensor_geometry import Roi
 
 BACKENDS = ("opencv", "video_file", "tiff_stack", "harvesters")
 GREY_PIXEL_FORMATS = {b"Y800", b"Y1\x00\x10"}

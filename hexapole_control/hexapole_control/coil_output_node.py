@@ -28,10 +28,11 @@ from .answer_stamp import AnswerStamp
 from dataclasses import asdict
 
 from .output_safety import CoilOutputSafety, OutputDecision
-from .ros_diagnostics import OK, WARN, NodeDiagnostics
-from .ros_conventions import (
+from hexapole_common.ros_diagnostics import OK, WARN, NodeDiagnostics
+from hexapole_common.ros_conventions import (
     CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, declare_parameters, msg_to_ns, msg_to_time, ns_to_msg,
 )
+from hexapole_common.node_runner import run_node
 
 DEFAULTS = {
     "backend": "sim",
@@ -201,7 +202,6 @@ class CoilOutputNode(Node):
 
 
 def main(args=None) -> None:
-    from .node_runner import run_node
     run_node(CoilOutputNode, args)
 
 

@@ -19,14 +19,15 @@ from rclpy.node import Node
 
 from . import controller_parameters as cp
 from .answer_stamp import AnswerStamp
-from .ros_conventions import (
+from hexapole_common.ros_conventions import (
     CONTROL_QOS, LATCHED_QOS, TOPIC_ACTIVE_SETPOINT, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_SETPOINT,
     declare_parameters, fill_xyz, msg_to_ns, msg_to_time, ns_to_msg, point_to_array,
 )
 from .reference_shaper import ReferenceShaper
-from .ros_diagnostics import NodeDiagnostics
+from hexapole_common.ros_diagnostics import NodeDiagnostics
 from .setpoint_gate import SetpointGate
 from .stability import PROPORTIONAL
+from hexapole_common.node_runner import run_node
 
 class ControllerNode(Node):
     def __init__(self) -> None:
@@ -136,7 +137,6 @@ class ControllerNode(Node):
 
 
 def main(args=None) -> None:
-    from .node_runner import run_node
     run_node(ControllerNode, args)
 
 

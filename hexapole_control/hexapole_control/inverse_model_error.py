@@ -29,6 +29,7 @@ from .exact_inverse_force_model import ExactInverseForceModel
 from .force_model import force_n
 from .inverse_force_model import InverseForceModel
 from .setpoint_gate import DEFAULT_WORKSPACE_HALF_WIDTH_M
+from scipy.optimize import root
 
 SPHERE_RADII_M = (0.0, 1e-6, 2e-6, 5e-6, 10e-6, 20e-6, 50e-6, 100e-6)
 
@@ -66,7 +67,6 @@ def steady_offset_m(model: InverseForceModel, setpoint_m: np.ndarray, stiffness_
     K (F = K e at rest, e.g. minimum variance) leaves when the forces go through `model` and the bead feels
     the six-pole model's force: the solution d of forward(allocate(-K d, x_d + d), x_d + d) = 0.
     Zero for the exact inverse; eq. (9) leaves the bias force it does not cancel (second order in x_d)."""
-    from scipy.optimize import root
 
     setpoint_m = np.asarray(setpoint_m, dtype=float)
 

@@ -20,11 +20,12 @@ from hexapole_msgs.msg import ControllerStatus
 from rclpy.node import Node
 
 from hexapole_control import controller_parameters
-from hexapole_control.ros_conventions import CONTROL_QOS, TOPIC_CONTROLLER_STATUS, declare_parameters, msg_to_time, point_to_array
-from hexapole_control.ros_diagnostics import OK, WARN, NodeDiagnostics
+from hexapole_common.ros_conventions import CONTROL_QOS, TOPIC_CONTROLLER_STATUS, declare_parameters, msg_to_time, point_to_array
+from hexapole_common.ros_diagnostics import OK, WARN, NodeDiagnostics
 from hexapole_sim import simulator_parameters
 
 from .force_gain_monitor import DEFAULT_THRESHOLD_SE, DEFAULT_UPDATE_PERIOD_S, DEFAULT_WINDOW_S, ForceGainMonitor
+from hexapole_common.node_runner import run_node
 
 LOOP_KEYS_SIM = ("sample_time_s", "exposure_time_s", "measurement_delay_steps", "measurement_noise_m",
                  "bead_radius_m", "bead_density_kg_m3", "viscosity_pa_s", "temperature_k")
@@ -83,7 +84,6 @@ class ForceGainMonitorNode(Node):
 
 
 def main(args=None) -> None:
-    from hexapole_control.node_runner import run_node
     run_node(ForceGainMonitorNode, args)
 
 

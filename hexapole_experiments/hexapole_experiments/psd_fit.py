@@ -48,6 +48,8 @@ from hexapole_control.closed_loop_theory import LoopModel, impulse_responses
 from hexapole_control.stability import PROPORTIONAL, spectral_radius, stability_bound_n_per_m
 
 from .psd import BOXCAR, BlockedPsd
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
 GAIN = "gain_n_per_m"
 DIFFUSION = "diffusion_m2_per_s"
@@ -452,8 +454,6 @@ def _fit(
 
 def plot_psd_fits(fits: PsdFit | Sequence[PsdFit], path, title: str = "") -> None:
     """Data (of the first fit), each fit's model, and normalised residuals below, to a PNG (Agg)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
 
     fits = [fits] if isinstance(fits, PsdFit) else list(fits)
     figure = Figure(figsize=(7.0, 6.5), layout="constrained")

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from hexapole_bag.bag_reader import decode_messages
-from hexapole_control.ros_conventions import TOPIC_TRUE_POSITION
+from hexapole_common.ros_conventions import TOPIC_TRUE_POSITION
 
 WALL_CLOCK_FIELDS = {"hexapole_msgs/msg/ControllerStatus": ("compute_time_s",)}
 """Fields that measure wall time, so differ between any two runs."""

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from hexapole_bag.bag_reader import decode_messages, open_info
-from hexapole_control.parameters_file import node_parameters
-from hexapole_control.ros_conventions import (
+from hexapole_common.parameters_file import node_parameters
+from hexapole_common.ros_conventions import (
     TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CONTROLLER_STATUS, TOPIC_TRUE_POSITION,
 )
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hexapole_tracker.sensor_geometry import SensorGeometry
+from hexapole_common.sensor_geometry import SensorGeometry
 
 from .optics import BeadOptics
 from .pixel_profile_table import PixelProfileTable, pixel_profile_table

@@ -1,12 +1,12 @@
 """The camera measurement backend (pure, no rclpy): the frame the simulated camera
 takes of the plant's exposure.
 
-Geometry (hexapole_tracker.sensor_geometry): the sensor's centre images the
+Geometry (hexapole_common.sensor_geometry): the sensor's centre images the
 workspace origin, the focal plane passes through it, and image axes are
 aligned with the measurement frame (x along columns, y along rows,
 hexapole_sim.camera's convention). A frame holds one ROI of the sensor (by
 default the tracking ROI about the origin; the simulator node moves it with
-the bead, hexapole_tracker.roi_follower): a bead at measurement-frame position
+the bead, hexapole_common.roi_follower): a bead at measurement-frame position
 p (bead + stage offset, as the plant's substep means already are) is imaged at
 p minus the ROI centre's position, relative to focus. The tracker node maps
 its result back through CameraInfo.roi and the same identity (IMAGE_TO_MEASUREMENT).
@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hexapole_tracker.sensor_geometry import Roi
+from hexapole_common.sensor_geometry import Roi
 
 from .camera import BeadCamera, CameraConfig, IlluminationDrift
 from .optics import BeadOptics

@@ -9,7 +9,7 @@ measurement of frame k - d, by `measurement_backend`:
     the exposure's substep positions; the tracker node turns them into
     /hexapole/bead/position with the image's stamp. Each image is a ROI of
     the camera's sensor (CameraInfo.roi) that follows the tracker's positions
-    (hexapole_tracker.roi_follower; a wider search ROI for a lost bead): this
+    (hexapole_common.roi_follower; a wider search ROI for a lost bead): this
     node then also reads /hexapole/bead/position.
 Subscribes /hexapole/coil_currents/applied and /hexapole/stage/command; with
 every frame it publishes /hexapole/stage/state, the stage offset added to that
@@ -44,20 +44,21 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image
 
-from hexapole_control.ros_conventions import (
+from hexapole_common.ros_conventions import (
     CONTROL_QOS, LATCHED_QOS, TOPIC_APPLIED, TOPIC_LOCKSTEP_HOLD, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_COMMAND, TOPIC_IMAGE, TOPIC_STAGE_COMMAND,
     TOPIC_STAGE_STATE, TOPIC_TRUE_POSITION,
     declare_parameters, fill_xyz, msg_to_time, point_to_array, stamp_key, time_to_msg,
 )
 
-from hexapole_control.lockstep_actions import TICK_TOLERANCE_S
-from hexapole_control.ros_diagnostics import WARN, OK, NodeDiagnostics
-from hexapole_tracker.image_messages import IMAGE_QOS, camera_info_message, image_message
+from hexapole_common.lockstep_actions import TICK_TOLERANCE_S
+from hexapole_common.ros_diagnostics import WARN, OK, NodeDiagnostics
+from hexapole_common.image_messages import IMAGE_QOS, camera_info_message, image_message
 
 from .simulator_parameters import (
     CAMERA_BACKEND, DEFAULTS, DESCRIPTIONS, LOCKSTEP, POSITION_BACKEND, REALTIME, make_camera_backend, make_plant, make_roi_follower,
     RANGES, READ_ONLY,
 )
+from hexapole_common.node_runner import run_node
 
 STAGE_RANGE_M = 10e-6  # the piezo stage moves +-10 um (20 um range)
 
@@ -153,7 +154,7 @@ class SimulatorNode(Node):
         with self._lock:
             return self._applied.copy() if self._inputs_fresh() else np.zeros(6)
 
-    # --- the camera's ROI (hexapole_tracker.roi_follower) -------------------
+    # --- the camera's ROI (hexapole_common.roi_follower) -------------------
     def _setup_roi_follower(self) -> None:
         """Follow the tracker's positions; this node is one more reader of them, so the lock-step start waits for one more."""
         self._roi_lock = threading.Condition()
@@ -316,7 +317,6 @@ class SimulatorNode(Node):
 
 
 def main(args=None) -> None:
-    from hexapole_control.node_runner import run_node
     run_node(SimulatorNode, args)
 
 

@@ -7,11 +7,13 @@ import numpy as np
 from hexapole_control.actuator_geometry import MEASUREMENT_FRAME_ID
 from hexapole_control.bead import BeadProperties
 
-from hexapole_tracker.roi_follower import RoiFollower
-from hexapole_tracker.sensor_geometry import SensorGeometry, sensor_from_parameters, sensor_parameter_defaults
+from hexapole_common.roi_follower import RoiFollower
+from hexapole_common.sensor_geometry import SensorGeometry, sensor_from_parameters, sensor_parameter_defaults
 
 from .actuator_truth import ActuatorTruth
 from .plant import DEFAULT_COVERSLIP_Z_M, BeadPlant, PlantConfig
+from .camera import CameraConfig
+from .image_backend import CameraBackend
 
 LOCKSTEP, REALTIME = "lockstep", "realtime"
 POSITION_BACKEND, CAMERA_BACKEND = "position", "camera"
@@ -126,8 +128,6 @@ def make_roi_follower(params: dict) -> RoiFollower:
 
 def make_camera_backend(params: dict):
     """The camera backend these parameters describe (its noise has its own stream of the seed)."""
-    from .camera import CameraConfig
-    from .image_backend import CameraBackend
 
     reference = params["camera_renderer"] == "reference"
     config = CameraConfig(camera_sensor(params), background_e=float(params["camera_background_e"]), frame_rate_hz=1.0 / params["sample_time_s"],

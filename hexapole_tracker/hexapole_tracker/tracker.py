@@ -19,7 +19,7 @@ import math
 import numpy as np
 
 from .centroid import SymmetricFit, coarse_centre, refine_symmetric
-from .image_format import mono_format
+from hexapole_common.image_format import mono_format
 from .radial_profile import PIXEL_DTYPE, RadialProfiler
 from .z_model import ZModel
 

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from .sensor_geometry import SensorGeometry
+from hexapole_common.sensor_geometry import SensorGeometry
 from .tracker import TrackerConfig
+from .z_model import ZModel
 
 
 def tracker_config(sensor: SensorGeometry, roi_px=None, **thresholds) -> TrackerConfig:
@@ -27,7 +28,6 @@ def measurable_limits(sensor: SensorGeometry, z_model_path: str | None) -> tuple
     lateral = tuple(float(v) - LATERAL_MARGIN_M for v in sensor.trackable_half_width_m)
     if not z_model_path:
         return lateral, (0.0, 0.0)
-    from .z_model import ZModel
 
     lo, hi = ZModel.load(z_model_path).range_m
     return lateral, (lo + Z_MARGIN_M, hi - Z_MARGIN_M)

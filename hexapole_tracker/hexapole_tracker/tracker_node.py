@@ -29,7 +29,7 @@ recorder) see this node's positions, so the simulator, which waits for an
 image subscriber, starts when the whole chain is connected.
 
 OPENBLAS_NUM_THREADS=1 (BLAS threads double the core's CPU time,
-docs/tracking.md): set by the launcher (hexapole_sim.graph), and here before
+docs/tracking.md): set by the launcher (hexapole_bringup.graph), and here before
 numpy is imported when run as `python -m hexapole_tracker.tracker_node`.
 Importing this module elsewhere changes nothing in the environment.
 """
@@ -50,17 +50,18 @@ from rclpy.node import Node  # noqa: E402
 from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
 
 from hexapole_control.actuator_geometry import MEASUREMENT_FRAME_ID  # noqa: E402
-from hexapole_control.ros_conventions import (  # noqa: E402
+from hexapole_common.ros_conventions import (  # noqa: E402
     CONTROL_QOS, SENSOR_QOS, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_IMAGE, declare_parameters, fill_xyz, stamp_key,
 )
-from hexapole_control.ros_diagnostics import OK, WARN, NodeDiagnostics  # noqa: E402
+from hexapole_common.ros_diagnostics import OK, WARN, NodeDiagnostics  # noqa: E402
 
 from .bead_search import find_bead_rc  # noqa: E402
-from .image_messages import ImageWindow, image_window  # noqa: E402
-from .sensor_geometry import Roi, sensor_from_parameters, sensor_parameter_defaults  # noqa: E402
+from hexapole_common.image_messages import ImageWindow, image_window  # noqa: E402
+from hexapole_common.sensor_geometry import Roi, sensor_from_parameters, sensor_parameter_defaults  # noqa: E402
 from .tracker import LateralResult, TrackResult, TrackStatus, Tracker  # noqa: E402
 from .tracker_geometry import tracker_config  # noqa: E402
 from .z_model import ZModel  # noqa: E402
+from hexapole_common.node_runner import run_node
 
 IMAGE_TO_MEASUREMENT = np.eye(3)  # the camera's x (columns), y (rows), z (above focus) are the measurement frame's axes
 STATUS = {TrackStatus.TRACKING: BeadPosition.STATUS_TRACKING, TrackStatus.LOST: BeadPosition.STATUS_LOST,
@@ -295,7 +296,6 @@ class TrackerNode(Node):
 
 
 def main(args=None) -> None:
-    from hexapole_control.node_runner import run_node
     run_node(TrackerNode, args)
 
 

@@ -10,8 +10,8 @@ from mcap.reader import make_reader
 from mcap.records import Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-from hexapole_bag.bag_reader import BagReadError, decode_messages, main as reader_main, read_messages
-from hexapole_bag.bag_recovery import recover
+from hexapole_bag.bag_reader import BagReadError, decode_messages, read_messages
+from hexapole_bag.bag_recovery import main as reader_main, recover
 
 N = 1500
 

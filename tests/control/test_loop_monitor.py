@@ -3,7 +3,7 @@
 import numpy as np
 from hexapole_msgs.msg import CoilCurrents, ControllerStatus
 
-from hexapole_control.loop_monitor import summary_line
+from hexapole_bringup.loop_monitor import summary_line
 
 
 def status(measured_x_m: float, saturated: bool = False) -> ControllerStatus:

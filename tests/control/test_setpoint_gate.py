@@ -15,7 +15,7 @@ def test_gate_keeps_last_valid_setpoint_and_counts_rejections():
 def test_setpoints_the_camera_cannot_measure_are_refused_with_the_reason():
     """Through images (issue 10): outside the field of view where a tracking ROI fits on the sensor, or outside the
     z model's range less its margin, a setpoint inside the workspace box is refused with the reason."""
-    from hexapole_tracker.sensor_geometry import SensorGeometry
+    from hexapole_common.sensor_geometry import SensorGeometry
     from hexapole_tracker.tracker_geometry import measurable_limits
 
     lateral, _ = measurable_limits(SensorGeometry(sensor_px=(1024, 1024)), None)  # a smaller sensor: +-44.2 um trackable

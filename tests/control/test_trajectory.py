@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from hexapole_control import trajectory_publisher
+from hexapole_bringup import trajectory_publisher
 from hexapole_control.bead import BeadProperties
 from hexapole_control.inverse_force_model import InverseForceModel
 from hexapole_control.trajectory import cube_outline, raster_grid, read_csv, speed_limit_m_per_s, steps_along, through_waypoints

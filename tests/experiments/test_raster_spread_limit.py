@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hexapole_experiments.raster_scan import spread_limit
+from hexapole_bringup.raster_scan import spread_limit
 
 
 def test_long_runs_keep_the_papers_ten_percent():

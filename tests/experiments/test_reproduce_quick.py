@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 
 from hexapole_bag.bag_writer import BagWriter
-from hexapole_control.ros_conventions import TOPIC_BEAD_POSITION, TOPIC_CONTROLLER_STATUS
-from hexapole_experiments import reproduce
-from hexapole_experiments.graph_session import RECORDED_TOPICS
+from hexapole_common.ros_conventions import TOPIC_BEAD_POSITION, TOPIC_CONTROLLER_STATUS
+from hexapole_bringup import reproduce
+from hexapole_bringup.graph_session import RECORDED_TOPICS
 from hexapole_experiments.run_comparison import differences
 from hexapole_experiments.run_data import MissingTopics, load_run
 
@@ -97,7 +97,7 @@ def test_a_bag_without_the_needed_topics_is_named(tmp_path):
 
 def test_ctrl_c_leaves_a_readable_bag_and_the_coils_at_zero(tmp_path):
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
-    process = subprocess.Popen([sys.executable, "-m", "hexapole_experiments.reproduce", "--quick", "--only", "raster_scan",
+    process = subprocess.Popen([sys.executable, "-m", "hexapole_bringup.reproduce", "--quick", "--only", "raster_scan",
                                 "--out", str(tmp_path)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
     run_dir = tmp_path / "raster_scan" / "raster_scan"
     deadline = time.monotonic() + 120

@@ -11,11 +11,11 @@ from pathlib import Path
 import pytest
 import rclpy
 
-from hexapole_control.parameters_file import write_with_overrides
+from hexapole_common.parameters_file import write_with_overrides
 from hexapole_sim.camera import BeadCamera
-from hexapole_sim.graph import graph_params_file
-from hexapole_sim.topic_collector import TopicCollector
-from hexapole_tracker.z_calibration_run import calibrate_offline, stage_steps_m
+from hexapole_bringup.graph import graph_params_file
+from hexapole_bringup.topic_collector import TopicCollector
+from hexapole_bringup.z_calibration_run import calibrate_offline, stage_steps_m
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -31,7 +31,7 @@ def probe():
 
 @pytest.fixture
 def params_file(tmp_path):
-    """Write a params YAML: the installed config/graph.yaml (hexapole_sim's share folder) with per-node overrides."""
+    """Write a params YAML: the installed config/graph.yaml (hexapole_bringup's share folder) with per-node overrides."""
 
     def write(overrides: dict[str, dict]) -> Path:
         return write_with_overrides(graph_params_file(), overrides, tmp_path / "graph.yaml")
@@ -57,8 +57,8 @@ def lockstep_answers(probe, tmp_path):
     import numpy as np
     from hexapole_msgs.msg import BeadPosition, CoilCurrents
 
-    from hexapole_control.ros_conventions import CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, point_to_array, stamp_key
-    from hexapole_sim.graph import Graph
+    from hexapole_common.ros_conventions import CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, point_to_array, stamp_key
+    from hexapole_bringup.graph import Graph
 
     def run(path: Path, ticks: int):
         applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)

@@ -8,11 +8,11 @@ import pytest
 from hexapole_msgs.msg import ControllerStatus
 
 from hexapole_control import controller_parameters
-from hexapole_control.parameters_file import node_parameters
-from hexapole_control.ros_conventions import CONTROL_QOS, TOPIC_CONTROLLER_STATUS, point_to_array
+from hexapole_common.parameters_file import node_parameters
+from hexapole_common.ros_conventions import CONTROL_QOS, TOPIC_CONTROLLER_STATUS, point_to_array
 from hexapole_sim import simulator_parameters
 from hexapole_sim.closed_loop import run_offline_loop
-from hexapole_sim.graph import CONTROLLER, SIMULATOR, Graph
+from hexapole_bringup.graph import CONTROLLER, SIMULATOR, Graph
 
 CORNER_M = (45e-6, -45e-6, 8e-6)
 

@@ -26,12 +26,12 @@ import pytest
 from hexapole_msgs.msg import BeadPosition
 from sensor_msgs.msg import CameraInfo, Image
 
-from hexapole_control.ros_conventions import (
+from hexapole_common.ros_conventions import (
     CONTROL_QOS, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_IMAGE, msg_to_time, point_to_array, time_to_msg,
 )
 from hexapole_sim.camera import BeadCamera, camera_config
-from hexapole_tracker.image_messages import IMAGE_QOS, camera_info_message, image_message
-from hexapole_tracker.sensor_geometry import Roi
+from hexapole_common.image_messages import IMAGE_QOS, camera_info_message, image_message
+from hexapole_common.sensor_geometry import Roi
 from hexapole_tracker.tracker_node import image_to_array
 
 FRAMES = 40

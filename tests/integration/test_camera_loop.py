@@ -18,8 +18,8 @@ import numpy as np
 from geometry_msgs.msg import PointStamped
 from hexapole_msgs.msg import BeadPosition, CoilCurrents
 
-from hexapole_control.ros_conventions import CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_TRUE_POSITION, point_to_array, stamp_key
-from hexapole_sim.graph import SIMULATOR, TRACKER, Graph
+from hexapole_common.ros_conventions import CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_TRUE_POSITION, point_to_array, stamp_key
+from hexapole_bringup.graph import SIMULATOR, TRACKER, Graph
 
 SIGMA = 63e-9  # minimum-variance spread per axis with the position backend (exact theory 62-66 nm)
 FRAMES = 500
@@ -83,9 +83,9 @@ def test_replayed_images_reproduce_the_recorded_positions(probe, params_file, tm
 
     from hexapole_bag.bag_writer import BagWriter
     from hexapole_bag.qos import make_qos
-    from hexapole_control.ros_conventions import TOPIC_CAMERA_INFO, TOPIC_IMAGE
+    from hexapole_common.ros_conventions import TOPIC_CAMERA_INFO, TOPIC_IMAGE
     from hexapole_sim.camera import BeadCamera
-    from hexapole_tracker.z_calibration_run import calibrate_offline, stage_steps_m
+    from hexapole_bringup.z_calibration_run import calibrate_offline, stage_steps_m
 
     frames = 120
     path = params_file({SIMULATOR: {"seed": 9, "max_ticks": frames, "min_position_subscribers": 3, "min_image_subscribers": 2},

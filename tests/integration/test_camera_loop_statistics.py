@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from hexapole_experiments.graph_session import Plan, SessionOptions, run_plan
+from hexapole_bringup.graph_session import Plan, SessionOptions, run_plan
 from hexapole_experiments.run_data import load_run
 from hexapole_experiments.segments import steady_segments
-from hexapole_sim.graph import CONTROLLER
+from hexapole_bringup.graph import CONTROLLER
 from hexapole_sim.loop_theory import defaults, expected_loop
 
 FRAMES = 3000

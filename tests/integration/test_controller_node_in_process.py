@@ -14,7 +14,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from hexapole_control.controller_node import ControllerNode
-from hexapole_control.node_runner import run_node
+from hexapole_common.node_runner import run_node
 
 
 @pytest.fixture
@@ -52,7 +52,7 @@ def test_send_setpoint_waits_for_the_controllers_acknowledgement(controller):
     spinner.start()
     try:
         def send(*point_um: str) -> subprocess.CompletedProcess:
-            return subprocess.run([sys.executable, "-m", "hexapole_control.setpoint_publisher", *point_um, "--unit", "um"],
+            return subprocess.run([sys.executable, "-m", "hexapole_bringup.setpoint_publisher", *point_um, "--unit", "um"],
                                   capture_output=True, text=True, timeout=60)
 
         accepted = send("1", "0", "0")

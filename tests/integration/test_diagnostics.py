@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from diagnostic_msgs.msg import DiagnosticArray
 
-from hexapole_control.ros_diagnostics import TOPIC_DIAGNOSTICS, WARN
-from hexapole_sim.graph import COIL_OUTPUT, CONTROLLER, SIMULATOR, Graph
+from hexapole_common.ros_diagnostics import TOPIC_DIAGNOSTICS, WARN
+from hexapole_bringup.graph import COIL_OUTPUT, CONTROLLER, SIMULATOR, Graph
 
 
 def test_nodes_publish_diagnostics(probe, params_file, tmp_path):

@@ -20,10 +20,10 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from hexapole_msgs.msg import CoilCurrents
 
-from hexapole_control.ros_conventions import CONTROL_QOS, TOPIC_APPLIED, msg_to_time
-from hexapole_control.ros_diagnostics import TOPIC_DIAGNOSTICS
+from hexapole_common.ros_conventions import CONTROL_QOS, TOPIC_APPLIED, msg_to_time
+from hexapole_common.ros_diagnostics import TOPIC_DIAGNOSTICS
 from hexapole_sim.camera import BeadCamera
-from hexapole_sim.graph import CAMERA, COIL_OUTPUT, CONTROLLER, SIMULATOR, TRACKER, Graph
+from hexapole_bringup.graph import CAMERA, COIL_OUTPUT, CONTROLLER, SIMULATOR, TRACKER, Graph
 
 TIMEOUT_S = 0.05
 MARGIN_S = 0.06

@@ -3,7 +3,7 @@
 The bead is sent from the origin to (20, 0, 0), (-20, 15, 5) and (45, -45, -8) um
 and held 2.5 s at each (the controller shapes the moves at half the force
 capacity's speed). The simulated camera's 128 px ROI follows the tracked bead
-on the 2048 x 2048 px sensor (hexapole_tracker.roi_follower) and the tracker maps
+on the 2048 x 2048 px sensor (hexapole_common.roi_follower) and the tracker maps
 ROI pixels to the measurement frame through CameraInfo.roi. At every hold: every
 frame TRACKING; the std per axis within 4 standard errors of the interval
 between the exact theory without measurement noise and with the paper's
@@ -19,15 +19,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hexapole_experiments.experiment import shaped_speed_m_per_s
-from hexapole_control.setpoint_publisher import SetpointRefused
-from hexapole_experiments.graph_session import Action, Plan, SessionOptions, run_plan
+from hexapole_bringup.experiment import shaped_speed_m_per_s
+from hexapole_bringup.setpoint_publisher import SetpointRefused
+from hexapole_bringup.graph_session import Action, Plan, SessionOptions, run_plan
 from hexapole_experiments.run_data import load_run
 from hexapole_experiments.segments import steady_segments
 from hexapole_sim.camera import BeadCamera
-from hexapole_sim.graph import CONTROLLER
+from hexapole_bringup.graph import CONTROLLER
 from hexapole_sim.loop_theory import defaults, expected_loop
-from hexapole_tracker.z_calibration_run import calibrate_offline, stage_steps_m
+from hexapole_bringup.z_calibration_run import calibrate_offline, stage_steps_m
 
 pytestmark = pytest.mark.graph
 
@@ -116,10 +116,10 @@ def test_a_bead_that_jumps_out_of_the_roi_is_searched_for_and_found(probe, param
     from geometry_msgs.msg import PointStamped
     from hexapole_msgs.msg import BeadPosition, CoilCurrents
 
-    from hexapole_control.ros_conventions import (
+    from hexapole_common.ros_conventions import (
         CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_STAGE_COMMAND, TOPIC_STAGE_STATE, TOPIC_TRUE_POSITION, point_to_array, stamp_key,
     )
-    from hexapole_sim.graph import SIMULATOR, TRACKER, Graph
+    from hexapole_bringup.graph import SIMULATOR, TRACKER, Graph
 
     path = params_file({SIMULATOR: {"seed": 8, "min_position_subscribers": 3, "min_applied_subscribers": 2},
                         TRACKER: {"z_model_file": str(z_model_file), "min_position_subscribers": 3}})

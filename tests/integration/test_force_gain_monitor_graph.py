@@ -13,8 +13,8 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
 from hexapole_control import controller_parameters
-from hexapole_control.ros_diagnostics import TOPIC_DIAGNOSTICS
-from hexapole_sim.graph import SIMULATOR, Graph
+from hexapole_common.ros_diagnostics import TOPIC_DIAGNOSTICS
+from hexapole_bringup.graph import SIMULATOR, Graph
 
 CONFIGURED_GAIN_N = controller_parameters.DEFAULTS["force_gain_n"]
 

@@ -15,11 +15,11 @@ from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import PointStamped
 from hexapole_msgs.msg import BeadPosition, CoilCurrents, ControllerStatus
 
-from hexapole_control.ros_conventions import (
+from hexapole_common.ros_conventions import (
     CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_SETPOINT,
     fill_xyz, msg_to_time, point_to_array, stamp_key,
 )
-from hexapole_sim.graph import COIL_OUTPUT, SIMULATOR, Graph
+from hexapole_bringup.graph import COIL_OUTPUT, SIMULATOR, Graph
 
 LIMIT_A = 1.2  # the coil output node's default current_limit_a
 FRAME = "hexapole_measurement"

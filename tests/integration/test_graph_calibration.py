@@ -34,11 +34,11 @@ import pytest
 from hexapole_control.bead import BeadProperties
 from hexapole_control.servo import DEFAULT_PULL_DOWN_FORCE_N
 from hexapole_sim.camera import BeadCamera
-from hexapole_sim.graph import graph_params_file
-from hexapole_tracker.graph_calibration import calibrate_in_graph, summary
+from hexapole_bringup.graph import graph_params_file
+from hexapole_bringup.graph_calibration import calibrate_in_graph, summary
 from hexapole_tracker.tracker import Tracker, TrackStatus
 from hexapole_tracker.tracker_node import DEFAULTS, load_tracker
-from hexapole_tracker.z_calibration_run import calibrate_offline, stage_steps_m, tracker_config_for
+from hexapole_bringup.z_calibration_run import calibrate_offline, stage_steps_m, tracker_config_for
 from hexapole_tracker.z_model import read_metadata
 
 

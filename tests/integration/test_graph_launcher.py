@@ -10,7 +10,7 @@ import time
 
 import psutil
 
-from hexapole_sim.graph import NODE_MODULES, graph_params_file
+from hexapole_bringup.graph import NODE_MODULES, graph_params_file
 
 REPO_CONFIG = str(graph_params_file())
 
@@ -27,7 +27,7 @@ def node_children(launcher: psutil.Process) -> list[psutil.Process]:
 
 
 def start_launcher(tmp_path) -> tuple[subprocess.Popen, list[psutil.Process]]:
-    launcher = subprocess.Popen([sys.executable, "-m", "hexapole_sim.graph", "--time-mode", "realtime", "--log-dir", str(tmp_path / "logs"), "--params", REPO_CONFIG],
+    launcher = subprocess.Popen([sys.executable, "-m", "hexapole_bringup.graph", "--time-mode", "realtime", "--log-dir", str(tmp_path / "logs"), "--params", REPO_CONFIG],
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     parent = psutil.Process(launcher.pid)
     deadline = time.monotonic() + 60

@@ -13,11 +13,11 @@ from hexapole_msgs.msg import ControllerStatus
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from hexapole_control.lockstep_actions import LockstepActions
-from hexapole_control.parameter_client import set_parameter
-from hexapole_control.ros_conventions import CONTROL_QOS, TOPIC_CONTROLLER_STATUS, msg_to_time, point_to_array
-from hexapole_control.setpoint_publisher import SetpointPublisher
-from hexapole_sim.graph import CONTROLLER, SIMULATOR, Graph
+from hexapole_common.lockstep_actions import LockstepActions
+from hexapole_bringup.parameter_client import set_parameter
+from hexapole_common.ros_conventions import CONTROL_QOS, TOPIC_CONTROLLER_STATUS, msg_to_time, point_to_array
+from hexapole_bringup.setpoint_publisher import SetpointPublisher
+from hexapole_bringup.graph import CONTROLLER, SIMULATOR, Graph
 
 pytestmark = pytest.mark.graph
 
@@ -65,7 +65,7 @@ SESSION = """
 import sys, threading, rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from hexapole_control.lockstep_actions import LockstepActions
+from hexapole_common.lockstep_actions import LockstepActions
 rclpy.init()
 node = Node("doomed_session")
 holds = LockstepActions(node)

@@ -8,14 +8,14 @@ from geometry_msgs.msg import PointStamped
 from hexapole_msgs.msg import BeadPosition, CoilCurrents, ControllerStatus
 
 from hexapole_control import controller_parameters
-from hexapole_control.parameters_file import node_parameters
-from hexapole_control.ros_conventions import (
+from hexapole_common.parameters_file import node_parameters
+from hexapole_common.ros_conventions import (
     CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CONTROLLER_STATUS, TOPIC_TRUE_POSITION, msg_to_time, point_to_array,
 )
-from hexapole_control.setpoint_publisher import SetpointPublisher
+from hexapole_bringup.setpoint_publisher import SetpointPublisher
 from hexapole_sim import simulator_parameters
 from hexapole_sim.closed_loop import run_offline_loop
-from hexapole_sim.graph import CONTROLLER, SIMULATOR, Graph
+from hexapole_bringup.graph import CONTROLLER, SIMULATOR, Graph
 
 TS = 0.005
 

@@ -12,8 +12,8 @@ from collections import namedtuple
 import psutil
 from hexapole_msgs.msg import BeadPosition
 
-from hexapole_control.ros_conventions import CONTROL_QOS, TOPIC_BEAD_POSITION
-from hexapole_sim.graph import SIMULATOR, Graph
+from hexapole_common.ros_conventions import CONTROL_QOS, TOPIC_BEAD_POSITION
+from hexapole_bringup.graph import SIMULATOR, Graph
 
 LOOPBACK = ipaddress.ip_address("127.0.0.1")
 MULTICAST = ipaddress.ip_network("224.0.0.0/4")

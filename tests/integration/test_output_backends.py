@@ -24,7 +24,7 @@ def test_output_node_with_a_misconfigured_daq_exits_with_the_reason():
 
 def test_lockstep_loop_runs_through_the_dry_run_backend(probe, params_file, tmp_path):
     """Every frame answered through the dry-run backend: the simulator counts no missed deadline."""
-    from hexapole_sim.graph import COIL_OUTPUT, SIMULATOR, Graph
+    from hexapole_bringup.graph import COIL_OUTPUT, SIMULATOR, Graph
 
     ticks = 100
     path = params_file({SIMULATOR: {"seed": 2, "max_ticks": ticks, "min_position_subscribers": 2},

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from hexapole_msgs.msg import BeadPosition, CoilCurrents
 
-from hexapole_control.ros_conventions import CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, point_to_array, stamp_key
-from hexapole_sim.graph import CONTROLLER, SIMULATOR, Graph
+from hexapole_common.ros_conventions import CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, point_to_array, stamp_key
+from hexapole_bringup.graph import CONTROLLER, SIMULATOR, Graph
 
 FRAMES = 600  # 3 s at 200 Hz
 SETTLE = 200  # frames after the loop closes: before the controller is up the bead diffuses freely

@@ -53,12 +53,12 @@ from hexapole_bag.bag_reader import open_info, read_messages
 from hexapole_bag.bag_writer import BagWriter
 from hexapole_bag.msg_types import MessageTypes, find_msg_file
 from hexapole_bag.qos import make_qos
-from hexapole_control.parameters_file import write_with_overrides
-from hexapole_control.ros_conventions import (
+from hexapole_common.parameters_file import write_with_overrides
+from hexapole_common.ros_conventions import (
     CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, msg_to_time, point_to_array,
 )
-from hexapole_sim.graph import COIL_OUTPUT, CONTROLLER, SIMULATOR, Graph, graph_params_file
-from hexapole_sim.topic_collector import TopicCollector
+from hexapole_bringup.graph import COIL_OUTPUT, CONTROLLER, SIMULATOR, Graph, graph_params_file
+from hexapole_bringup.topic_collector import TopicCollector
 
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "tests" / "bag"))

@@ -14,8 +14,8 @@ from hexapole_msgs.msg import CoilCurrents
 from rcl_interfaces.srv import DescribeParameters
 from rclpy.node import Node
 
-from hexapole_control.parameter_client import _call, set_parameter
-from hexapole_control.ros_conventions import CONTROL_QOS, TOPIC_APPLIED, TOPIC_COMMAND, time_to_msg
+from hexapole_bringup.parameter_client import _call, set_parameter
+from hexapole_common.ros_conventions import CONTROL_QOS, TOPIC_APPLIED, TOPIC_COMMAND, time_to_msg
 
 
 def _start(module: str, *params: str) -> subprocess.Popen:
@@ -99,14 +99,14 @@ def test_output_node_ends_with_a_zero_current_safe_state_message_on_sigint(probe
 
 @pytest.mark.graph
 def test_watch_says_it_is_waiting_and_ends_quietly_on_sigterm_and_a_closed_pipe():
-    process = subprocess.Popen([sys.executable, "-m", "hexapole_control.loop_monitor", "--interval", "0.2"],
+    process = subprocess.Popen([sys.executable, "-m", "hexapole_bringup.loop_monitor", "--interval", "0.2"],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     first = process.stdout.readline()  # blocks until the first line: the tool is running
     process.send_signal(signal.SIGTERM)
     out, err = process.communicate(timeout=20)
     assert process.returncode == 0 and err == "", err
     assert first.startswith("waiting for a publisher of /hexapole/controller/status")  # not "no controller status"
-    piped = subprocess.run(f"{sys.executable} -m hexapole_control.loop_monitor --interval 0.1 | head -2", shell=True,
+    piped = subprocess.run(f"{sys.executable} -m hexapole_bringup.loop_monitor --interval 0.1 | head -2", shell=True,
                            capture_output=True, text=True, timeout=60)
     assert len(piped.stdout.splitlines()) == 2 and piped.stderr == ""
 

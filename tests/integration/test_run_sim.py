@@ -1,11 +1,11 @@
-"""The README's first command, `scripts/run-sim` (hexapole_sim.trap_and_move): it runs, holds and moves the bead, and writes
+"""The README's first command, `scripts/run-sim` (hexapole_bringup.trap_and_move): it runs, holds and moves the bead, and writes
 its figure, summary and raw data; every move is shaped by the controller, so no tick saturates."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from hexapole_sim import trap_and_move
+from hexapole_bringup import trap_and_move
 
 
 def test_run_sim_traps_moves_and_reports(tmp_path):

@@ -23,7 +23,7 @@ import pytest
 from hexapole_sim.microscope_imperfections import DOCUMENTED, documented_scene
 from hexapole_tracker.calibration import build_z_model
 from hexapole_tracker.tracker import Tracker, TrackStatus
-from hexapole_tracker.z_calibration_run import tracker_config_for
+from hexapole_bringup.z_calibration_run import tracker_config_for
 
 CALIBRATION_Z_M = np.round(np.arange(-9.4, 9.4001, 0.2), 4) * 1e-6
 POSITIONS_PER_STEP, FRAMES_PER_POSITION = 4, 2

@@ -12,8 +12,8 @@ from PIL import Image
 from hexapole_bag.bag_writer import BagWriter
 from hexapole_bag.msg_types import MessageTypes
 from hexapole_sim.camera import BeadCamera, camera_config
-from hexapole_tracker.offline_tools import CSV_COLUMNS, track_stack_main
-from hexapole_tracker.z_calibration_run import main as calibrate_main
+from hexapole_bringup.offline_tools import CSV_COLUMNS, track_stack_main
+from hexapole_bringup.calibrate_z import main as calibrate_main
 from hexapole_tracker.z_model import ZModel
 
 SENSOR_PX = 160  # frames larger than the 128 px ROI: the tools cut the ROI about the bead

@@ -17,8 +17,8 @@ from builtin_interfaces.msg import Time
 
 from hexapole_sim.camera import CameraConfig
 from hexapole_sim.image_backend import CameraBackend
-from hexapole_tracker.image_messages import camera_info_message, image_window
-from hexapole_tracker.sensor_geometry import Roi, SensorGeometry
+from hexapole_common.image_messages import camera_info_message, image_window
+from hexapole_common.sensor_geometry import Roi, SensorGeometry
 from hexapole_tracker.tracker import TrackStatus
 from hexapole_tracker.tracker_node import tracking_crop
 

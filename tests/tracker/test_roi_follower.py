@@ -1,11 +1,11 @@
-"""The ROI placement of the cameras (hexapole_tracker.roi_follower): on the last tracked position, a wider search
+"""The ROI placement of the cameras (hexapole_common.roi_follower): on the last tracked position, a wider search
 after search_after_lost_frames frames without one, back to the tracking ROI when the bead is found; always on the sensor."""
 
 import numpy as np
 import pytest
 
-from hexapole_tracker.roi_follower import RoiFollower
-from hexapole_tracker.sensor_geometry import SensorGeometry
+from hexapole_common.roi_follower import RoiFollower
+from hexapole_common.sensor_geometry import SensorGeometry
 
 
 def test_follow_search_and_find():

@@ -11,8 +11,8 @@ import pytest
 from builtin_interfaces.msg import Time
 
 from hexapole_sim.simulator_node import image_message
-from hexapole_tracker.image_messages import camera_info_message
-from hexapole_tracker.sensor_geometry import SensorGeometry
+from hexapole_common.image_messages import camera_info_message
+from hexapole_common.sensor_geometry import SensorGeometry
 
 SENSOR = SensorGeometry()
 

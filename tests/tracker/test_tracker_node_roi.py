@@ -11,8 +11,8 @@ from builtin_interfaces.msg import Time
 
 from hexapole_sim.camera import CameraConfig
 from hexapole_sim.image_backend import CameraBackend
-from hexapole_tracker.image_messages import camera_info_message, image_message
-from hexapole_tracker.sensor_geometry import Roi, SensorGeometry
+from hexapole_common.image_messages import camera_info_message, image_message
+from hexapole_common.sensor_geometry import Roi, SensorGeometry
 from hexapole_tracker.tracker_node import DEFAULTS, load_tracker
 
 SENSOR = SensorGeometry()

@@ -1,0 +1,124 @@
+"""`scripts/reproduce-paper`: every experiment of the paper's Sec. IV through the ROS graph, figures and a Markdown report.
+
+    scripts/reproduce-paper                      # full: about 25 min of simulated time, lock-step
+    scripts/reproduce-paper --quick              # fewer points, shorter dwell (the test suite runs this)
+    scripts/reproduce-paper --only p_gain_sweep stepping
+    scripts/reproduce-paper --from results/paper # re-analyse saved runs (their bags) without simulating
+    scripts/reproduce-paper --quick --beyond-paper   # plus the section "beyond the paper" (offline whole-box raster, ~30 s)
+
+Each experiment's runs go to OUT/<experiment>/<run>/ (bag/, graph.yaml,
+run.json, logs/); figures and report.md to OUT. Ctrl-C stops the running
+experiment cleanly (its bag stays readable) and writes the report of what
+finished.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+from hexapole_bringup import cube_outline, force_gain_saturation, mv_gain_sweep, p_gain_sweep, raster_scan, stepping
+from hexapole_bringup.experiment import Result
+from hexapole_bringup.graph_session import RunInterrupted, SessionOptions, run_plan
+from hexapole_bringup.report import write_report
+from hexapole_experiments.run_data import MissingTopics, load_run
+from tqdm import tqdm
+from hexapole_experiments.whole_box_raster import beyond_the_paper_markdown
+
+class MissingRuns(FileNotFoundError):
+    """--from a folder without the saved runs of an experiment."""
+
+
+EXPERIMENTS = {m.NAME: m for m in (p_gain_sweep, force_gain_saturation, mv_gain_sweep, raster_scan, stepping, cube_outline)}
+
+
+def run_experiment(module, out: Path, options: SessionOptions, quick: bool, simulate: bool = True) -> tuple[Result, dict]:
+    """Run (or, simulate=False, only re-read) one experiment's plans, then analyse them; returns (result, timing)."""
+
+    folder = out / module.NAME
+    runs, frames, wall = [], 0, 0.0
+    if not simulate:  # the runs saved in the folder, whatever mode made them
+        saved = sorted(d for d in folder.iterdir() if (d / "run.json").exists()) if folder.is_dir() else []
+        if not saved:
+            raise MissingRuns(f"no saved runs of {module.NAME} in {folder} (run scripts/reproduce-paper --out {out} first)")
+        runs = [load_run(d) for d in saved]
+        return module.analyse(runs, out), {"frames": sum(r.run.get("frames", 0) for r in runs),
+                                            "wall_s": sum(r.run.get("wall_s", 0.0) for r in runs), "re-analysed": True}
+    for plan in module.plans(quick):
+        run_dir = folder / plan.name
+        started = time.monotonic()
+        with tqdm(total=round(plan.duration_s, 2), desc=plan.name, unit="sim s", leave=False, file=sys.stderr, disable=None, mininterval=1.0) as bar:
+            def progress(now_s, bar=bar):
+                bar.update(max(0.0, round(min(now_s, plan.duration_s), 2) - bar.n))
+
+            run_plan(plan, run_dir, options, progress)
+        wall += time.monotonic() - started
+        frames += int(round(plan.duration_s / 0.005))
+        runs.append(load_run(run_dir))
+    result = module.analyse(runs, out)
+    return result, {"frames": frames, "wall_s": wall}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="scripts/reproduce-paper", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, default=Path("results/paper"), help="output folder (default results/paper)")
+    parser.add_argument("--quick", action="store_true", help="fewer points and shorter dwell (about 2 min)")
+    parser.add_argument("--only", nargs="+", choices=sorted(EXPERIMENTS), help="run these experiments only")
+    parser.add_argument("--from", dest="from_dir", type=Path, help="re-analyse the runs saved in this folder; no simulation")
+    parser.add_argument("--time-mode", choices=("lockstep", "realtime"), default="lockstep")
+    parser.add_argument("--camera", metavar="Z_MODEL", help="measure through images and the tracker with this z model (slower)")
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--beyond-paper", action="store_true",
+                        help="append the section 'beyond the paper': the whole-box raster with both inverse models and the "
+                             "buoyancy offset with and without disturbance rejection (offline loop, about 30 s)")
+    args = parser.parse_args(argv)
+    out = args.from_dir or args.out
+    out.mkdir(parents=True, exist_ok=True)
+    options = SessionOptions(time_mode=args.time_mode, measurement="camera" if args.camera else "position",
+                             z_model_file=args.camera, seed=args.seed)
+    chosen = args.only or list(EXPERIMENTS)
+    results, timing = {}, {}
+    started = time.monotonic()
+    interrupted = None
+    for name in chosen:
+        module = EXPERIMENTS[name]
+        print(f"== {module.TITLE}", flush=True)
+        try:
+            result, timing[name] = run_experiment(module, out, options, args.quick, simulate=args.from_dir is None)
+        except (RunInterrupted, KeyboardInterrupt) as stop:
+            interrupted = f"interrupted during {name}: {stop}"
+            print(interrupted, file=sys.stderr)
+            break
+        except (MissingTopics, MissingRuns) as missing:
+            print(f"{name}: {missing}", file=sys.stderr)
+            return 2
+        results[name] = (module.TITLE, result)
+        for row in result.rows:
+            mark = {True: "ok ", False: "NO ", None: "   "}[row.ok]
+            print(f"  {mark} {row.quantity}: {row.measured}  (theory {row.theory}; {row.tolerance})", flush=True)
+    total = time.monotonic() - started
+    header = [f"Mode: {'quick' if args.quick else 'full'}, {args.time_mode}, measurement "
+              f"{'camera images + tracker' if args.camera else 'position backend'}, seed {args.seed}; wall time {total:.0f} s.",
+              "", "| experiment | simulated frames | wall (s) | frames/s |", "| --- | --- | --- | --- |"]
+    header += [f"| {n}{' (re-analysed; as recorded)' if t.get('re-analysed') else ''} | {t['frames']} | {t['wall_s']:.0f} | "
+               f"{t['frames'] / t['wall_s']:.0f} |" if t["wall_s"] else f"| {n} | (re-analysed) | - | - |" for n, t in timing.items()]
+    if interrupted:
+        header += ["", f"**{interrupted}**"]
+    write_report(out / "report.md", results, header)
+    if args.beyond_paper and not interrupted:
+        with open(out / "report.md", "a") as report:
+            report.write("\n" + beyond_the_paper_markdown(seed=args.seed) + "\n")
+    print(f"report: {out / 'report.md'}")
+    failed = [r.quantity for _, res in results.values() for r in res.rows if r.ok is False]
+    if failed:
+        print(f"{len(failed)} quantities outside their tolerance: {'; '.join(failed)}")
+    return 130 if interrupted else (1 if failed else 0)
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    sys.exit(main())
