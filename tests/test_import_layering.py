@@ -11,20 +11,13 @@ import graphlib
 from pathlib import Path
 
 import pytest
+from import_scan import optional_import_lines
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = sorted(path.parent.name for path in REPO.glob("hexapole_*/setup.py"))
 MODULES = {f"{path.parent.name}.{path.stem}": path for package in PACKAGES for path in sorted((REPO / package / package).glob("*.py"))
            if path.stem != "__init__"}
 BOTTOM, TOP = "hexapole_common", "hexapole_bringup"
-
-
-def optional_import_lines(tree: ast.AST) -> set[int]:
-    lines = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Try) and any(handler.type is not None and "ImportError" in ast.unparse(handler.type) for handler in node.handlers):
-            lines |= {inner.lineno for statement in node.body for inner in ast.walk(statement) if isinstance(inner, (ast.Import, ast.ImportFrom))}
-    return lines
 
 
 def imported_modules(module: str, tree: ast.AST) -> set[str]:

@@ -14,21 +14,12 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
+from import_scan import optional_import_lines
 from ament_index_python.packages import get_packages_with_prefixes
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = sorted(path.parent for path in REPO.glob("hexapole_*/setup.py"))
 ROS_PACKAGES = set(get_packages_with_prefixes())
-
-
-def optional_import_lines(tree: ast.AST) -> set[int]:
-    """Lines of imports inside a try whose handler catches ImportError (an optional dependency)."""
-    lines = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Try) and any(
-                handler.type is not None and "ImportError" in ast.unparse(handler.type) for handler in node.handlers):
-            lines |= {inner.lineno for statement in node.body for inner in ast.walk(statement) if isinstance(inner, (ast.Import, ast.ImportFrom))}
-    return lines
 
 
 def imported_top_levels(package: Path) -> dict[str, set[str]]:
