@@ -12,7 +12,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PointStamped
 from hexapole_msgs.msg import BeadPosition, CoilCurrents, ControllerStatus
 from rcl_interfaces.msg import SetParametersResult
@@ -20,14 +19,15 @@ from rclpy.node import Node
 
 from . import controller_parameters as cp
 from .answer_stamp import AnswerStamp
-from .ros_conventions import (
+from hexapole_common.ros_conventions import (
     CONTROL_QOS, LATCHED_QOS, TOPIC_ACTIVE_SETPOINT, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_SETPOINT,
     declare_parameters, fill_xyz, msg_to_ns, msg_to_time, ns_to_msg, point_to_array,
 )
 from .reference_shaper import ReferenceShaper
-from .ros_diagnostics import NodeDiagnostics
+from hexapole_common.ros_diagnostics import NodeDiagnostics
 from .setpoint_gate import SetpointGate
 from .stability import PROPORTIONAL
+from hexapole_common.node_runner import run_node
 
 class ControllerNode(Node):
     def __init__(self) -> None:
@@ -70,7 +70,9 @@ class ControllerNode(Node):
             return SetParametersResult(successful=False, reason=problem)
         self.params = proposed
         self.inverse_model = cp.make_inverse_model(proposed)
-        self.servo = cp.make_servo(proposed, self.inverse_model)
+        servo = cp.make_servo(proposed, self.inverse_model)
+        servo.carry_history_from(self.servo)  # a gain change keeps the minimum-variance law's forces in flight
+        self.servo = servo
         self.shaper.set_speed(proposed["setpoint_max_speed_m_per_s"])
         self.get_logger().info(f"now mode {proposed['mode']}, gains P {proposed['proportional_gain_n_per_m']:.4g}, MV {proposed['minimum_variance_gain_n_per_m']:.4g} N/m")
         return SetParametersResult(successful=True)
@@ -135,7 +137,6 @@ class ControllerNode(Node):
 
 
 def main(args=None) -> None:
-    from .node_runner import run_node
     run_node(ControllerNode, args)
 
 

@@ -8,8 +8,7 @@ from __future__ import annotations
 
 import pytest
 
-from hexapole_experiments import reproduce
-
+from hexapole_bringup import reproduce
 pytestmark = [pytest.mark.graph, pytest.mark.slow]
 
 

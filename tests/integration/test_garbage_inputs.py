@@ -15,13 +15,13 @@ from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import PointStamped
 from hexapole_msgs.msg import BeadPosition, CoilCurrents, ControllerStatus
 
-from hexapole_control.ros_conventions import (
+from hexapole_common.ros_conventions import (
     CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_SETPOINT,
     fill_xyz, msg_to_time, point_to_array, stamp_key,
 )
-from hexapole_sim.graph import COIL_OUTPUT, SIMULATOR, Graph
+from hexapole_bringup.graph import COIL_OUTPUT, SIMULATOR, Graph
 
-LIMIT_A = 1.2  # current_limit_a of config/graph.yaml
+LIMIT_A = 1.2  # the coil output node's default current_limit_a
 FRAME = "hexapole_measurement"
 BURST = 100  # messages per burst
 BURST_PERIOD_S = 0.0005  # 2 kHz: ten times the 200 Hz loop rate (pacing of the burst, not a wait)

@@ -1,0 +1,56 @@
+"""Start a node, spin it, and shut down quietly on Ctrl-C or SIGTERM (used by every node's main).
+
+rclpy's own signal handler is off: SIGINT and SIGTERM only end the spin, so
+the node's `stop(reason)` still runs with the ROS context alive (the coil
+output publishes its final zero-current message there), then the node is
+destroyed and rclpy shut down. A ValueError from the node's constructor is a
+refused configuration (its message on stderr, exit status 2); an exception
+raised while spinning is a bug and propagates with its traceback.
+"""
+
+from __future__ import annotations
+
+import inspect
+import signal
+import sys
+import threading
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+
+SPIN_TIMEOUT_S = 0.1  # how soon a signal is noticed
+
+
+def run_node(node_class, args=None) -> None:
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stopping = threading.Event()
+    reason = ["shutdown"]
+
+    def on_signal(number, _frame) -> None:
+        reason[0] = f"shutdown ({signal.Signals(number).name})"
+        stopping.set()
+
+    previous_handlers = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    node = None
+    try:
+        try:
+            node = node_class()
+        except ValueError as error:  # a refused configuration at start-up: say why and exit non-zero
+            print(f"{node_class.__name__}: {error}", file=sys.stderr)
+            sys.exit(2)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stopping.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)  # an error raised in a callback is a bug: it propagates
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            stop = getattr(node, "stop", None)
+            if stop:
+                stop(reason[0]) if inspect.signature(stop).parameters else stop()
+            node.destroy_node()
+        rclpy.try_shutdown()
+        for sig, handler in previous_handlers.items():
+            signal.signal(sig, handler)
