@@ -28,6 +28,7 @@ compare ratios within one run.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import importlib
 import importlib.metadata
@@ -308,8 +309,11 @@ def time_renders(camera: BeadCamera, count: int, rng) -> dict:
 def baseline_peer(baseline, config: TrackerConfig, stacks, ref: str):
     """The baseline tracker (its own config defaults for the same camera) with its own z model from `stacks`."""
     bt, bc = baseline["tracker"], baseline["calibration"]
-    fields = {k: getattr(config, k) for k in ("roi_px", "pixel_size_m", "bit_depth", "gain_e_per_adu", "offset_adu",
-                                               "read_noise_e", "saturation_adu")}
+    if "sensor" in {f.name for f in dataclasses.fields(bt.TrackerConfig)}:  # a baseline whose camera is a SensorGeometry
+        fields = {"sensor": config.sensor, "roi_px": config.roi_px}
+    else:  # older: the camera's values as fields of their own
+        fields = {k: getattr(config, k) for k in ("roi_px", "pixel_size_m", "bit_depth", "gain_e_per_adu", "offset_adu",
+                                                   "read_noise_e", "saturation_adu")}
     bconfig = bt.TrackerConfig(**fields)
     model = bc.build_z_model(bt.Tracker(bconfig), CALIBRATION_Z_M, stacks, min_frames=min(10, min(len(s) for s in stacks)))
     return OursPeer(bt.Tracker(bconfig, model), f"before ({ref}) Tracker.track")

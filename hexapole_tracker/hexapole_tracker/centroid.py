@@ -18,12 +18,14 @@ Centres are (row, col) in pixels of the ROI array.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from .radial_profile import PIXEL_DTYPE, PixelGeometry, RadialProfiler
+from . import radial_kernels
+from .radial_profile import RadialProfiler
 
 
 def naive_centroid(image: np.ndarray) -> tuple[float, float]:
@@ -163,76 +165,54 @@ def refine_symmetric(
 
     The model derivative with respect to the centre is -q (pixel - centre),
     q = slope / r, so the normal equations need sums of w q^2 dy^2, w q^2 dy dx,
-    ... over the pixel grid; each factors into per-row sums of the per-pixel
-    terms times powers of dx (one small matrix product) and then a sum over
-    rows times powers of dy. Per-pixel arithmetic is float32 (PIXEL_DTYPE).
+    ... over the window's pixels: one compiled pass (radial_kernels.symmetric_step),
+    after the one that builds the profile.
     """
     rows, cols = profiler.roi_px
-    image_e = np.asarray(image_e, dtype=PIXEL_DTYPE)
-    image_2d = image_e.reshape(rows, cols)
-    centre = np.array(start_rc, dtype=float)
-    converged, iterations, previous_step = False, 0, np.inf
-    last_step = np.zeros(2)
+    image_2d = np.asarray(image_e).reshape(rows, cols)
+    h, n_bins = profiler.bin_width_px, profiler.n_bins
+    k = 0.0 if robust_k is None else float(robust_k)
+    centre_r, centre_c = float(start_rc[0]), float(start_rc[1])
+    converged, iterations, previous_step = False, 0, math.inf
+    step_row = step_col = 0.0
     sigma_rc = (float("nan"), float("nan"))
+    misfit, pixels = float("nan"), 1
     for iterations in range(1, max_iterations + 1):
         first = iterations == 1 and first_window_px is not None
         half_width = first_window_px if first else window_px
-        if half_width is not None:
-            window = _window(centre, half_width, rows, cols)
-            pixels = image_2d[window[0] : window[1], window[2] : window[3]].ravel()
-        else:
-            window, pixels = None, image_e
-        geometry: PixelGeometry = profiler.geometry(centre, window)
-        profile, _ = profiler.profile(pixels, geometry)
-        model, slope = profiler.interpolate(profile, geometry)
-        weight = np.maximum(model, 0.0)
-        weight += extra_variance_e2
-        np.reciprocal(weight, out=weight)  # 1 / variance of each pixel
-        residual = pixels - model
-        plain_weight = weight
-        if robust_k is not None:  # Huber: pixels beyond robust_k noise stds (hot pixels, dust, another bead) count as if at it
-            scaled = np.abs(residual) * np.sqrt(weight)
-            np.maximum(scaled, PIXEL_DTYPE(robust_k), out=scaled)
-            weight = weight * (PIXEL_DTYPE(robust_k) / scaled)
-        q = slope / geometry.r_px  # r_px >= 1e-6
-        wq = weight * q
-        dy, dx = geometry.dy_px, geometry.dx_px
-        dx_powers = np.array((np.ones(dx.size), dx, dx * dx), dtype=PIXEL_DTYPE).T  # columns 1, dx, dx^2
-        jj = (wq * q).reshape(dy.size, dx.size) @ dx_powers  # per row: sums of w q^2 times 1, dx, dx^2
-        jr = (wq * residual).reshape(dy.size, dx.size) @ dx_powers[:, :2]  # per row: sums of w q residual times 1, dx
-        a11, a12, a22 = jj[:, 0] @ (dy * dy), jj[:, 1] @ dy, jj[:, 2].sum()
-        b1, b2 = jr[:, 0] @ dy, jr[:, 1].sum()
+        if not (math.isfinite(centre_r) and math.isfinite(centre_c)):
+            break
+        window = (0, rows, 0, cols) if half_width is None else _window((centre_r, centre_c), half_width, rows, cols)
+        if window[0] >= window[1] or window[2] >= window[3]:
+            break
+        a11, a12, a22, b1, b2, misfit, pixels = radial_kernels.symmetric_step(
+            image_2d, *window, centre_r, centre_c, h, n_bins, float(extra_variance_e2), k)
         det = a11 * a22 - a12 * a12
-        if not (np.isfinite(det) and det > 0):
+        if not (math.isfinite(det) and det > 0):
             break
-        sigma_rc = (float(np.sqrt(a22 / det)), float(np.sqrt(a11 / det)))  # the inverse of the information matrix
-        step_row, step_col = -(a22 * b1 - a12 * b2) / det, -(a11 * b2 - a12 * b1) / det
-        if not (np.isfinite(step_row) and np.isfinite(step_col)):
+        sigma_rc = (math.sqrt(a22 / det), math.sqrt(a11 / det))  # the inverse of the information matrix
+        new_row, new_col = -(a22 * b1 - a12 * b2) / det, -(a11 * b2 - a12 * b1) / det
+        if not (math.isfinite(new_row) and math.isfinite(new_col)):
             break
-        step_row, step_col = min(max(step_row, -2.0), 2.0), min(max(step_col, -2.0), 2.0)  # trust region while far from the centre
-        last_step = np.array((step_row, step_col))
-        centre = centre + last_step
+        step_row, step_col = min(max(new_row, -2.0), 2.0), min(max(new_col, -2.0), 2.0)  # trust region while far from the centre
+        centre_r, centre_c = centre_r + step_row, centre_c + step_col
         step = max(abs(step_row), abs(step_col))
         kappa = step / previous_step  # 0 on the first iteration: no estimate yet
         if not first and (step < tolerance_px or (0 < kappa < 1 and step * kappa / (1 - kappa) < tolerance_px)):
             converged = True
             break
         if not first and kappa >= 1 and step < cycle_tolerance_px:  # a limit cycle about the fixed point
-            centre = centre - 0.5 * last_step
+            centre_r, centre_c = centre_r - 0.5 * step_row, centre_c - 0.5 * step_col
             converged = True
             break
         previous_step = step
-    if not iterations:
-        chi2 = float("nan")
-    elif robust_k is None:
-        chi2 = float(residual * plain_weight @ residual / residual.size)
-    else:  # the Huber misfit: min(z^2, k |z|) per pixel, z the residual in noise stds
-        chi2 = float(residual * weight @ residual / residual.size)
-    if not converged and np.max(np.abs(last_step)) < cycle_tolerance_px and iterations == max_iterations:
-        centre = centre - 0.5 * last_step  # still hopping by a hundredth of a pixel at the end: the midpoint
+    # chi2: the misfit per pixel of the last step's pixels (with robust_k the Huber misfit, min(z^2, k |z|) per pixel)
+    chi2 = float(misfit) / pixels if iterations else float("nan")
+    if not converged and max(abs(step_row), abs(step_col)) < cycle_tolerance_px and iterations == max_iterations:
+        centre_r, centre_c = centre_r - 0.5 * step_row, centre_c - 0.5 * step_col  # still hopping by a hundredth of a pixel at the end: the midpoint
         converged = True
-    if np.all(np.isfinite(centre)):
-        profile, counts = profiler.radius_vector(image_e, centre, clip_sigma, extra_variance_e2)
+    if math.isfinite(centre_r) and math.isfinite(centre_c):
+        profile, counts = profiler.radius_vector(image_2d, (centre_r, centre_c), clip_sigma, extra_variance_e2)
     else:
         profile, counts = np.zeros(profiler.n_bins), np.zeros(profiler.n_bins)
-    return SymmetricFit((float(centre[0]), float(centre[1])), profile, counts, chi2, iterations, converged, sigma_rc)
+    return SymmetricFit((centre_r, centre_c), profile, counts, chi2, iterations, converged, sigma_rc)

@@ -40,6 +40,7 @@ import numpy as np
 from .calibration import build_z_model
 from .recorded_frames import (RecordedDataError, group_bag_frames, group_pages, is_bag, read_bag, read_frames, read_tiff,
                               read_z_positions)
+from .sensor_geometry import SensorGeometry
 from .tracker import Tracker, TrackerConfig, TrackStatus
 from .z_model import ZModel
 
@@ -58,14 +59,21 @@ def add_camera_options(parser: argparse.ArgumentParser) -> None:
 
 
 def tracker_config(args, roi_px: tuple, pixel_size_m: float, dtype, bin_width_px: float | None = None) -> TrackerConfig:
+    """The tracker for frames of roi_px (rows, cols) and this dtype, the camera from the options (its sensor: the frames)."""
     bit_depth = 8 if np.dtype(dtype) == np.uint8 else 16
     max_adu = 2**bit_depth - 1
     saturation = args.saturation_adu if args.saturation_adu is not None else min(TrackerConfig().saturation_adu, max_adu)
+    if not saturation > args.offset_adu:
+        raise RecordedDataError(f"--saturation-adu {saturation:g} must be above --offset-adu {args.offset_adu:g}")
+    roi = (int(roi_px[0]), int(roi_px[1]))
     extra = {} if bin_width_px is None else {"bin_width_px": bin_width_px}
-    return TrackerConfig(roi_px=tuple(int(v) for v in roi_px), pixel_size_m=float(pixel_size_m), bit_depth=bit_depth,
-                         gain_e_per_adu=args.gain_e_per_adu, offset_adu=args.offset_adu, read_noise_e=args.read_noise_e,
-                         saturation_adu=float(saturation), **extra)
-
+    try:
+        sensor = SensorGeometry(sensor_px=roi, pixel_size_m=float(pixel_size_m), roi_px=roi, bit_depth=bit_depth,
+                                gain_e_per_adu=args.gain_e_per_adu, offset_adu=args.offset_adu, read_noise_e=args.read_noise_e,
+                                full_well_e=(float(saturation) - args.offset_adu) * args.gain_e_per_adu)
+        return TrackerConfig(sensor=sensor, **extra)
+    except ValueError as error:
+        raise RecordedDataError(f"camera options: {error}") from None
 
 def _roi_for(path: Path, frame: np.ndarray, roi_px: int):
     """None when the frame is the ROI; else the ROI centred on the bead of the frame."""

@@ -19,8 +19,9 @@ import math
 import numpy as np
 
 from .centroid import SymmetricFit, coarse_centre, refine_symmetric
-from .image_format import mono_format
-from .radial_profile import PIXEL_DTYPE, RadialProfiler
+from . import radial_kernels
+from .radial_profile import RadialProfiler
+from .sensor_geometry import SensorGeometry
 from .z_model import ZModel
 
 
@@ -30,17 +31,18 @@ class TrackStatus(Enum):
     OUT_OF_RANGE = 2
 
 
+def _from_sensor(name: str) -> property:
+    """A read-only attribute of TrackerConfig that is its sensor's attribute of the same name."""
+    return property(lambda config: getattr(config.sensor, name), doc=f"The sensor's {name} (SensorGeometry.{name}).")
+
+
 @dataclass(frozen=True)
 class TrackerConfig:
-    """Camera description and thresholds; the defaults match hexapole_sim.camera.CameraConfig."""
+    """The camera (a SensorGeometry: pixel size, bit depth, gain, offset, read noise, full well), the ROI tracked and
+    the tracker's thresholds. Every camera value is the sensor's (read-only properties below), defined once there."""
 
-    roi_px: tuple = (128, 128)
-    pixel_size_m: float = 100e-9
-    bit_depth: int = 16
-    gain_e_per_adu: float = 0.5
-    offset_adu: float = 100.0
-    read_noise_e: float = 1.6
-    saturation_adu: float = 60100.0  # full well 30000 e- at 0.5 e-/ADU plus the offset
+    sensor: SensorGeometry = SensorGeometry()
+    roi_px: tuple | None = None  # rows, cols of the frames tracked (the z model's ROI); None: the sensor's tracking ROI
     bin_width_px: float = 0.25
     min_background_e: float = 300.0  # darker than this: LOST
     max_saturated_fraction: float = 0.0  # any clipped pixel makes the frame unusable
@@ -58,9 +60,13 @@ class TrackerConfig:
     lateral_half_width_px: float = 32.0  # the next ones the 65 x 65 pixels about the centre (inner rings; docs/tracking.md)
 
     def __post_init__(self) -> None:
-        mono_format(self.bit_depth)  # ValueError unless 8 or 16
-        for name in ("pixel_size_m", "gain_e_per_adu", "bin_width_px", "saturation_adu", "first_step_half_width_px",
-                     "lateral_half_width_px", "threshold_scale"):
+        if not isinstance(self.sensor, SensorGeometry):
+            raise ValueError(f"TrackerConfig.sensor must be a SensorGeometry, got {type(self.sensor).__name__}")
+        roi = self.sensor.roi_px if self.roi_px is None else tuple(self.roi_px)
+        if len(roi) != 2 or any(int(v) != v for v in roi) or int(roi[0]) < 32 or int(roi[1]) < 32:
+            raise ValueError(f"roi_px must be two integers of at least 32 (rows, cols), got {self.roi_px!r}")
+        object.__setattr__(self, "roi_px", (int(roi[0]), int(roi[1])))
+        for name in ("bin_width_px", "first_step_half_width_px", "lateral_half_width_px", "threshold_scale"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"TrackerConfig.{name} must be finite and positive, got {value!r}")
@@ -70,16 +76,24 @@ class TrackerConfig:
                 raise ValueError(f"TrackerConfig.{name} must be None (the z model's) or finite and positive, got {value!r}")
         if int(self.max_iterations) < 1:
             raise ValueError(f"TrackerConfig.max_iterations must be at least 1, got {self.max_iterations!r}")
-        if int(self.roi_px[0]) < 32 or int(self.roi_px[1]) < 32:
-            raise ValueError(f"roi_px must be at least 32 x 32, got {self.roi_px!r}")
+        if int(self.min_bead_bins) < 1:
+            raise ValueError(f"TrackerConfig.min_bead_bins must be at least 1, got {self.min_bead_bins!r}")
+        for name in ("min_background_e", "edge_margin_px", "detection_sigma"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"TrackerConfig.{name} must be finite and non-negative, got {value!r}")
+        if not 0 <= self.max_saturated_fraction <= 1:
+            raise ValueError(f"TrackerConfig.max_saturated_fraction must be in [0, 1], got {self.max_saturated_fraction!r}")
 
-    @property
-    def dtype(self) -> type:
-        return mono_format(self.bit_depth)[1]
-
-    @property
-    def encoding(self) -> str:
-        return mono_format(self.bit_depth)[0]
+    # The camera, read from the sensor (one definition: sensor_geometry.SensorGeometry).
+    pixel_size_m = _from_sensor("pixel_size_m")
+    bit_depth = _from_sensor("bit_depth")
+    gain_e_per_adu = _from_sensor("gain_e_per_adu")
+    offset_adu = _from_sensor("offset_adu")
+    read_noise_e = _from_sensor("read_noise_e")
+    saturation_adu = _from_sensor("saturation_adu")
+    dtype = _from_sensor("dtype")
+    encoding = _from_sensor("encoding")
 
     @property
     def extra_variance_e2(self) -> float:
@@ -112,17 +126,6 @@ class LateralResult:
 
 def lost(reason: str, **values) -> TrackResult:
     return TrackResult(TrackStatus.LOST, reason=reason, **values)
-
-
-def binned_4x4(image: np.ndarray) -> np.ndarray:
-    """Means of 4 x 4 pixel blocks (a remainder of rows or columns left out).
-
-    Sums of 4 rows, then of every 4th column: 10x faster than
-    reshape(rows // 4, 4, cols // 4, 4).mean(axis=(1, 3)).
-    """
-    rows, cols = image.shape[0] // 4 * 4, image.shape[1] // 4 * 4
-    quads = image[:rows, :cols].reshape(rows // 4, 4, cols).sum(axis=1)
-    return (quads[:, 0::4] + quads[:, 1::4] + quads[:, 2::4] + quads[:, 3::4]) * (1.0 / 16)
 
 
 def median(values: np.ndarray) -> float:
@@ -170,15 +173,15 @@ class Tracker:
             return lost(f"wrong encoding: expected {c.encoding} ({np.dtype(c.dtype).name})")
         if frame.shape != (int(c.roi_px[0]), int(c.roi_px[1])):
             return lost(f"wrong size {getattr(frame, 'shape', None)}, expected {tuple(c.roi_px)}")
-        if np.count_nonzero(frame >= self._saturated_adu) > c.max_saturated_fraction * frame.size:
+        image, binned, saturated = radial_kernels.photoelectrons(frame, c.gain_e_per_adu, c.offset_adu * c.gain_e_per_adu,
+                                                                 self._saturated_adu)
+        if saturated > c.max_saturated_fraction * frame.size:
             return lost("saturated pixels")
-        image = frame * PIXEL_DTYPE(c.gain_e_per_adu) - PIXEL_DTYPE(c.offset_adu * c.gain_e_per_adu)  # photoelectrons
         rows, cols = frame.shape
-        binned = binned_4x4(image)
         background = median(binned)
         if not background >= c.min_background_e:
             return lost(f"too dark (background {background:.0f} e-)")
-        pixel_std = np.sqrt(background + c.extra_variance_e2)
+        pixel_std = math.sqrt(background + c.extra_variance_e2)
         significant = np.count_nonzero(np.abs(binned - background) > c.detection_sigma * pixel_std / 4)
         if significant < c.min_bead_bins:
             return lost("no bead")
@@ -190,7 +193,7 @@ class Tracker:
         row, col = fit.centre_rc
         m = c.edge_margin_px
         values = dict(lateral_chi2=fit.chi2, centre_rc=fit.centre_rc)
-        if not fit.converged or not (np.isfinite(row) and np.isfinite(col)):
+        if not fit.converged or not (math.isfinite(row) and math.isfinite(col)):
             return lost("lateral fit did not converge", **values)
         if not (m <= row <= rows - 1 - m and m <= col <= cols - 1 - m):
             return lost("bead at the edge of the ROI", **values)

@@ -8,11 +8,7 @@ from .tracker import TrackerConfig
 
 def tracker_config(sensor: SensorGeometry, roi_px=None, **thresholds) -> TrackerConfig:
     """TrackerConfig of this sensor (ROI default: the sensor's tracking ROI; thresholds, e.g. bin_width_px, passed on)."""
-    roi = sensor.roi_px if roi_px is None else (int(roi_px[0]), int(roi_px[1]))
-    return TrackerConfig(roi_px=tuple(roi), pixel_size_m=sensor.pixel_size_m, bit_depth=sensor.bit_depth,
-                         gain_e_per_adu=sensor.gain_e_per_adu, offset_adu=sensor.offset_adu, read_noise_e=sensor.read_noise_e,
-                         saturation_adu=sensor.saturation_adu, **thresholds)
-
+    return TrackerConfig(sensor=sensor, roi_px=None if roi_px is None else (int(roi_px[0]), int(roi_px[1])), **thresholds)
 
 Z_MARGIN_M = 0.3e-6
 """Setpoints stay this far inside the z model's range: about 5 stds of the held bead's z, so that its frames are not OUT_OF_RANGE."""

@@ -58,7 +58,7 @@ from hexapole_control.ros_diagnostics import OK, WARN, NodeDiagnostics  # noqa: 
 from .bead_search import find_bead_rc  # noqa: E402
 from .image_messages import ImageWindow, image_window  # noqa: E402
 from .sensor_geometry import Roi, sensor_from_parameters, sensor_parameter_defaults  # noqa: E402
-from .tracker import LateralResult, TrackResult, TrackStatus, Tracker  # noqa: E402
+from .tracker import LateralResult, TrackResult, TrackStatus, Tracker, TrackerConfig  # noqa: E402
 from .tracker_geometry import tracker_config  # noqa: E402
 from .z_model import ZModel  # noqa: E402
 
@@ -68,6 +68,8 @@ STATUS = {TrackStatus.TRACKING: BeadPosition.STATUS_TRACKING, TrackStatus.LOST: 
 ENCODINGS = {"mono16": np.dtype("<u2"), "mono8": np.dtype("u1")}
 
 SENSOR_DEFAULTS, SENSOR_DESCRIPTIONS = sensor_parameter_defaults()
+FRAME_CHECKS = ("min_background_e", "max_saturated_fraction", "detection_sigma", "min_bead_bins", "edge_margin_px", "max_iterations")
+"""TrackerConfig fields that decide LOST before any fit, and the fit's step limit: node parameters with TrackerConfig's defaults."""
 DEFAULTS = {
     "z_model_file": "",
     "lateral_only": False,
@@ -80,6 +82,7 @@ DEFAULTS = {
     "max_z_chi2": 0.0,
     "threshold_scale": 1.0,
     "weight_by_calibrated_spread": False,
+    **{name: getattr(TrackerConfig(), name) for name in FRAME_CHECKS},  # TrackerConfig's defaults, defined there
 }
 DESCRIPTIONS = {
     "z_model_file": "z model (.npz from scripts/calibrate-z); required unless lateral_only",
@@ -97,6 +100,12 @@ DESCRIPTIONS = {
     "threshold_scale": "multiplies the z model's thresholds (1: as calibrated)",
     "weight_by_calibrated_spread": "z fit: down-weight the bins the calibration found spread (images with non-radial structure; "
                                    "costs precision on a radially symmetric bead)",
+    "min_background_e": "LOST ('too dark') when the median of the frame's 4 x 4 blocks is below this, photoelectrons",
+    "max_saturated_fraction": "LOST ('saturated pixels') when more than this fraction of the pixels is at the full well (0: any)",
+    "detection_sigma": "a 4 x 4 block is part of a bead when it differs from the background by this many noise stds",
+    "min_bead_bins": "LOST ('no bead') with fewer such blocks",
+    "edge_margin_px": "LOST ('bead at the edge of the ROI') when the centre is nearer the ROI's edge than this, pixels",
+    "max_iterations": "lateral Gauss-Newton steps at most (the fit stops earlier when converged)",
 }
 
 
@@ -119,10 +128,12 @@ def load_tracker(params: dict) -> Tracker:
 
 
 def acceptance_thresholds(params: dict) -> dict:
-    """TrackerConfig's acceptance fields from the node parameters (a limit of 0: the z model's, measured by its calibration)."""
+    """TrackerConfig's acceptance and frame-check fields from the node parameters (a limit of 0: the z model's, measured by
+    its calibration); TrackerConfig refuses values out of range (ValueError)."""
     fixed = {name: float(params[name]) if float(params[name]) > 0 else None for name in ("max_lateral_chi2", "max_z_chi2")}
+    checks = {name: type(DEFAULTS[name])(params[name]) for name in FRAME_CHECKS}
     return {**fixed, "threshold_scale": float(params["threshold_scale"]),
-            "weight_by_calibrated_spread": bool(params["weight_by_calibrated_spread"])}
+            "weight_by_calibrated_spread": bool(params["weight_by_calibrated_spread"]), **checks}
 
 
 def image_to_array(msg: Image, expected_encoding: str) -> np.ndarray | None:

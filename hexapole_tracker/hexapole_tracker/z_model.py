@@ -16,8 +16,9 @@ of range, never as a z.
 Speed (docs/tracking.md "Latency"): everything per frame works on the valid
 bins only, with the knots' profiles, their squares and the spline
 coefficients of every segment precomputed as contiguous arrays; bins with too
-few pixels in this frame get weight 0 instead of being cut out. One spline
-evaluation (value and slope of every bin) is one small matrix product.
+few pixels in this frame get weight 0 instead of being cut out. The grid
+search is two matrix-vector products; the Gauss-Newton steps are one compiled
+loop over the bins (numba, _newton_z).
 
 Acceptance thresholds (format version 2): the calibration measures, per knot,
 the residuals of its own frames (the lateral misfit per pixel of the
@@ -43,6 +44,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 from scipy.interpolate import CubicSpline
 
 FORMAT_VERSION = 2
@@ -196,33 +198,13 @@ class ZModel:
             if left + right > 0:
                 z += 0.5 * (left - right) / (left + right) * (0.5 * (self._knot_list[k + 1] - self._knot_list[k - 1]))
         lo, hi = self.range_m
-        spacing = self._spacing
-        sigma_z = float("nan")
-        for _ in range(self.newton_iterations):
-            s, ds = self.evaluate(z)
-            r = p - scale * s
-            jacobian = np.array([s, scale * ds])  # d model / d (A, z)
-            jw = jacobian * w
-            (a11, a12), (_, a22) = jw @ jacobian.T
-            b1, b2 = jw @ r
-            det = a11 * a22 - a12 * a12
-            if not (np.isfinite(det) and det > 0):
-                break
-            sigma_z = float(np.sqrt(a11 / det))
-            d_scale, d_z = (a22 * b1 - a12 * b2) / det, (a11 * b2 - a12 * b1) / det
-            d_z = float(min(max(d_z, -spacing), spacing))
-            scale += float(d_scale)
-            z_new = min(max(z + d_z, lo), hi)
-            done = abs(z_new - z) < self.tolerance_m
-            z = z_new
-            if done:
-                break
-        s, _ = self.evaluate(z)
-        residual = p - scale * s
+        z, scale, sigma_z = _newton_z(p, w, self._coefficients, self.z_m, z, scale, lo, hi, self._spacing,
+                                      self.newton_iterations, self.tolerance_m)
+        residual = p - scale * self.evaluate(z)[0]
         if self._bin_variance is not None:  # misfit against the shot noise plus the spread the calibration measured at this z
             w = np.where(use, 1.0 / (shot + self._bin_variance[self.knot_index(z)]), 0.0)
         chi2 = float(residual * w @ residual / max(n - 2, 1))
-        edge = 1e-3 * spacing
+        edge = 1e-3 * self._spacing
         in_range = bool(lo + edge < z < hi - edge and np.isfinite(z) and np.isfinite(scale) and scale > 0)
         return ZMatch(z if in_range else float("nan"), scale, chi2, in_range, sigma_z)
 
@@ -294,3 +276,41 @@ def read_metadata(path) -> dict:
     """The metadata saved with a z model ({} when there is none)."""
     with np.load(Path(path), allow_pickle=False) as data:
         return json.loads(str(data["metadata_json"])) if "metadata_json" in data.files else {}
+
+
+@njit(cache=True, nogil=True)
+def _newton_z(p, w, coefficients, knots_z, z, scale, lo, hi, spacing, iterations, tolerance_m):
+    """Gauss-Newton on (A, z) of min sum_b w_b (p_b - A S_b(z))^2 from (scale, z) (ZModel.match; compiled: a few
+    passes over the bins instead of a dozen numpy calls per step). coefficients (K - 1, 4, V): the spline per segment.
+    Steps in z are limited to +-spacing, z to [lo, hi]; stops after a z step below tolerance_m. Returns (z, A, sigma_z)."""
+    sigma_z = np.nan
+    segments = knots_z.size - 1
+    for _ in range(iterations):
+        k = min(max(np.searchsorted(knots_z, z, side="right") - 1, 0), segments - 1)
+        t = z - knots_z[k]
+        c = coefficients[k]
+        a11 = a12 = a22 = b1 = b2 = 0.0
+        for b in range(p.size):
+            s = ((c[0, b] * t + c[1, b]) * t + c[2, b]) * t + c[3, b]
+            ds = (3.0 * c[0, b] * t + 2.0 * c[1, b]) * t + c[2, b]
+            r = p[b] - scale * s
+            j2 = scale * ds
+            ws, wj2 = w[b] * s, w[b] * j2
+            a11 += ws * s
+            a12 += ws * j2
+            a22 += wj2 * j2
+            b1 += ws * r
+            b2 += wj2 * r
+        det = a11 * a22 - a12 * a12
+        if not (np.isfinite(det) and det > 0):
+            break
+        sigma_z = np.sqrt(a11 / det)
+        d_scale, d_z = (a22 * b1 - a12 * b2) / det, (a11 * b2 - a12 * b1) / det
+        d_z = min(max(d_z, -spacing), spacing)
+        scale += d_scale
+        z_new = min(max(z + d_z, lo), hi)
+        done = abs(z_new - z) < tolerance_m
+        z = z_new
+        if done:
+            break
+    return z, scale, sigma_z

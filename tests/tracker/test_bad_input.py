@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from hexapole_tracker.sensor_geometry import SensorGeometry
 from hexapole_tracker.tracker import Tracker, TrackerConfig, TrackStatus
 from hexapole_tracker.z_model import ZModel
 
@@ -86,7 +87,7 @@ def test_corrupt_or_mismatched_z_model(tmp_path, z_model):
     with pytest.raises(ValueError, match="roi"):
         Tracker(TrackerConfig(roi_px=(96, 96)), z_model)
     with pytest.raises(ValueError, match="pixel size"):
-        Tracker(TrackerConfig(pixel_size_m=108e-9), z_model)
+        Tracker(TrackerConfig(SensorGeometry(pixel_size_m=108e-9)), z_model)
 
 
 def test_tracker_defaults_describe_the_simulated_camera(camera):
@@ -95,3 +96,12 @@ def test_tracker_defaults_describe_the_simulated_camera(camera):
         tuple(c.roi_px), c.pixel_size_m, c.bit_depth, c.gain_e_per_adu, c.offset_adu, c.read_noise_e)
     assert t.saturation_adu == c.full_well_e / c.gain_e_per_adu + c.offset_adu
     assert t.encoding == c.encoding
+    assert t.sensor == c.sensor  # one camera description: the simulator's SensorGeometry is the tracker's
+
+
+def test_tracker_config_refuses_what_is_not_a_camera_and_roi():
+    with pytest.raises(ValueError, match="SensorGeometry"):
+        TrackerConfig(sensor=(2048, 2048))
+    with pytest.raises(ValueError, match="at least 32"):
+        TrackerConfig(roi_px=(16, 128))
+    assert TrackerConfig(SensorGeometry(roi_px=(96, 96))).roi_px == (96, 96)  # the sensor's tracking ROI unless given

@@ -27,9 +27,9 @@ def test_naive_centroid_is_biased_and_the_refinement_is_not(camera):
 def test_radial_profile_of_a_radial_function():
     profiler = RadialProfiler((64, 64), 0.25)
     centre = (31.3, 32.7)
-    geometry = profiler.geometry(centre)
-    image = 3.0 + 2.0 * geometry.r_px  # linear in r: each bin is a weighted mean of radii within one bin width
-    values, counts = profiler.profile(image, geometry)
+    r_px = np.hypot(*np.meshgrid(np.arange(64) - centre[0], np.arange(64) - centre[1], indexing="ij"))
+    image = 3.0 + 2.0 * r_px  # linear in r: each bin is a weighted mean of radii within one bin width
+    values, counts = profiler.profile(image, centre)
     filled = counts > 0.5
     np.testing.assert_allclose(values[filled], 3.0 + 2.0 * profiler.radii_px[filled], rtol=0, atol=2.0 * 0.25)
     assert np.isclose(counts.sum(), 64 * 64)
@@ -48,9 +48,9 @@ def test_fisher_information_of_a_gaussian_spot():
 
 
 def test_profile_is_the_linear_splat_of_the_pixels():
-    """The bincount formula of RadialProfiler.profile equals splatting each pixel by hand: (1 - f) to bin i, f to bin i + 1."""
+    """RadialProfiler.profile (the compiled loop) equals splatting each pixel by hand: (1 - f) to bin i, f to bin i + 1;
+    over a window, the same for the window's pixels alone."""
     profiler = RadialProfiler((40, 48), 0.25)
-    geometry = profiler.geometry((19.37, 23.81))
     image = np.random.default_rng(5).uniform(100.0, 9000.0, 40 * 48)
     sums, counts = np.zeros(profiler.n_bins), np.zeros(profiler.n_bins)
     r = np.hypot(*np.meshgrid(np.arange(40) - 19.37, np.arange(48) - 23.81, indexing="ij")).ravel() / 0.25
@@ -59,12 +59,23 @@ def test_profile_is_the_linear_splat_of_the_pixels():
     np.add.at(sums, i + 1, f * image)
     np.add.at(counts, i, 1 - f)
     np.add.at(counts, i + 1, f)
-    values, got_counts = profiler.profile(image, geometry)
-    np.testing.assert_allclose(got_counts, counts, rtol=0, atol=1e-4)  # float32 distances: weights to 1e-5
+    values, got_counts = profiler.profile(image, (19.37, 23.81))
+    np.testing.assert_allclose(got_counts, counts, rtol=0, atol=1e-9)
     filled = counts > 0.5
-    np.testing.assert_allclose(values[filled], sums[filled] / counts[filled], rtol=2e-5)
-    model, _ = profiler.interpolate(values, geometry)
-    np.testing.assert_allclose(model, (values[i] * (1 - f) + values[i + 1] * f), rtol=2e-5)
+    np.testing.assert_allclose(values[filled], sums[filled] / counts[filled], rtol=1e-12)
+    window = (5, 30, 11, 40)
+    inside = np.zeros((40, 48), dtype=bool)
+    inside[5:30, 11:40] = True
+    sums, counts = np.zeros(profiler.n_bins), np.zeros(profiler.n_bins)
+    keep = inside.ravel()
+    np.add.at(sums, i[keep], (1 - f[keep]) * image[keep])
+    np.add.at(sums, i[keep] + 1, f[keep] * image[keep])
+    np.add.at(counts, i[keep], 1 - f[keep])
+    np.add.at(counts, i[keep] + 1, f[keep])
+    values, got_counts = profiler.profile(image, (19.37, 23.81), window)
+    np.testing.assert_allclose(got_counts, counts, rtol=0, atol=1e-9)
+    filled = counts > 0.5
+    np.testing.assert_allclose(values[filled], sums[filled] / counts[filled], rtol=1e-12)
 
 
 @pytest.mark.parametrize("z", [-9e-6, 0.0, 3.5e-6, 9e-6])

@@ -63,3 +63,19 @@ def test_threshold_parameters_default_to_the_model_s_values(model_file, z_model)
     assert load_tracker(dict(DEFAULTS, z_model_file=str(model_file), threshold_scale=1.5)).thresholds_at(z) == (
         1.5 * stored[0], 1.5 * stored[1])
     assert load_tracker(dict(DEFAULTS, z_model_file=str(model_file), weight_by_calibrated_spread=True)).config.weight_by_calibrated_spread
+
+
+def test_frame_check_thresholds_are_node_parameters(model_file, camera):
+    """Every threshold that makes a frame LOST before the fits is a node parameter (TrackerConfig's default); a frame that
+    passes with the defaults is LOST as too dark once min_background_e is above its background; out-of-range values are refused."""
+    frame = camera.sample_frame(camera.expected_image_e([20e-9, -30e-9, 1e-6]), np.random.default_rng(2))
+    assert load_tracker(dict(DEFAULTS, z_model_file=str(model_file))).track(frame).status.name == "TRACKING"
+    darker = load_tracker(dict(DEFAULTS, z_model_file=str(model_file), min_background_e=10 * camera.config.background_e))
+    assert darker.config.min_background_e == 10 * camera.config.background_e
+    result = darker.track(frame)
+    assert result.status.name == "LOST" and "too dark" in result.reason
+    assert load_tracker(dict(DEFAULTS, z_model_file=str(model_file), edge_margin_px=12.0, max_iterations=5)).config.max_iterations == 5
+    with pytest.raises(ValueError, match="max_saturated_fraction"):
+        load_tracker(dict(DEFAULTS, z_model_file=str(model_file), max_saturated_fraction=1.5))
+    with pytest.raises(ValueError, match="min_bead_bins"):
+        load_tracker(dict(DEFAULTS, z_model_file=str(model_file), min_bead_bins=0))

@@ -1,0 +1,189 @@
+"""Compiled per-pixel loops of the tracker (numba): the radial profile by linear splat, one symmetric
+Gauss-Newton step, and the nearest-bin radius vector with its sigma clipping.
+
+Why compiled (docs/tracking.md "Latency"): each of these walks the pixels of the ROI once or twice,
+doing a dozen arithmetic operations per pixel. As numpy expressions every operation is a pass over
+the whole ROI with a temporary array (about 20 passes per lateral step), and at 64-128 px the call
+overhead and memory traffic of those passes, not the arithmetic, set the time. One loop per pass,
+in float64, with no temporaries, does the same arithmetic 3-6x faster.
+
+The formulas are those of radial_profile.py and centroid.py (where they are documented); these
+functions only evaluate them. Radii of the linear splat are clamped to [1e-6 px, (n_bins - 2) h]
+(1 / r finite for a pixel on the centre; every pixel has a next bin). Compiled on first use and
+cached on disk (numba's cache=True, beside the module), so a process after the first starts in
+milliseconds.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+CACHE = True
+
+
+@njit(cache=CACHE, nogil=True)
+def _splat(image, r0, r1, c0, c1, centre_r, centre_c, h, n_bins, scaled):
+    """(values, counts) of the linear splat (splat_profile); scaled[row - r0, col - c0] receives r / h of each pixel (clamped)."""
+    sums = np.zeros(n_bins)
+    counts = np.zeros(n_bins)
+    lo, hi = 1e-6 / h, n_bins - 2.0
+    inv_h = 1.0 / h
+    for row in range(r0, r1):
+        dy = (row - centre_r) * inv_h
+        dy2 = dy * dy
+        line = scaled[row - r0]
+        for col in range(c0, c1):
+            dx = (col - centre_c) * inv_h
+            line[col - c0] = math.sqrt(dy2 + dx * dx)
+        for col in range(c0, c1):
+            s = min(max(line[col - c0], lo), hi)
+            line[col - c0] = s
+            i = int(s)
+            f = s - i
+            v = float(image[row, col])
+            fv = f * v
+            sums[i] += v - fv
+            sums[i + 1] += fv
+            counts[i] += 1.0 - f
+            counts[i + 1] += f
+    values = np.zeros(n_bins)
+    for b in range(n_bins):
+        if counts[b] > 1e-9:
+            values[b] = sums[b] / counts[b]
+    return values, counts
+
+
+@njit(cache=CACHE, nogil=True)
+def splat_profile(image, r0, r1, c0, c1, centre_r, centre_c, h, n_bins):
+    """(values, counts) per bin of the pixels image[r0:r1, c0:c1] about (centre_r, centre_c) px: linear splat.
+
+    A pixel at r = (i + f) h gives (1 - f) of itself to bin i and f to bin i + 1; a value is the
+    weighted mean of its bin (0 where the counts are at most 1e-9)."""
+    return _splat(image, r0, r1, c0, c1, centre_r, centre_c, h, n_bins, np.empty((r1 - r0, c1 - c0)))
+
+
+@njit(cache=CACHE, nogil=True)
+def symmetric_step(image, r0, r1, c0, c1, centre_r, centre_c, h, n_bins, extra_variance_e2, robust_k):
+    """One Gauss-Newton step of the symmetric refinement over the pixels image[r0:r1, c0:c1] (centroid.refine_symmetric).
+
+    The model is the block's own radial profile about the centre (splat_profile), interpolated back
+    onto each pixel with its slope; weights 1 / (max(model, 0) + extra_variance_e2), Huber-limited at
+    robust_k noise stds when robust_k > 0. Returns (a11, a12, a22, b1, b2, misfit, pixels): the
+    normal equations of the centre (row, col) (A (d_row, d_col) = -b) and the sum of weighted
+    squared residuals."""
+    scaled = np.empty((r1 - r0, c1 - c0))
+    values, _ = _splat(image, r0, r1, c0, c1, centre_r, centre_c, h, n_bins, scaled)
+    k2 = robust_k * robust_k
+    q_factor = 1.0 / (h * h)  # slope / r = (step / h) / (s h)
+    a11 = a12 = a22 = b1 = b2 = misfit = 0.0
+    for row in range(r0, r1):
+        dy = row - centre_r
+        line = scaled[row - r0]
+        s_ww = s_wx = s_wxx = s_r = s_rx = 0.0  # this row's sums of w q^2 (1, dx, dx^2) and w q residual (1, dx)
+        for col in range(c0, c1):
+            dx = col - centre_c
+            s = line[col - c0]
+            i = int(s)
+            step = values[i + 1] - values[i]
+            model = values[i] + (s - i) * step
+            weight = 1.0 / (max(model, 0.0) + extra_variance_e2)
+            residual = float(image[row, col]) - model
+            z2 = residual * residual * weight
+            if robust_k > 0.0 and z2 > k2:
+                weight *= robust_k / math.sqrt(z2)
+            q = step * q_factor / s
+            wq = weight * q
+            wqq = wq * q
+            s_ww += wqq
+            s_wx += wqq * dx
+            s_wxx += wqq * dx * dx
+            s_r += wq * residual
+            s_rx += wq * residual * dx
+            misfit += weight * residual * residual
+        a11 += s_ww * dy * dy
+        a12 += s_wx * dy
+        a22 += s_wxx
+        b1 += s_r * dy
+        b2 += s_rx
+    return a11, a12, a22, b1, b2, misfit, (r1 - r0) * (c1 - c0)
+
+
+@njit(cache=CACHE, nogil=True)
+def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_variance_e2):
+    """(values, counts) per bin over the whole image about (centre_r, centre_c) px, each pixel in the bin round(r / h).
+
+    clip_sigma > 0: one pass of sigma clipping, pixels beyond clip_sigma * sqrt(max(value, 0) +
+    extra_variance_e2) of their bin's mean left out and the bins recomputed (RadialProfiler.radius_vector)."""
+    rows, cols = image.shape
+    index = np.empty((rows, cols), dtype=np.int32)
+    sums = np.zeros(n_bins)
+    counts = np.zeros(n_bins)
+    inv_h = 1.0 / h
+    top = n_bins - 1
+    for row in range(rows):
+        dy = (row - centre_r) * inv_h
+        dy2 = dy * dy
+        for col in range(cols):
+            dx = (col - centre_c) * inv_h
+            i = min(int(math.sqrt(dy2 + dx * dx) + 0.5), top)
+            index[row, col] = i
+            sums[i] += image[row, col]
+            counts[i] += 1.0
+    values = np.zeros(n_bins)
+    for b in range(n_bins):
+        if counts[b] > 0:
+            values[b] = sums[b] / counts[b]
+    if not clip_sigma > 0:
+        return values, counts
+    limit = np.empty(n_bins)
+    for b in range(n_bins):
+        limit[b] = clip_sigma * math.sqrt(max(values[b], 0.0) + extra_variance_e2)
+    kept_sums = np.zeros(n_bins)
+    kept_counts = np.zeros(n_bins)
+    left_out = 0
+    for row in range(rows):
+        for col in range(cols):
+            i = index[row, col]
+            v = float(image[row, col])
+            if abs(v - values[i]) <= limit[i]:
+                kept_sums[i] += v
+                kept_counts[i] += 1.0
+            else:
+                left_out += 1
+    if left_out == 0:
+        return values, counts
+    kept = np.zeros(n_bins)
+    for b in range(n_bins):
+        if kept_counts[b] > 0:
+            kept[b] = kept_sums[b] / kept_counts[b]
+    return kept, kept_counts
+
+
+@njit(cache=CACHE, nogil=True)
+def photoelectrons(frame, gain_e_per_adu, offset_e, saturated_adu):
+    """(image, binned, saturated) of a raw frame in one pass: image = frame * gain - offset_e (float32,
+    photoelectrons), binned the means of its 4 x 4 pixel blocks (a remainder of rows or columns left
+    out), saturated the number of pixels at or above saturated_adu."""
+    rows, cols = frame.shape
+    image = np.empty((rows, cols), dtype=np.float32)
+    binned = np.zeros((rows // 4, cols // 4), dtype=np.float32)
+    gain, offset = np.float32(gain_e_per_adu), np.float32(offset_e)
+    saturated = 0
+    for row in range(rows):
+        block_row = binned[min(row // 4, rows // 4 - 1)]
+        use = row < rows // 4 * 4
+        for col in range(cols):
+            raw = frame[row, col]
+            if raw >= saturated_adu:
+                saturated += 1
+            e = np.float32(raw) * gain - offset
+            image[row, col] = e
+            if use and col < cols // 4 * 4:
+                block_row[col // 4] += e
+    for r in range(rows // 4):
+        for c in range(cols // 4):
+            binned[r, c] *= np.float32(1.0 / 16)
+    return image, binned, saturated
