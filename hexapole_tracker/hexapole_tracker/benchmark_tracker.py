@@ -257,6 +257,7 @@ class RoiResult:
     calibration_s: float
     render_ms: dict = field(default_factory=dict)  # label -> per-call ms
     latency_ms: dict = field(default_factory=dict)  # tracker name -> per-frame ms (static frames)
+    cpu_ms: dict = field(default_factory=dict)  # the same calls' CPU time of the thread, ms (without the waits for a core)
     static: dict = field(default_factory=dict)  # tracker name -> (Z, N, 3) estimates
     crb_m: np.ndarray | None = None  # (Z, 3)
     accuracy_error_m: dict = field(default_factory=dict)  # tracker name -> (M, 3)
@@ -348,14 +349,17 @@ def run_roi(roi: int, args, magtrack, trackpy, rng, baseline=None) -> RoiResult:
         peer.track(frames_by_z[0][0])
     peers[0].statuses.clear()
     times = {peer.name: [] for peer in peers}
+    cpu = {peer.name: [] for peer in peers}
     estimates = {peer.name: np.full((len(PRECISION_Z_M), args.frames, 3), np.nan) for peer in peers}
     for i, frames in enumerate(frames_by_z):
         for j, frame in enumerate(frames):
             for peer in peers:
-                t = time.perf_counter()
+                c, t = time.thread_time(), time.perf_counter()
                 estimates[peer.name][i, j] = peer.track(frame)
                 times[peer.name].append(time.perf_counter() - t)
+                cpu[peer.name].append(time.thread_time() - c)
     result.latency_ms = {k: np.array(v) * 1e3 for k, v in times.items()}
+    result.cpu_ms = {k: np.array(v) * 1e3 for k, v in cpu.items()}
     result.static = estimates
     result.statuses["static"] = dict(peers[0].statuses)
 
@@ -418,11 +422,12 @@ def _report(results: list[RoiResult], args, notes: list[str], started: str, load
                 print(f"| {r.roi} | {label} | {np.median(ms):.2f} | {_p(ms, 99):.2f} |")
 
     print("\n### Tracker latency per single frame (Tracker.track, ms; static-bead frames at every z)\n")
-    print("| ROI (px) | frames | median | p99 | statuses |")
-    print("| --- | --- | --- | --- | --- |")
+    print("| ROI (px) | frames | median | p99 | median CPU time | statuses |")
+    print("| --- | --- | --- | --- | --- | --- |")
     for r in results:
         ms = r.latency_ms[OursPeer.name]
-        print(f"| {r.roi} | {ms.size} | {np.median(ms):.3f} | {_p(ms, 99):.3f} | {r.statuses['static']} |")
+        print(f"| {r.roi} | {ms.size} | {np.median(ms):.3f} | {_p(ms, 99):.3f} | {np.median(r.cpu_ms[OursPeer.name]):.3f} | "
+              f"{r.statuses['static']} |")
 
     print("\n### Precision of a static bead over the Cramer-Rao bound (Tracker.track)\n")
     print(f"Bead at ({STATIC_XY_M[0]*1e9:.0f}, {STATIC_XY_M[1]*1e9:.0f}) nm; sample std of {args.frames} frames per z "
@@ -491,12 +496,14 @@ def before_after(results: list[RoiResult]) -> None:
     names = list(results[0].latency_ms)
     before = next(n for n in names if n.startswith("before"))
     print("\n### Before and after (Tracker.track, the same frames, interleaved)\n")
-    print("| ROI (px) | before median (ms) | after median (ms) | after / before | std / CRB before (x, y, z) | after (x, y, z) |")
-    print("| --- | --- | --- | --- | --- | --- |")
+    print("| ROI (px) | before median (ms) | after median (ms) | after / before | CPU time before / after (ms) | "
+          "std / CRB before (x, y, z) | after (x, y, z) |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
     for r in results:
         b, a = np.median(r.latency_ms[before]), np.median(r.latency_ms[OursPeer.name])
+        cpu = f"{np.median(r.cpu_ms[before]):.3f} / {np.median(r.cpu_ms[OursPeer.name]):.3f}"
         ratio = {n: np.nanmedian(np.nanstd(r.static[n], axis=1, ddof=1) / r.crb_m, axis=0) for n in (before, OursPeer.name)}
-        print(f"| {r.roi} | {b:.3f} | {a:.3f} | {a / b:.2f} | " + ", ".join(_fmt(v) for v in ratio[before]) + " | "
+        print(f"| {r.roi} | {b:.3f} | {a:.3f} | {a / b:.2f} | {cpu} | " + ", ".join(_fmt(v) for v in ratio[before]) + " | "
               + ", ".join(_fmt(v) for v in ratio[OursPeer.name]) + " |")
 
 
