@@ -30,13 +30,13 @@ POSITIONS_PER_STEP, FRAMES_PER_POSITION = 4, 2
 N_TRACK, N_BEYOND = 100, 12
 
 KNOWN_GAPS = {
-    ("ring_modulation_4", False): "z RMS 18 nm (> 10): the few pixels near r = 0 do not average the angular structure "
-                                  "out (astigmatism and the 8-fold modulation pass here, but measured 10.7-11.2 nm z RMS "
-                                  "on other samples: borderline)",
-    ("dust_and_hot_pixels", False): "z RMS 12 nm (> 10): dust under the bead's inner rings moves the radius vector with "
+    ("ring_modulation_4", False): "97/100 TRACKING, z RMS 19.7 nm (> 10): the few pixels near r = 0 do not average the "
+                                  "angular structure out (weight_by_calibrated_spread: 100/100, 5.2 nm, but it costs a plain "
+                                  "bead's z precision, up to 1.4-1.5 x CRB at z = +4.5 um)",
+    ("dust_and_hot_pixels", False): "z RMS 11.2 nm (> 10): dust under the bead's inner rings moves the radius vector with "
                                     "the lateral position",
-    ("second_bead", False): "a second bead 8.5 um away whose rings overlap the tracked bead's at large |z|: 10 % LOST, "
-                            "false z matches (z RMS 35 nm)",
+    ("second_bead", False): "a second bead 8.5 um away whose rings overlap the tracked bead's at large |z|: 83/100 TRACKING, "
+                            "false z matches (z RMS 51 nm)",
 }
 SPREAD_WEIGHTED = ("astigmatism", "ring_modulation_4", "ring_modulation_8")
 
