@@ -184,6 +184,10 @@ def test_bad_stacks_are_refused_with_the_file_and_the_problem(tmp_path, small_st
     refused(capsys, ["--from-stack", str(tagged), "--z-start-m=-1e-6", "--z-step-m=4e-7", "-o", out], "130.0 nm", "100.0 nm")
     bag_of(tmp_path / "no_stage", [cv2.imreadmulti(str(small_stack), flags=cv2.IMREAD_UNCHANGED)[1][0]])
     refused(capsys, ["--from-stack", str(tmp_path / "no_stage"), "-o", out], "no_stage", "/hexapole/stage/state")
+    refused(capsys, ["--from-stack", str(tmp_path / "no_stage"), "--image-topic", "/other/image_raw", "-o", out], "no_stage",
+            "/other/image_raw")  # a bag without the image topic
+    refused(capsys, ["--from-stack", str(small_stack), "--z-start-m=-1e-6", "--z-step-m=4e-7", "--saturation-adu", "90", "-o", out],
+            "--saturation-adu 90 must be above --offset-adu 100")  # a camera that cannot be
 
 
 def test_track_stack_refuses_missing_and_old_files(tmp_path, small_stack, capsys):
