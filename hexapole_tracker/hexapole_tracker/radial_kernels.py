@@ -121,6 +121,8 @@ def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_varian
     index = np.empty((rows, cols), dtype=np.int32)
     sums = np.zeros(n_bins)
     counts = np.zeros(n_bins)
+    lowest = np.full(n_bins, np.inf)  # per bin: the extreme pixel values, so that a frame with nothing to clip needs no second pass
+    highest = np.full(n_bins, -np.inf)
     inv_h = 1.0 / h
     top = n_bins - 1
     for row in range(rows):
@@ -130,8 +132,11 @@ def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_varian
             dx = (col - centre_c) * inv_h
             i = min(int(math.sqrt(dy2 + dx * dx) + 0.5), top)
             index[row, col] = i
-            sums[i] += image[row, col]
+            v = float(image[row, col])
+            sums[i] += v
             counts[i] += 1.0
+            lowest[i] = min(lowest[i], v)
+            highest[i] = max(highest[i], v)
     values = np.zeros(n_bins)
     for b in range(n_bins):
         if counts[b] > 0:
@@ -139,8 +144,13 @@ def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_varian
     if not clip_sigma > 0:
         return values, counts
     limit = np.empty(n_bins)
+    any_beyond = False
     for b in range(n_bins):
         limit[b] = clip_sigma * math.sqrt(max(values[b], 0.0) + extra_variance_e2)
+        if counts[b] > 0 and (highest[b] - values[b] > limit[b] or values[b] - lowest[b] > limit[b]):
+            any_beyond = True
+    if not any_beyond:
+        return values, counts
     kept_sums = np.zeros(n_bins)
     kept_counts = np.zeros(n_bins)
     left_out = 0
