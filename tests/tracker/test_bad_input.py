@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hexapole_tracker.sensor_geometry import SensorGeometry
+from hexapole_common.sensor_geometry import SensorGeometry
 from hexapole_tracker.tracker import Tracker, TrackerConfig, TrackStatus
 from hexapole_tracker.z_model import ZModel
 
