@@ -84,7 +84,7 @@ DESCRIPTIONS = {
     "encoding": "mono16 or mono8; the source's bit depth must match",
     "camera_frame_id": "frame_id of the images and camera info (the simulator's parameter of the same name)",
     "capture_latency_s": "live sources: time from the exposure to the frame's arrival, subtracted from the stamp, s",
-    "min_subscribers": "files: start playing once this many subscribers read the images (0: at once)",
+    "min_subscribers": "files: start playing once this many subscribers read the images and this many their camera_info (0: at once)",
 }
 
 
@@ -185,7 +185,7 @@ class CameraNode(Node):
     def _ready(self) -> bool:
         if self.state != "waiting for subscribers":
             return True
-        if self.image_pub.get_subscription_count() < self.params["min_subscribers"]:
+        if min(self.image_pub.get_subscription_count(), self.info_pub.get_subscription_count()) < self.params["min_subscribers"]:
             return False
         if self._settled_at is None:
             self._settled_at = time.monotonic() + SETTLE_S

@@ -2,7 +2,8 @@
 
 Launch files are not available with the PyPI ROS stack, so this is the
 launcher. Each node runs as `python -m <module> --ros-args --params-file F`;
-in lock-step every node but the simulator gets use_sim_time. Children die
+in lock-step every node but the simulator gets use_sim_time (and the
+tracker image_reliability 'reliable': no frame lost to discovery). Children die
 with the launcher (Linux parent-death signal), so Ctrl-C or a crash leaves
 no orphans.
 """
@@ -102,6 +103,8 @@ class Graph:
                 extra["time_mode"] = time_mode
                 if with_tracker:
                     extra["measurement_backend"] = "camera"
+            if name == TRACKER and time_mode == "lockstep":  # the loop waits for every frame's answer: none may be lost to discovery
+                extra["image_reliability"] = "reliable"
             if name == CONTROLLER and with_tracker:  # refuse setpoints the camera or the z model cannot measure
                 z_model_file = (overrides or {}).get(TRACKER, {}).get("z_model_file")
                 z_model_file = z_model_file or _file_parameter(self.params_file, TRACKER, "z_model_file")

@@ -183,7 +183,7 @@ class SimulatorNode(Node):
         with self._roi_lock:
             previous, self._previous_frame_key = self._previous_frame_key, frame_key
             if self.params["time_mode"] == LOCKSTEP and previous is not None and previous != frame_key:
-                self._roi_lock.wait_for(lambda: previous in self._tracked_keys or self._stopping.is_set(), 0.05)
+                self._roi_lock.wait_for(lambda: previous in self._tracked_keys or self._stopping.is_set(), self.params["answer_timeout_s"])
             return self.roi_follower.roi()
 
     # --- outputs ------------------------------------------------------------

@@ -19,6 +19,16 @@ from .sensor_geometry import ImageWindow, Roi
 IMAGE_QOS = QoSProfile(reliability=CONTROL_QOS.reliability, history=CONTROL_QOS.history, depth=10, durability=CONTROL_QOS.durability)
 """Images, publisher side: reliable (a best-effort subscriber such as the tracker's SENSOR_QOS matches too), a short queue."""
 
+IMAGE_RELIABLE_QOS = QoSProfile(reliability=CONTROL_QOS.reliability, history=CONTROL_QOS.history, depth=100, durability=CONTROL_QOS.durability)
+"""Images, subscriber side when no frame may be lost (the tracker's image_reliability 'reliable': lock-step, bag replay).
+
+A reliable reader gets every frame its reliable publisher sends once that
+publisher has matched it (publisher side: what get_subscription_count shows),
+even if this side's discovery finishes later: the publisher resends what the
+reader has not acknowledged. A best-effort reader drops frames that arrive
+before it has matched the publisher, which no publisher can see. 100 frames
+(0.5 s at 200 Hz) absorb a reader that falls behind for a while."""
+
 
 def image_message(frame: np.ndarray, encoding: str, stamp, frame_id: str) -> Image:
     """A 2-D frame as sensor_msgs/Image (little-endian, rows packed)."""

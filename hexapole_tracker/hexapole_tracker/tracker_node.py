@@ -1,6 +1,8 @@
 """Tracker node: camera images in, 3-D bead positions out (paper Sec. III).
 
-Subscribes /hexapole/camera/image_raw (sensor_msgs/Image, sensor-data QoS)
+Subscribes /hexapole/camera/image_raw (sensor_msgs/Image, sensor-data QoS:
+best effort, as camera drivers offer; `image_reliability: reliable` for a
+reliable publisher whose every frame must arrive: lock-step, bag replay)
 and /hexapole/camera/camera_info, pairs each image with the CameraInfo of its
 stamp (where its ROI lies on the sensor: docs/field-of-view.md), tracks each
 frame on its own with hexapole_tracker.tracker.Tracker and the z model of the
@@ -20,8 +22,8 @@ never has one) and position_std_m.z = inf. Only a controller in 'lateral'
 mode acts on such positions.
 
 A missing, corrupt or mismatched z model (ROI, pixel size, bins) stops the
-node at start with the reason. An image without its CameraInfo (after
-camera_info_wait_s), or whose CameraInfo has another pixel size, a roi off
+node at start with the reason. An image without its CameraInfo (when the
+next image arrives, or best effort also after camera_info_wait_s), or whose CameraInfo has another pixel size, a roi off
 the sensor or of another size than the image, is LOST, counted
 (bad_camera_info) and logged. Lock-step: the image subscription is created
 only once `min_position_subscribers` readers (controller, output node, any
@@ -56,7 +58,7 @@ from hexapole_control.ros_conventions import (  # noqa: E402
 from hexapole_control.ros_diagnostics import OK, WARN, NodeDiagnostics  # noqa: E402
 
 from .bead_search import find_bead_rc  # noqa: E402
-from .image_messages import ImageWindow, image_window  # noqa: E402
+from .image_messages import IMAGE_RELIABLE_QOS, ImageWindow, image_window  # noqa: E402
 from .sensor_geometry import Roi, sensor_from_parameters, sensor_parameter_defaults  # noqa: E402
 from .tracker import LateralResult, TrackResult, TrackStatus, Tracker  # noqa: E402
 from .tracker_geometry import tracker_config  # noqa: E402
@@ -65,6 +67,7 @@ from .z_model import ZModel  # noqa: E402
 IMAGE_TO_MEASUREMENT = np.eye(3)  # the camera's x (columns), y (rows), z (above focus) are the measurement frame's axes
 STATUS = {TrackStatus.TRACKING: BeadPosition.STATUS_TRACKING, TrackStatus.LOST: BeadPosition.STATUS_LOST,
           TrackStatus.OUT_OF_RANGE: BeadPosition.STATUS_OUT_OF_RANGE}
+IMAGE_SUBSCRIPTION_QOS = {"best_effort": SENSOR_QOS, "reliable": IMAGE_RELIABLE_QOS}
 ENCODINGS = {"mono16": np.dtype("<u2"), "mono8": np.dtype("u1")}
 
 SENSOR_DEFAULTS, SENSOR_DESCRIPTIONS = sensor_parameter_defaults()
@@ -76,6 +79,7 @@ DEFAULTS = {
     "position_std_m": (1e-9, 1e-9, 5e-9),
     "min_position_subscribers": 2,
     "camera_info_wait_s": 0.02,
+    "image_reliability": "best_effort",
     "max_lateral_chi2": 0.0,
     "max_z_chi2": 0.0,
     "threshold_scale": 1.0,
@@ -90,7 +94,10 @@ DESCRIPTIONS = {
     "frame_id": "frame of the published positions (the measurement frame)",
     "position_std_m": "1-sigma uncertainty reported per axis, m (docs/tracking.md: well below these in simulation)",
     "min_position_subscribers": "subscribe to images only once this many readers see the positions (controller, output node, recorders)",
-    "camera_info_wait_s": "wall time an image waits for its camera_info (same stamp) before it is LOST for want of one, s",
+    "camera_info_wait_s": "best effort: wall time an image waits for its camera_info (same stamp) before it is LOST for want of one, s "
+                          "(reliable: it waits until the next image arrives, without a wall-clock limit)",
+    "image_reliability": "images and camera_info: 'best_effort' (sensor data, what camera drivers offer; a frame sent before this "
+                         "reader has matched is lost) or 'reliable' (every frame of a reliable publisher arrives: lock-step, replay)",
     "max_lateral_chi2": "LOST above this symmetric-fit misfit per pixel; 0: the z model's, measured per z by its calibration "
                         "(lateral_only: 0 is no limit); docs/tracking.md 'Acceptance thresholds'",
     "max_z_chi2": "LOST above this radius-vector misfit per bin; 0: the z model's, measured per z by its calibration",
@@ -172,9 +179,13 @@ class TrackerNode(Node):
         self._pending: list = []  # (wall time, Image) waiting for their CameraInfo
         self.position_pub = self.create_publisher(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
         self._subscription = None
+        if p["image_reliability"] not in IMAGE_SUBSCRIPTION_QOS:
+            raise ValueError(f"image_reliability must be one of {sorted(IMAGE_SUBSCRIPTION_QOS)}, got {p['image_reliability']!r}")
+        self._image_qos = IMAGE_SUBSCRIPTION_QOS[p["image_reliability"]]
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._ready_timer = self.create_timer(0.05, self._subscribe_when_connected, clock=steady)
-        self._pending_timer = self.create_timer(max(float(p["camera_info_wait_s"]) / 2, 0.005), self._flush_pending, clock=steady)
+        if p["image_reliability"] == "best_effort":  # reliable: every CameraInfo comes, an image waits for its own or the next image
+            self._pending_timer = self.create_timer(max(float(p["camera_info_wait_s"]) / 2, 0.005), self._flush_pending, clock=steady)
         self.diagnostics = NodeDiagnostics(
             self, lambda: {**{s.name.lower(): n for s, n in self.counts.items()}, "lateral_only": self.lateral_only_count, "malformed": self.malformed,
                            "bad_camera_info": self.bad_camera_info, "search_frames": self.search_frames, "last_track_ms": round(self.track_ms, 3)},
@@ -194,10 +205,11 @@ class TrackerNode(Node):
 
     def _subscribe_when_connected(self) -> None:
         if self._subscription is None and self.position_pub.get_subscription_count() >= self.params["min_position_subscribers"]:
-            self.create_subscription(CameraInfo, TOPIC_CAMERA_INFO, self._on_camera_info, SENSOR_QOS)
-            self._subscription = self.create_subscription(Image, TOPIC_IMAGE, self._on_image, SENSOR_QOS)
+            self.create_subscription(CameraInfo, TOPIC_CAMERA_INFO, self._on_camera_info, self._image_qos)
+            self._subscription = self.create_subscription(Image, TOPIC_IMAGE, self._on_image, self._image_qos)
             self._ready_timer.cancel()
-            self.get_logger().info(f"{self.position_pub.get_subscription_count()} position readers: subscribed to {TOPIC_IMAGE}")
+            self.get_logger().info(f"{self.position_pub.get_subscription_count()} position readers: subscribed to {TOPIC_IMAGE} "
+                                   f"({self.params['image_reliability']})")
 
     # --- images and their CameraInfo, matched by stamp ----------------------------------
     def _on_camera_info(self, msg: CameraInfo) -> None:
@@ -220,8 +232,10 @@ class TrackerNode(Node):
             self._flush_pending(keep_newest=True)
 
     def _flush_pending(self, keep_newest: bool = False) -> None:
-        """Images whose CameraInfo has not come within camera_info_wait_s: LOST (never tracked without knowing the ROI)."""
-        deadline = time.monotonic() - self.params["camera_info_wait_s"]
+        """Images whose CameraInfo has not come before the next image, or best effort within camera_info_wait_s: LOST (never
+        tracked without knowing the ROI)."""
+        wait_s = self.params["camera_info_wait_s"] if self.params["image_reliability"] == "best_effort" else np.inf
+        deadline = time.monotonic() - wait_s
         while self._pending and (self._pending[0][0] < deadline or (keep_newest and len(self._pending) > 1)):
             self._process(self._pending.pop(0)[1], None)
 

@@ -149,12 +149,16 @@ def test_video_through_the_camera_node_gives_the_positions_of_the_direct_frames(
     assert np.all(np.abs(error[:, :2]) < 3e-9) and np.all(np.abs(error[:, 2]) < 10e-9)
 
 
-@pytest.mark.quarantine  # intermittent: the player's or the camera node's frames race the tracker's discovery (fresh-clone runs)
 def test_the_camera_node_roi_follows_a_moving_bead(probe, tmp_path, static_z_model_file):
     """Issue 10 with a real backend: a TIFF stack of 256 x 384 px frames (the sensor) in which the bead walks 12 um
     along x and 4 um along y; with roi_follows_bead the camera node cuts each frame to a 128 x 128 px ROI about the
-    tracker's last position, so the bead is tracked across a field larger than the ROI: every frame whose ROI was
-    placed by a tracked position is TRACKING, in whole-frame coordinates within 3 nm (x, y) and 10 nm (z) of the truth."""
+    tracker's last position, so the bead is tracked across a field larger than the ROI: every frame whose ROI holds
+    the bead in its central half is TRACKING, and every TRACKING frame is in whole-frame coordinates within 3 nm (x, y)
+    and 10 nm (z) of the truth.
+
+    Every frame reaches both readers: the camera node plays once the tracker and this probe read its images and their
+    CameraInfo (its side of discovery), and both readers are reliable (the tracker's image_reliability), so the camera
+    node resends what either has not acknowledged; the ROI's path is checked frame by frame."""
     rng = np.random.default_rng(6)
     frames_px = (256, 384)
     camera = BeadCamera(config=camera_config(roi_px=frames_px))
@@ -164,13 +168,17 @@ def test_the_camera_node_roi_follows_a_moving_bead(probe, tmp_path, static_z_mod
     cv2.imwritemulti(str(stack), [camera.sample_frame(camera.expected_image_e(p), rng) for p in truth])
     positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
     infos = probe.collect(CameraInfo, TOPIC_CAMERA_INFO, CONTROL_QOS)
+    images = probe.collect(Image, TOPIC_IMAGE, CONTROL_QOS)
     log = open(tmp_path / "nodes.log", "ab")
-    # the tracker subscribes to images once the camera node and the probe read its positions; the camera plays once the tracker reads
-    tracker = node("hexapole_tracker.tracker_node", log, z_model_file=str(static_z_model_file), min_position_subscribers=2)  # still frames
+    # the tracker subscribes to images once the camera node and the probe read its positions; the camera plays once the tracker
+    # and the probe read its images and camera_info
+    tracker = node("hexapole_tracker.tracker_node", log, z_model_file=str(static_z_model_file), min_position_subscribers=2,  # still frames
+                   image_reliability="reliable")
     camera_node = node("hexapole_camera.camera_node", log, backend="tiff_stack", path=str(stack), roi_follows_bead="true",
-                       frame_rate_hz=RATE_HZ, start_time_s=CAMERA_START_S, min_subscribers=1)
+                       frame_rate_hz=RATE_HZ, start_time_s=CAMERA_START_S, min_subscribers=2)
     try:
-        probe.wait_for(lambda: len(positions) >= count - 2, 90, f"positions of the {count} frames")
+        probe.wait_for(lambda: len(positions) >= count and len(infos) >= count and len(images) >= count, 90,
+                       f"positions, images and camera_info of the {count} frames")
     finally:
         for process in (camera_node, tracker):
             process.terminate()
@@ -178,16 +186,32 @@ def test_the_camera_node_roi_follows_a_moving_bead(probe, tmp_path, static_z_mod
             process.wait(timeout=10)
         log.close()
     by_index = {int(round((msg_to_time(m.header.stamp) - CAMERA_START_S) * RATE_HZ)): m for m in positions}
-    rois = [m.roi for m in infos]
+    roi_at = {int(round((msg_to_time(m.header.stamp) - CAMERA_START_S) * RATE_HZ)): m.roi for m in infos}
+    assert sorted(by_index) == sorted(roi_at) == list(range(count))  # every frame reached the tracker and the probe
+    rois = [roi_at[k] for k in range(count)]
     moved = [r for r in rois if r.x_offset != rois[0].x_offset]
     assert len(moved) > count / 2  # the ROI moved with the bead
-    tracked = [k for k in sorted(by_index) if k >= 2]  # the first frames' ROI was placed before any position
-    assert len(tracked) >= count - 4
-    for k in tracked:
-        m = by_index[k]
-        assert m.status == BeadPosition.STATUS_TRACKING, k
-        error = point_to_array(m.position) - truth[k]
-        assert np.all(np.abs(error[:2]) < 3e-9) and abs(error[2]) < 10e-9, (k, error)
+    # Which frames must be TRACKING follows from each frame's ROI, not from timing: the frames whose ROI holds the bead
+    # within its central half (a search ROI, the whole frame here, always does). In real time the camera places a ROI on
+    # the newest position it has, a few frames old on a busy machine, and the first frames' ROI is the centred one while
+    # the bead is 6 um off: those are LOST until the search finds it. Every TRACKING frame is where the bead is.
+    rows, cols = frames_px
+    pixel_m = camera.config.sensor.pixel_size_m
+    held = []
+    for k, r in enumerate(rois):
+        column, row = truth[k, 0] / pixel_m + (cols - 1) / 2, truth[k, 1] / pixel_m + (rows - 1) / 2
+        if (abs(column - (r.x_offset + (r.width - 1) / 2)) <= r.width / 4 and abs(row - (r.y_offset + (r.height - 1) / 2)) <= r.height / 4) \
+                or (r.width, r.height) != (128, 128):
+            held.append(k)
+    statuses = "".join("T" if by_index[k].status == BeadPosition.STATUS_TRACKING else "L" for k in range(count))
+    print(f"\nstatus per frame {statuses}; {len(held)} frames with the bead in the ROI's central half, {len(moved)} ROIs moved")
+    assert len(held) >= count - 10  # the ROI followed the bead: a lag of up to 16 frames keeps it in the central half
+    for k in held:
+        assert by_index[k].status == BeadPosition.STATUS_TRACKING, k
+    for k in range(count):
+        if by_index[k].status == BeadPosition.STATUS_TRACKING:
+            error = point_to_array(by_index[k].position) - truth[k]
+            assert np.all(np.abs(error[:2]) < 3e-9) and abs(error[2]) < 10e-9, (k, error)
 
 
 def test_misconfigured_camera_nodes_stop_at_start_with_the_reason(tmp_path):

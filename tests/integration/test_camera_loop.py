@@ -67,12 +67,17 @@ def test_camera_loop_traps_the_bead(probe, params_file, tmp_path, z_model_file):
     assert currents.size and np.all(np.isfinite(currents)) and np.abs(currents).max() <= 1.2
 
 
-@pytest.mark.quarantine  # intermittent: the player's or the camera node's frames race the tracker's discovery (fresh-clone runs)
 def test_replayed_images_reproduce_the_recorded_positions(probe, params_file, tmp_path, z_model_file):
     """Issue 5: images (and their CameraInfo: the ROI's place on the sensor) recorded from a live camera loop, written to an MCAP bag and replayed by the player into a
     fresh tracker with the same z model, give the positions the live tracker published, frame by frame; replayed into
     a tracker with another z model (another calibration of the same camera) they are re-analysed: new positions,
-    as close to the true bead as the live ones."""
+    as close to the true bead as the live ones.
+
+    No frame may be lost, on a quiet or a busy machine: in lock-step the launcher gives the tracker reliable images
+    (image_reliability), so the live part's every frame is tracked; the bag keeps the simulator's reliable offer and the
+    replay goes to topics of its own (the probe's readers do not count as the tracker) into a tracker that reads them
+    reliably, so the player's wait for subscribers (its side of discovery) is enough: it resends what the tracker has not
+    acknowledged. Every replayed frame is checked."""
     import subprocess
     import sys
 
@@ -100,34 +105,37 @@ def test_replayed_images_reproduce_the_recorded_positions(probe, params_file, tm
     true_at = {stamp_key(m.header.stamp): point_to_array(m.point) for m in truth}
     bag = tmp_path / "images"
     with BagWriter(bag) as writer:
-        # offered best effort, as a camera driver offers images: the player offers what was recorded (rosbag2's rule;
-        # with no QoS recorded it would play reliable, match the probe's reliable reader and start before the tracker)
-        connection = writer.add_topic(TOPIC_IMAGE, "sensor_msgs/msg/Image", [make_qos(QosReliability.BEST_EFFORT)])
-        info_connection = writer.add_topic(TOPIC_CAMERA_INFO, "sensor_msgs/msg/CameraInfo", [make_qos(QosReliability.BEST_EFFORT)])
+        # offered reliable, as the simulator's camera offers (IMAGE_QOS): the player offers what was recorded (rosbag2's rule)
+        connection = writer.add_topic(TOPIC_IMAGE, "sensor_msgs/msg/Image", [make_qos(QosReliability.RELIABLE)])
+        info_connection = writer.add_topic(TOPIC_CAMERA_INFO, "sensor_msgs/msg/CameraInfo", [make_qos(QosReliability.RELIABLE)])
         info_at = {stamp_key(m.header.stamp): m for m in infos}
         for image in images[:frames]:
             stamp_ns = image.header.stamp.sec * 1_000_000_000 + image.header.stamp.nanosec
             writer.write(info_connection, stamp_ns, serialize_message(info_at[stamp_key(image.header.stamp)]))
             writer.write(connection, stamp_ns, serialize_message(image))
 
+    replay_topics = {TOPIC_IMAGE: "/replay/image_raw", TOPIC_CAMERA_INFO: "/replay/camera_info"}
+
     def replay_through(model_file) -> list:
         mark = len(positions)
         tracker = subprocess.Popen([sys.executable, "-m", "hexapole_tracker.tracker_node", "--ros-args", "-p", f"z_model_file:={model_file}",
-                                    "-p", "min_position_subscribers:=1"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                                    "-p", "min_position_subscribers:=1", "-p", "image_reliability:=reliable",
+                                    *[a for old, new in replay_topics.items() for a in ("-r", f"{old}:={new}")]],
+                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         try:
-            player = subprocess.run([sys.executable, "-m", "hexapole_bag.player_node", str(bag), "--rate", "0.25", "--wait-for-subscribers", "60"],
+            player = subprocess.run([sys.executable, "-m", "hexapole_bag.player_node", str(bag), "--rate", "0.25", "--wait-for-subscribers", "60",
+                                     "--remap", *[f"{old}:={new}" for old, new in replay_topics.items()]],
                                     capture_output=True, text=True, timeout=120)
             assert player.returncode == 0, player.stdout + player.stderr
-            probe.wait_for(lambda: len(positions) - mark >= 0.9 * frames, 60, "the replayed frames tracked")
+            probe.wait_for(lambda: len(positions) - mark >= frames, 60, "every replayed frame tracked")
         finally:
             tracker.terminate()
             tracker.communicate(timeout=10)
         return positions[mark:]
 
     replayed = replay_through(z_model_file)
-    # The tracker reads images best effort (sensor-data QoS, depth 5): a fresh tracker warming up drops some at the
-    # 200 Hz of the recording (106 of 120 seen), hence a quarter of the rate here; every frame tracked must match.
-    assert len(replayed) >= 0.9 * frames
+    # a quarter of the recording's 200 Hz: the reliable reader's 100 frames absorb a tracker warming up on a busy machine
+    assert sorted(stamp_key(m.header.stamp) for m in replayed) == sorted(stamp_key(m.header.stamp) for m in images[:frames])
     for message in replayed:
         original = live[stamp_key(message.header.stamp)]
         assert message.status == original.status
@@ -137,7 +145,7 @@ def test_replayed_images_reproduce_the_recorded_positions(probe, params_file, tm
     calibrate_offline(BeadCamera(), stage_steps_m(3e-6, 150e-9), frames_per_step=10, positions=3, seed=12).save(
         other_model, {"source": "test_camera_loop.py: a second calibration"})
     reanalysed = replay_through(other_model)
-    assert len(reanalysed) >= 0.9 * frames
+    assert len(reanalysed) == frames
     assert np.all([m.status == BeadPosition.STATUS_TRACKING for m in reanalysed])
     known = [m for m in reanalysed if stamp_key(m.header.stamp) in true_at]  # the truth topic is not waited for: its first few may be missed
     assert len(known) >= 0.8 * frames

@@ -25,12 +25,12 @@ def model_file(z_model, tmp_path_factory):
     return path
 
 
-@pytest.fixture
-def node(model_file):
+@pytest.fixture(params=["best_effort"])
+def node(model_file, request):
     rclpy = pytest.importorskip("rclpy")
     from hexapole_tracker.tracker_node import TrackerNode
 
-    rclpy.init(args=["--ros-args", "-p", f"z_model_file:={model_file}"])
+    rclpy.init(args=["--ros-args", "-p", f"z_model_file:={model_file}", "-p", f"image_reliability:={request.param}"])
     tracker_node = TrackerNode()
     published = []
     tracker_node.position_pub.publish = published.append
@@ -108,6 +108,42 @@ def test_bad_camera_info_and_a_bead_outside_the_roi_are_lost(node):
     kept = [(m.position.x, m.position.y, m.position.z) for m in published[1:]]
     assert all(p == kept[0] for p in kept) and abs(kept[0][0] - good[0]) < 5e-9  # the last valid position, no NaN
     assert tracker_node.bad_camera_info == 4
+
+
+@pytest.mark.parametrize("node", ["reliable"], indirect=True)
+def test_reliable_images_wait_for_their_camera_info_without_a_wall_clock_limit(node):
+    """image_reliability 'reliable' (lock-step, replay): every CameraInfo comes, so an image waits for its own however late
+    (a busy machine), and is LOST for want of one only when the next image has come."""
+    tracker_node, published = node
+    camera = Camera()
+    truth = np.array([3e-6, -2e-6, 1e-6])
+    late_info, image = camera.messages(truth, SENSOR.roi_about(truth[:2]))
+    tracker_node._on_image(image)
+    tracker_node.params["camera_info_wait_s"] = 0.0  # long past any best-effort wait
+    tracker_node._flush_pending()
+    assert published == []
+    tracker_node._on_camera_info(late_info)
+    assert [m.status for m in published] == [0]
+    _, orphan = camera.messages(truth, SENSOR.roi_about(truth[:2]))  # its CameraInfo never comes
+    info, image = camera.messages(truth, SENSOR.roi_about(truth[:2]))
+    tracker_node._on_image(orphan)
+    tracker_node._flush_pending()
+    assert len(published) == 1
+    tracker_node._on_image(image)  # the next image: the orphan is LOST
+    tracker_node._on_camera_info(info)
+    assert [m.status for m in published] == [0, 1, 0] and tracker_node.bad_camera_info == 1  # TRACKING, LOST, TRACKING
+
+
+def test_an_unknown_image_reliability_is_refused_at_start(model_file):
+    rclpy = pytest.importorskip("rclpy")
+    from hexapole_tracker.tracker_node import TrackerNode
+
+    rclpy.init(args=["--ros-args", "-p", f"z_model_file:={model_file}", "-p", "image_reliability:=sometimes"])
+    try:
+        with pytest.raises(ValueError, match="image_reliability"):
+            TrackerNode()
+    finally:
+        rclpy.try_shutdown()
 
 
 def test_a_z_model_of_another_roi_is_refused_at_start(model_file):
