@@ -29,6 +29,9 @@ hexapole_coil_output:
   ros__parameters:
     current_limit_a: 1.2
     command_timeout_s: 0.05
+    # a frame that is not TRACKING is answered with the last command for 15 ms (3 frames), then the safe state
+    # (docs/field-of-view.md, "A LOST frame at the output")
+    tracking_lost_timeout_s: 0.015
 
 # The tracker node (hexapole_tracker) runs only with the camera backend (scripts/run-graph --camera Z_MODEL,
 # Graph(with_tracker=True)), which sets the simulator's measurement_backend to 'camera'. Its z_model_file

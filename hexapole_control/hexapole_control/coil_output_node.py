@@ -60,7 +60,8 @@ DESCRIPTIONS = {
     "watchdog_period_s": "how often the watchdog looks, s (ROS clock)",
     "safe_currents_a": "currents of the safe state, A (zero by default)",
     "ramp_time_s": "ramp into and out of the safe state over this time instead of a step, s (0: step)",
-    "tracking_lost_timeout_s": "safe state when the bead is LOST or OUT_OF_RANGE for this long, s (0: at once)",
+    "tracking_lost_timeout_s": "safe state when the bead is LOST or OUT_OF_RANGE for this long, s (0: at once); until then each "
+                               "such frame is answered with the last command (held)",
     "accept_lateral_only": "LATERAL_ONLY positions (x, y without z) count as tracking, only with the controller in 'lateral' mode; "
                            "false: they count as LOST",
     "device": "nidaqmx: the DAQ device name, e.g. 'Dev1'",
@@ -91,6 +92,8 @@ class CoilOutputNode(Node):
         self.safety = CoilOutputSafety(p["current_limit_a"], p["command_timeout_s"], tuple(p["safe_currents_a"]), p["ramp_time_s"],
                                        p["tracking_lost_timeout_s"])
         self._answer_stamp = AnswerStamp() if self.get_parameter("use_sim_time").value else None
+        self._lost_answer_stamp = AnswerStamp() if self.get_parameter("use_sim_time").value else None  # frames lag their tick by d t_s
+        self.held_frames = 0  # unusable frames answered with the last command (within tracking_lost_timeout_s)
         self.applied_pub = self.create_publisher(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
         self.create_subscription(CoilCurrents, TOPIC_COMMAND, self._on_command, CONTROL_QOS)
         self.create_subscription(BeadPosition, TOPIC_BEAD_POSITION, self._on_position, CONTROL_QOS)
@@ -105,7 +108,8 @@ class CoilOutputNode(Node):
             self.create_timer(PUBLISHER_CHECK_PERIOD_S, self._check_command_publishers)
         self.backend = make_backend(p, lambda text: self.get_logger().info(text, throttle_duration_sec=1.0))
         self.diagnostics = NodeDiagnostics(
-            self, lambda: {"backend": p["backend"], "safe_state": self.safety.output.safe_state, **asdict(self.safety.counters)},
+            self, lambda: {"backend": p["backend"], "safe_state": self.safety.output.safe_state, "held_frames": self.held_frames,
+                           **asdict(self.safety.counters)},
             lambda: (WARN, f"SAFE STATE: {self.safety.output.reason}") if self.safety.output.safe_state else (OK, "applying commands"),
         )
         self._publish(self.safety.output, None)
@@ -113,16 +117,21 @@ class CoilOutputNode(Node):
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _publish(self, decision: OutputDecision, answered: CoilCurrents | None, refusal: str = "") -> None:
+    def _publish(self, decision: OutputDecision, answered: CoilCurrents | None, refusal: str = "", lost: BeadPosition | None = None) -> None:
+        """Apply and publish a decision; answered: the command it answers; lost: or the unusable frame it answers."""
         if self.backend is not None:
             self.backend.apply(decision.currents_a)
         msg = CoilCurrents()
         now_ns = self.get_clock().now().nanoseconds
         if answered is not None and self._answer_stamp is not None:  # lock-step: the command's tick, whatever /clock shows yet
             now_ns = self._answer_stamp(now_ns, msg_to_ns(answered.header.stamp))
+        if lost is not None and self._lost_answer_stamp is not None:  # the frame's tick: the controller's answer would have had it
+            now_ns = self._lost_answer_stamp(now_ns, msg_to_ns(lost.header.stamp))
         msg.header.stamp = ns_to_msg(now_ns)
         if answered is not None:
             msg.header.frame_id, msg.measurement_stamp = answered.header.frame_id, answered.measurement_stamp
+        if lost is not None:
+            msg.header.frame_id, msg.measurement_stamp = lost.header.frame_id, lost.header.stamp
         msg.currents_a = decision.currents_a.tolist()
         msg.clamped, msg.safe_state = decision.clamped, decision.safe_state
         msg.reason = "; ".join(filter(None, (refusal, decision.reason)))
@@ -177,11 +186,20 @@ class CoilOutputNode(Node):
             self._publish(decision, None)
 
     def _on_position(self, msg: BeadPosition) -> None:
+        """A frame's status. An unusable one (the controller does not answer it) is answered here with what is applied for
+        it: the last command while the bead has been unusable for less than tracking_lost_timeout_s (held, counted), else
+        the safe state; so every frame has an answer (lock-step goes on at once, the applied topic says what the coils got)."""
+        usable = msg.status in self._usable
         reason = f"bead position status {msg.status} since t = {msg_to_time(msg.header.stamp):.3f} s"
-        decision = self.safety.on_tracking_status(msg.status in self._usable, reason, self._now())
+        decision = self.safety.on_tracking_status(usable, reason, self._now())
         if decision is not None:
             self.get_logger().warning(f"SAFE STATE: {decision.reason}")
-            self._publish(decision, None)
+        if usable:
+            return
+        if decision is None and not self.safety.output.safe_state:
+            self.held_frames += 1
+            self.get_logger().info(f"{reason}: the last command held ({self.held_frames} frames so far)", throttle_duration_sec=1.0)
+        self._publish(self.safety.output, None, lost=msg)
 
     def stop(self, reason: str = "shutdown") -> None:
         """Called by node_runner on shutdown: the backend leaves the coils at zero current, and the topic says so.
