@@ -35,9 +35,10 @@ def wait_matched(probe, publisher, count: int) -> None:
 
 def test_garbage_is_refused_counted_and_never_applied(probe, params_file, tmp_path):
     # command_timeout_s 1 s: the probe stamps its commands with the newest frame it has seen, which in lock-step
-    # may trail the loop by many ticks; the stale cases below are 10 s off
+    # may trail the loop by many ticks; the stale cases below are 10 s off. tracking_lost_timeout_s 0: the one LOST
+    # position sent below puts the output in its safe state at once (the graph's default holds the last command 3 frames)
     path = params_file({SIMULATOR: {"seed": 17, "min_position_subscribers": 3, "min_applied_subscribers": 2},
-                        COIL_OUTPUT: {"command_timeout_s": 1.0}})
+                        COIL_OUTPUT: {"command_timeout_s": 1.0, "tracking_lost_timeout_s": 0.0}})
     positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
     applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
     status = probe.collect(ControllerStatus, TOPIC_CONTROLLER_STATUS, CONTROL_QOS)
