@@ -142,7 +142,9 @@ def test_replayed_images_reproduce_the_recorded_positions(probe, params_file, tm
         assert point_to_array(message.position).tolist() == point_to_array(original.position).tolist()
 
     other_model = tmp_path / "other_z_model.npz"
-    calibrate_offline(BeadCamera(), stage_steps_m(3e-6, 150e-9), frames_per_step=10, positions=3, seed=12).save(
+    # as the first (conftest.py), its acceptance thresholds measured on frames with a Brownian bead's motion blur, as the
+    # loop's frames have: a still-bead calibration refuses some of them (seen: the first 5 of one run LOST)
+    calibrate_offline(BeadCamera(), stage_steps_m(3e-6, 150e-9), frames_per_step=10, positions=3, seed=12, blur_m=30e-9).save(
         other_model, {"source": "test_camera_loop.py: a second calibration"})
     reanalysed = replay_through(other_model)
     assert len(reanalysed) == frames
