@@ -229,3 +229,148 @@ def _matrix_sqrt(q: np.ndarray) -> np.ndarray:
     """S with S S^T = q for a positive semi-definite q (segments may be empty)."""
     values, vectors = np.linalg.eigh(q)
     return vectors * np.sqrt(np.clip(values, 0.0, None))
+
+
+# --- random delays: the jump-linear loop -----------------------------------------------------------------------------
+#
+# With a delay d_k that changes from tick to tick (late frames), the loop is a jump-linear system: with the state
+#     s(k) = [x(k), a(k-1) .. a(k-D), F(k-1) .. F(k-H), force(k-1), g_C(k-1)]
+# (a(j) the frame j *with its measurement noise*: the noise belongs to the frame, so a frame delivered twice keeps
+# its noise; for a constant delay this is the model above), each tick is s(k+1) = A_d s(k) + B_d w(k) for the
+# delay d = d_k of that tick, w(k) the six channels (h_A, g_A, h_B, h_C, g_C, nu) with covariance Q, and
+#     m(k) = a(k - d_k),  F(k) = -G m(k) - sum_{i=1..L} F(k-i),  G = K (d_0 + 1),
+# L = d_k for the delay-aware law ('measured'), L = d_0 for the paper's ('fixed'). For delays drawn i.i.d. with
+# probabilities p_d, independent of the state, the second moment P = E[s s^T] obeys exactly
+#     P(k+1) = sum_d p_d (A_d P(k) A_d^T + B_d Q B_d^T),
+# mean-square stable iff the spectral radius of sum_d p_d A_d (x) A_d is below 1; its fixed point gives the stationary
+# std, and with the mean dynamics A = sum_d p_d A_d (future delays are independent of the past) the autocovariance:
+#     E[s(k+tau) s(k)^T] = A^tau P,   E[m(k+tau) m(k)] = C A^(tau-1) sum_d p_d A_d P C_d^T  (tau >= 1),
+# C_d the row reading a(k-d), C = sum_d p_d C_d.
+
+
+@dataclass(frozen=True)
+class JumpLinearLoop:
+    """The per-delay matrices of one axis's loop (state layout above)."""
+
+    transitions: dict  # d -> A_d (n, n)
+    inputs: dict  # d -> B_d (n, 6)
+    readouts: dict  # d -> C_d (n,): the measured position m(k) = C_d s(k)
+    noise_covariance: np.ndarray  # Q (6, 6), with the measurement noise nu in the frame
+
+
+def jump_linear_loop(model: LoopModel, delays, delay_model: str = "measured") -> JumpLinearLoop:
+    """The matrices of the loop (law minimum_variance, gain model.gain_n_per_m, nominal delay model.delay_steps)
+    for each delay in `delays` (ticks from a frame's exposure to the tick its command acts on)."""
+    if model.law != "minimum_variance" or model.observer_time_constant_s > 0:
+        raise ValueError("the jump-linear theory covers the minimum-variance law without the disturbance observer")
+    delays = sorted({int(d) for d in delays})
+    if delays[0] < 1:
+        raise ValueError(f"delays must be >= 1, got {delays}")
+    d0, ts, drag, e = model.delay_steps, model.sample_time_s, model.drag_n_s_per_m, model.exposure_time_s
+    n_frames, n_forces = max(delays), max(max(delays), d0)
+    ix, ia, iforce = 0, 1, 1 + n_frames
+    iprev, igc = iforce + n_forces, iforce + n_forces + 1
+    n = igc + 1
+    gain = model.gain_n_per_m * (d0 + 1)
+    transitions, inputs, readouts = {}, {}, {}
+    for d in delays:
+        span = d if delay_model == "measured" else d0
+        a, b = np.zeros((n, n)), np.zeros((n, len(CHANNELS)))
+        read = np.zeros(n)
+        read[ia + d - 1] = 1.0  # m(k) = a(k - d)
+        applied = -gain * read
+        applied[iforce:iforce + span] -= 1.0
+        force = applied + model.anti_spring_n_per_m * (np.eye(n)[ix] - read)
+        a[ix] = np.eye(n)[ix] + (ts / drag) * force  # x(k+1) = x + (t_s/gamma) force + h_A + h_B + h_C
+        b[ix, [0, 2, 3]] = 1.0
+        if e > 0:  # the new frame a(k) = x + (E / 8 gamma)(force - force(k-1)) + (g_A - g_C(k-1)) / E + nu
+            a[ia] = np.eye(n)[ix] + (e / (8.0 * drag)) * (force - np.eye(n)[iprev])
+            a[ia, igc] -= 1.0 / e
+            b[ia, 1] = 1.0 / e
+        else:
+            a[ia] = np.eye(n)[ix]
+        b[ia, 5] = 1.0
+        for i in range(1, n_frames):  # the older frames shift down
+            a[ia + i, ia + i - 1] = 1.0
+        a[iforce] = applied
+        for i in range(1, n_forces):
+            a[iforce + i, iforce + i - 1] = 1.0
+        a[iprev] = force
+        b[igc, 4] = 1.0
+        transitions[d], inputs[d], readouts[d] = a, b, read
+    return JumpLinearLoop(transitions, inputs, readouts, model.noise_covariance())
+
+
+def _probabilities(delay_probabilities: dict) -> dict:
+    p = {int(d): float(w) for d, w in delay_probabilities.items() if w > 0}
+    total = sum(p.values())
+    if not p or abs(total - 1.0) > 1e-9 or min(p.values()) < 0:
+        raise ValueError(f"delay probabilities must be non-negative and sum to 1, got {delay_probabilities!r}")
+    return p
+
+
+def mean_square_spectral_radius(model: LoopModel, delay_probabilities: dict, delay_model: str = "measured") -> float:
+    """Spectral radius of sum_d p_d A_d (x) A_d: below 1 means the second moments converge (mean-square stable);
+    for a constant delay it is the square of the largest pole radius."""
+    p = _probabilities(delay_probabilities)
+    loop = jump_linear_loop(model, p, delay_model)
+    second = sum(w * np.kron(loop.transitions[d], loop.transitions[d]) for d, w in p.items())
+    return float(np.max(np.abs(np.linalg.eigvals(second))))
+
+
+def _stationary_second_moment(loop: JumpLinearLoop, p: dict) -> np.ndarray:
+    """The fixed point P of P = sum_d p_d (A_d P A_d^T + B_d Q B_d^T); ValueError when not mean-square stable."""
+    n = next(iter(loop.transitions.values())).shape[0]
+    second = sum(w * np.kron(loop.transitions[d], loop.transitions[d]) for d, w in p.items())
+    radius = float(np.max(np.abs(np.linalg.eigvals(second))))
+    if radius >= 1.0:
+        raise ValueError(f"not mean-square stable (spectral radius {radius:.4f}); no stationary statistics")
+    q = loop.noise_covariance
+    forcing = sum(w * loop.inputs[d] @ q @ loop.inputs[d].T for d, w in p.items())
+    cov = np.linalg.solve(np.eye(n * n) - second, forcing.reshape(-1)).reshape(n, n)
+    return 0.5 * (cov + cov.T)
+
+
+def random_delay_statistics(model: LoopModel, delay_probabilities: dict, delay_model: str = "measured",
+                            max_lag: int = 1024) -> LoopStatistics:
+    """Exact stationary std of the measured and the true position (m) for delays drawn i.i.d. per tick with these
+    probabilities ({d: p}), and the measured autocovariance; raises ValueError when not mean-square stable."""
+    p = _probabilities(delay_probabilities)
+    loop = jump_linear_loop(model, p, delay_model)
+    cov = _stationary_second_moment(loop, p)
+    mean_a = sum(w * loop.transitions[d] for d, w in p.items())
+    mean_c = sum(w * loop.readouts[d] for d, w in p.items())
+    var_m = sum(w * loop.readouts[d] @ cov @ loop.readouts[d] for d, w in p.items())
+    cross = sum(w * loop.transitions[d] @ cov @ loop.readouts[d] for d, w in p.items())  # E[s(k+1) m(k)]
+    acov = np.empty(max_lag)
+    acov[0] = var_m
+    v = cross
+    for lag in range(1, max_lag):
+        acov[lag] = mean_c @ v
+        v = mean_a @ v
+    return LoopStatistics(float(np.sqrt(var_m)), float(np.sqrt(cov[0, 0])), acov)
+
+
+def measurement_frame_random_delay_statistics(model: LoopModel, anti_spring_a_n_per_m, noise_m, rotation: np.ndarray,
+                                              delay_probabilities: dict, delay_model: str = "measured") -> tuple[np.ndarray, np.ndarray]:
+    """Exact covariance (3, 3) of the measured and of the true position in the measurement frame under i.i.d. delays:
+    the three actuation axes (each its own kappa) as one jump-linear system, the delay shared, the measurement
+    noise white per measurement axis (so correlated between actuation axes), as measurement_frame_statistics."""
+    from scipy.linalg import block_diag
+
+    p = _probabilities(delay_probabilities)
+    axes = [jump_linear_loop(LoopModel(**{**model.__dict__, "anti_spring_n_per_m": float(kappa), "measurement_noise_m": 0.0}), p, delay_model)
+            for kappa in np.asarray(anti_spring_a_n_per_m, dtype=float)]
+    q = block_diag(*[axis.noise_covariance for axis in axes])
+    nu = [i * len(CHANNELS) + 5 for i in range(3)]
+    q[np.ix_(nu, nu)] = rotation.T @ np.diag(np.asarray(noise_m, dtype=float) ** 2) @ rotation
+    joint = JumpLinearLoop({d: block_diag(*[a.transitions[d] for a in axes]) for d in p},
+                           {d: block_diag(*[a.inputs[d] for a in axes]) for d in p},
+                           {d: block_diag(*[a.readouts[d][None, :] for a in axes]) for d in p}, q)
+    cov = _stationary_second_moment(joint, p)
+    n = axes[0].transitions[next(iter(p))].shape[0]
+    true_rows = np.zeros((3, 3 * n))
+    true_rows[range(3), [i * n for i in range(3)]] = 1.0
+    cov_m_a = sum(w * joint.readouts[d] @ cov @ joint.readouts[d].T for d, w in p.items())
+    cov_x_a = true_rows @ cov @ true_rows.T
+    return rotation @ cov_m_a @ rotation.T, rotation @ cov_x_a @ rotation.T

@@ -10,7 +10,7 @@ import numpy as np
 
 from .actuator_geometry import MEASUREMENT_FRAME_ID
 from .bead import BeadProperties
-from .controllers import MinimumVarianceController, paper_stability_bound_n_per_m
+from .controllers import DELAY_MODELS, FIXED_DELAY, MEASURED_DELAY, MinimumVarianceController, paper_stability_bound_n_per_m
 from .exact_inverse_force_model import EXACT, INVERSE_MODELS, make_inverse_model as make_named_inverse_model
 from .inverse_force_model import DEFAULT_BIAS, InverseForceModel
 from .servo import DEFAULT_PULL_DOWN_FORCE_N, LATERAL, LATERAL_LAWS, MODES, VisualServo
@@ -41,6 +41,8 @@ DEFAULTS = {
     "inverse_model": EXACT,
     "disturbance_rejection": False,
     "disturbance_observer_time_constant_s": 0.2,
+    "delay_model": FIXED_DELAY,
+    "max_delay_steps": 10,
 }
 DESCRIPTIONS = {
     "mode": "control law: 'proportional', 'minimum_variance', 'off' (zero current) or 'lateral' (x, y by lateral_law, "
@@ -68,9 +70,14 @@ DESCRIPTIONS = {
     "disturbance_rejection": "modes proportional and minimum_variance: add the disturbance observer, so that a constant force "
                              "(buoyant weight, drift) leaves no steady offset (std +1.5 % at the default time constant)",
     "disturbance_observer_time_constant_s": "time constant tau of the disturbance observer's filter, s (settling about 4 tau)",
+    "delay_model": "minimum variance: 'fixed' (the paper's law, every frame taken as delay_steps old) or 'measured' "
+                   "(the delay-aware law: the predictor runs over each frame's measured delay, from its exposure stamp, "
+                   "and the forces held since; not with disturbance_rejection)",
+    "max_delay_steps": "delay_model 'measured': frames older than this many ticks are refused as too old (counted), "
+                       "which bounds the delay estimate",
 }
 LIVE_PARAMETERS = {"mode", "proportional_gain_n_per_m", "minimum_variance_gain_n_per_m", "allow_unstable_gain", "setpoint_max_speed_m_per_s",
-                   "lateral_law", "pull_down_force_n", "inverse_model", "disturbance_rejection", "disturbance_observer_time_constant_s"}
+                   "lateral_law", "pull_down_force_n", "inverse_model", "disturbance_rejection", "disturbance_observer_time_constant_s", "delay_model"}
 READ_ONLY = set(DEFAULTS) - LIVE_PARAMETERS  # the parameter descriptors say so (ros2 param describe)
 # (lowest, highest) in the parameter's unit, declared as Floating/IntegerRange: the physically meaningful span;
 # check() below adds the rules that depend on other parameters (the stability bound, the force capacity).
@@ -78,6 +85,7 @@ RANGES = {
     "proportional_gain_n_per_m": (0.0, 1e-3),
     "minimum_variance_gain_n_per_m": (0.0, 1e-3),
     "delay_steps": (0, 20),
+    "max_delay_steps": (1, 100),
     "sample_time_s": (1e-6, 10.0),
     "drag_n_s_per_m": (1e-12, 1e-3),
     "force_gain_n": (1e-18, 1e-6),
@@ -119,6 +127,12 @@ def check(params: dict) -> str | None:
     tau = params["disturbance_observer_time_constant_s"]
     if not (isinstance(tau, (int, float)) and np.isfinite(tau) and tau >= params["sample_time_s"]):
         return f"disturbance_observer_time_constant_s must be finite and at least sample_time_s, got {tau!r}"
+    if params["delay_model"] not in DELAY_MODELS:
+        return f"delay_model {params['delay_model']!r} is not one of {DELAY_MODELS}"
+    if params["delay_model"] == MEASURED_DELAY and params["disturbance_rejection"]:
+        return "delay_model 'measured' does not combine with disturbance_rejection"
+    if params["delay_model"] == MEASURED_DELAY and not int(params["delay_steps"]) <= int(params["max_delay_steps"]):
+        return f"max_delay_steps {params['max_delay_steps']} is below delay_steps {params['delay_steps']}"
     if params["mode"] == LATERAL and make_inverse_model(params).allocate(np.array([0.0, 0.0, -2.0 * pull]), np.zeros(3)).saturated:
         return f"pull_down_force_n = {pull:.3g} N leaves less than half the force capacity along -z at the centre"
     return None
@@ -141,4 +155,5 @@ def make_servo(params: dict, inverse_model: InverseForceModel | None = None) -> 
     return VisualServo(params["mode"], gain, inverse_model or make_inverse_model(params), int(params["delay_steps"]),
                        lateral_law=params["lateral_law"], pull_down_force_n=float(params["pull_down_force_n"]),
                        observer_time_constant_s=observer, drag_n_s_per_m=float(params["drag_n_s_per_m"]),
-                       sample_time_s=float(params["sample_time_s"]))
+                       sample_time_s=float(params["sample_time_s"]), delay_model=params["delay_model"],
+                       max_delay_steps=int(params["max_delay_steps"]))

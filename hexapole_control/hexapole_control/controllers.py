@@ -31,6 +31,26 @@ the measured position, not the error, so setpoint moves do not disturb it;
 it reads the forces applied (after scaling), so saturation cannot wind it
 up. Its exact theory (std, step response, offset) is closed_loop_theory's,
 which runs these classes.
+
+Beyond the paper, the delay-aware minimum-variance law
+(`DelayAwareMinimumVarianceController`, controller parameter
+`delay_model: measured`). The paper's law assumes every frame is d ticks old
+when its command acts; a late frame (d + 1, d + 2) then meets a predictor
+that counts too few forces in flight, and at a constant d = 3 the law
+designed for d = 2 is unstable (pole radius 1.18). Written as a predictor,
+eq. (18) is F(k) = G (x_d - x_hat(k)) with G = K (d + 1) and
+
+    x_hat(k) = m(k) + (1 / G) sum_{j = k - d_k .. k - 1} F(j)
+
+(at the optimum G = gamma / t_s, x_hat is the prediction of x(k) from the frame
+and the forces applied since its exposure). The delay-aware law takes d_k per
+tick: the ticks from the frame's exposure to the tick its command acts on,
+measured from the stamps (measured_delay.py), and F(j) the forces really
+held over each tick j in between (a tick without a new command holds the
+previous one, as the amplifiers do). A late frame is then a prediction over
+a longer horizon (a slightly larger error), never a wrong one: at the optimal
+gain and a point sample, x(k + 1) = eps(k - d_k) + ... + eps(k), stable for
+any delay sequence. For a constant d_k = d it is the paper's law exactly.
 """
 
 from __future__ import annotations
@@ -105,6 +125,80 @@ class MinimumVarianceController:
     def static_stiffness_n_per_m(self) -> np.ndarray:
         """C(q = 1) = K: a constant force f leaves a steady offset f / K."""
         return self.gain_n_per_m
+
+
+class DelayAwareMinimumVarianceController:
+    """The minimum-variance predictor over the measured delay (module doc); gain K in N/m as for the paper's law.
+
+    Per tick: `at(tick, delay_steps)` names the tick the next command acts on and the frame's delay
+    (ticks from its exposure to that tick); without it the tick advances by one at the nominal delay,
+    which is the paper's law. The history maps ticks to the force that starts there (held until the
+    next); the newest command for a tick replaces an older one for the same tick.
+    """
+
+    law = MINIMUM_VARIANCE
+
+    def __init__(self, gain_n_per_m, delay_steps: int = 2, max_delay_steps: int = 10) -> None:
+        if int(delay_steps) < 1 or int(max_delay_steps) < int(delay_steps):
+            raise ValueError(f"need 1 <= delay_steps <= max_delay_steps, got {delay_steps!r}, {max_delay_steps!r}")
+        self.gain_n_per_m = np.asarray(gain_n_per_m, dtype=float)
+        self.delay_steps = int(delay_steps)  # nominal d: G = K (d + 1)
+        self.max_delay_steps = int(max_delay_steps)
+        self._starts: dict[int, np.ndarray] = {}  # tick -> force held from that tick on (ascending ticks)
+        self._tick: int | None = None  # tick of the next command
+        self._delay = self.delay_steps
+
+    def at(self, tick: int, delay_steps: int) -> None:
+        """The next command acts on `tick`; its frame was exposed `delay_steps` ticks before (1 .. max_delay_steps)."""
+        if not 1 <= int(delay_steps) <= self.max_delay_steps:
+            raise ValueError(f"delay_steps must be in 1 .. {self.max_delay_steps}, got {delay_steps!r}")
+        last = max(self._starts, default=None)
+        if last is not None and int(tick) < last:
+            raise ValueError(f"tick {tick} is before the last commanded tick {last}: reset() first")
+        self._tick, self._delay = int(tick), int(delay_steps)
+
+    def held_force_n(self, tick: int) -> np.ndarray | float:
+        """The force held over `tick` (N): the newest command starting at or before it (0 before any)."""
+        start = max((t for t in self._starts if t <= tick), default=None)
+        return 0.0 if start is None else self._starts[start]
+
+    def forces_in_flight_n(self, tick: int, delay_steps: int) -> np.ndarray | float:
+        """Sum of the forces held over ticks tick - delay_steps .. tick - 1, N."""
+        return sum((self.held_force_n(j) for j in range(tick - delay_steps, tick)), 0.0)
+
+    def _next(self) -> tuple[int, int]:
+        if self._tick is not None:
+            return self._tick, self._delay
+        return max(self._starts, default=-1) + 1, self.delay_steps
+
+    def desired_force(self, error_m: np.ndarray, measured_m: np.ndarray | None = None) -> np.ndarray:
+        """Force (N) for the error e = x_d - x_m (m) of a frame `delay` ticks old, minus the forces held since its exposure."""
+        tick, delay = self._next()
+        force = _gain_against(self.gain_n_per_m, error_m) * (self.delay_steps + 1) * np.asarray(error_m, dtype=float)
+        return force - self.forces_in_flight_n(tick, delay)
+
+    def commit(self, applied_force_n: np.ndarray) -> None:
+        """Record the force applied from the command's tick on (after scaling); older ticks than needed are forgotten."""
+        tick, _ = self._next()
+        self._starts[tick] = np.array(applied_force_n, dtype=float)
+        self._tick = None
+        keep_from = tick - self.max_delay_steps
+        older = [t for t in self._starts if t < keep_from]
+        for t in older[:-1] if older else ():  # keep the newest older start: it is the force held at keep_from
+            del self._starts[t]
+
+    def reset(self) -> None:
+        self._starts.clear()
+        self._tick, self._delay = None, self.delay_steps
+
+    @property
+    def static_stiffness_n_per_m(self) -> np.ndarray:
+        """K, as the paper's law: a constant force f leaves a steady offset f / K."""
+        return self.gain_n_per_m
+
+
+FIXED_DELAY, MEASURED_DELAY = "fixed", "measured"
+DELAY_MODELS = (FIXED_DELAY, MEASURED_DELAY)
 
 
 def observer_gain(sample_time_s: float, time_constant_s: float) -> float:
@@ -187,9 +281,16 @@ class DisturbanceRejectingController:
 
 
 def make_controller(law: str, gain_n_per_m, delay_steps: int = 2, observer_time_constant_s: float = 0.0,
-                    drag_n_s_per_m: float = 0.0, sample_time_s: float = 0.0):
+                    drag_n_s_per_m: float = 0.0, sample_time_s: float = 0.0, delay_model: str = FIXED_DELAY, max_delay_steps: int = 10):
     """The controller for a law name ('proportional' or 'minimum_variance'); with a disturbance
-    observer when observer_time_constant_s > 0 (then drag and sample time are needed)."""
+    observer when observer_time_constant_s > 0 (then drag and sample time are needed);
+    delay_model 'measured': the delay-aware minimum-variance law (no observer)."""
+    if delay_model not in DELAY_MODELS:
+        raise ValueError(f"unknown delay model {delay_model!r}: use one of {DELAY_MODELS}")
+    if delay_model == MEASURED_DELAY and law == MINIMUM_VARIANCE:
+        if observer_time_constant_s > 0:
+            raise ValueError("delay_model 'measured' does not combine with the disturbance observer")
+        return DelayAwareMinimumVarianceController(gain_n_per_m, delay_steps, max_delay_steps)
     if law == PROPORTIONAL:
         plain = ProportionalController(gain_n_per_m, delay_steps)
     elif law == MINIMUM_VARIANCE:

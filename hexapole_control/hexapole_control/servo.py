@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controllers import make_controller
+from .controllers import FIXED_DELAY, make_controller
 from .inverse_force_model import Allocation, InverseForceModel
 from .stability import MINIMUM_VARIANCE, PROPORTIONAL
 
@@ -52,7 +52,8 @@ class VisualServo:
 
     def __init__(self, mode: str, gain_n_per_m, inverse_model: InverseForceModel, delay_steps: int = 2,
                  lateral_law: str = MINIMUM_VARIANCE, pull_down_force_n: float = DEFAULT_PULL_DOWN_FORCE_N,
-                 observer_time_constant_s: float = 0.0, drag_n_s_per_m: float = 0.0, sample_time_s: float = 0.0) -> None:
+                 observer_time_constant_s: float = 0.0, drag_n_s_per_m: float = 0.0, sample_time_s: float = 0.0,
+                 delay_model: str = FIXED_DELAY, max_delay_steps: int = 10) -> None:
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}: use one of {MODES}")
         if mode == LATERAL and lateral_law not in LATERAL_LAWS:
@@ -65,16 +66,28 @@ class VisualServo:
         self.pull_down_force_n = float(pull_down_force_n)
         law = lateral_law if mode == LATERAL else mode
         observer = observer_time_constant_s if mode in (PROPORTIONAL, MINIMUM_VARIANCE) else 0.0
-        self.controller = None if mode == OFF else make_controller(law, gain_n_per_m, delay_steps, observer, drag_n_s_per_m, sample_time_s)
+        self.delay_model = delay_model
+        self.controller = None if mode == OFF else make_controller(law, gain_n_per_m, delay_steps, observer, drag_n_s_per_m, sample_time_s,
+                                                                   delay_model, max_delay_steps)
 
     @property
     def needs_z(self) -> bool:
         """Whether the law feeds back z: False only in 'lateral' mode, which alone accepts positions without a z."""
         return self.mode != LATERAL
 
-    def update(self, measured_m: np.ndarray, setpoint_m: np.ndarray) -> ServoCommand:
-        """Currents for the newest measured position (..., 3) and setpoint (..., 3)."""
+    def reset(self) -> None:
+        """Forget the law's history (a clock jump: the forces of before are no longer in flight)."""
+        if self.controller is not None:
+            self.controller.reset()
+
+    def update(self, measured_m: np.ndarray, setpoint_m: np.ndarray, tick: int | None = None, delay_steps: int | None = None) -> ServoCommand:
+        """Currents for the newest measured position (..., 3) and setpoint (..., 3).
+
+        tick, delay_steps: the tick the command acts on and the frame's delay in ticks (measured_delay.py);
+        used by the delay-aware law (delay_model 'measured'), ignored by the others (they assume delay_steps)."""
         measured_m = np.asarray(measured_m, dtype=float)
+        if tick is not None and hasattr(self.controller, "at"):
+            self.controller.at(tick, delay_steps)
         error = np.asarray(setpoint_m, dtype=float) - measured_m
         if self.controller is None:
             zero = np.zeros_like(error)

@@ -17,6 +17,7 @@ import numpy as np
 from hexapole_control.output_safety import clamp_currents
 from hexapole_control.servo import VisualServo
 
+from .late_frames import LateFrames
 from .plant import BeadPlant
 
 
@@ -44,8 +45,12 @@ def run_offline_loop(
     n_steps: int,
     current_limit_a: float,
     setpoint: Callable[[int], np.ndarray] | np.ndarray = np.zeros(3),
+    late_frames: LateFrames | None = None,
 ) -> LoopRecord:
-    """Run n_steps control ticks; `setpoint` is an array (3,) / (B, 3) or a function of the tick."""
+    """Run n_steps control ticks; `setpoint` is an array (3,) / (B, 3) or a function of the tick.
+
+    late_frames: at chosen ticks the servo gets an older frame (late_frames.py) and is told its delay
+    (the tick and the delay in ticks, as the controller node measures them from the stamps)."""
     b = plant.batch
     out = {name: np.zeros((n_steps, b, width)) for name, width in (("measured_m", 3), ("true_m", 3), ("setpoint_m", 3), ("currents_a", 6), ("applied_force_n", 3))}
     saturated = np.zeros((n_steps, b), dtype=bool)
@@ -53,8 +58,13 @@ def run_offline_loop(
     times = np.zeros(n_steps)
     for k in range(n_steps):
         target = setpoint(plant.tick) if callable(setpoint) else setpoint
-        measured = plant.measurement.position_m
-        command = servo.update(measured, target)
+        if late_frames is None:
+            measured = plant.measurement.position_m
+            command = servo.update(measured, target)
+        else:
+            frame, _ = late_frames.deliver(plant.measurement)
+            measured = frame.position_m
+            command = servo.update(measured, target, tick=plant.tick, delay_steps=plant.tick - frame.frame_index)
         currents, clamped[k] = clamp_currents(command.allocation.currents_a, current_limit_a)
         times[k] = plant.time_s
         out["measured_m"][k], out["true_m"][k], out["setpoint_m"][k] = measured, plant.position_m, target

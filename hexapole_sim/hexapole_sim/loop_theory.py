@@ -14,7 +14,9 @@ import numpy as np
 
 from hexapole_control import controller_parameters
 from hexapole_control.actuator_geometry import ROTATION_ACTUATION_TO_MEASUREMENT
-from hexapole_control.closed_loop_theory import LoopModel, loop_statistics, measurement_frame_statistics
+from hexapole_control.closed_loop_theory import (
+    LoopModel, loop_statistics, measurement_frame_random_delay_statistics, measurement_frame_statistics, random_delay_statistics,
+)
 from hexapole_control.stability import PROPORTIONAL
 
 from . import simulator_parameters
@@ -50,6 +52,27 @@ def expected_loop(p_sim: dict, p_ctrl: dict, law: str | None = None, gain_n_per_
     model = loop_model(p_sim, p_ctrl, law, gain_n_per_m, kappa)
     cov_m, cov_x = measurement_frame_statistics(model, kappa, p_sim["measurement_noise_m"], ROTATION_ACTUATION_TO_MEASUREMENT)
     return LoopExpectation(model, np.sqrt(np.diag(cov_m)), np.sqrt(np.diag(cov_x)))
+
+
+def expected_random_delay_loop(p_sim: dict, p_ctrl: dict, delay_probabilities: dict, delay_model: str | None = None) -> LoopExpectation:
+    """The same for delays (ticks from exposure to action) drawn i.i.d. per tick, {d: p}: the minimum-variance law,
+    the paper's ('fixed') or the delay-aware ('measured', the default: the controller's delay_model)."""
+    delay_model = delay_model or p_ctrl["delay_model"]
+    kappa = controller_parameters.make_inverse_model(p_ctrl).anti_spring_n_per_m()
+    model = loop_model(p_sim, p_ctrl, anti_spring_n_per_m=kappa)
+    cov_m, cov_x = measurement_frame_random_delay_statistics(model, kappa, p_sim["measurement_noise_m"], ROTATION_ACTUATION_TO_MEASUREMENT,
+                                                             delay_probabilities, delay_model)
+    return RandomDelayExpectation(model, np.sqrt(np.diag(cov_m)), np.sqrt(np.diag(cov_x)), dict(delay_probabilities), delay_model)
+
+
+@dataclass(frozen=True)
+class RandomDelayExpectation(LoopExpectation):
+    delay_probabilities: dict = None
+    delay_model: str = "measured"
+
+    def std_standard_error_m(self, n_samples: int) -> float:
+        """Standard error (m) of one axis's sample std over n_samples consecutive frames (axis-mean model, Gaussian approximation)."""
+        return random_delay_statistics(self.model, self.delay_probabilities, self.delay_model).std_standard_error(n_samples)
 
 
 def defaults() -> tuple[dict, dict]:

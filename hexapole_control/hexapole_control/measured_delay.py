@@ -1,0 +1,99 @@
+"""The measured delay of each frame: ticks from its exposure to the tick its command acts on (pure, no rclpy).
+
+The delay-aware law (controllers.DelayAwareMinimumVarianceController) needs,
+per frame, the tick k its command will act on and the delay d_k = k - n in
+ticks from the frame's exposure (its stamp, the exposure centre of frame n).
+From the node's clock `now` (the answer stamp in lock-step: the tick exactly)
+and the frame's stamp, in integer nanoseconds:
+
+    d_k = floor((now - exposure) / t_s + 1e-3)     (a command computed within tick k acts over [k, k + 1])
+    k   = n + d_k,  n = round((exposure - reference) / t_s)
+
+with the reference the first exposure seen. Bad input is counted and refused,
+never passed on:
+
+- from the future: d_k < 1 (a frame cannot be used before its exposure is
+  over: exposure stamps ahead of the clock, or a clock that stepped back
+  while frames are in flight);
+- too old: d_k > max_delay_steps (a backlog, a stall): the delay estimate is
+  bounded by refusing, so the law's history stays max_delay_steps long;
+- out of order: a frame older than one already answered (its command would
+  replace a fresher one);
+- clock jump: the clock went backwards (simulated time restarted, the wall
+  clock stepped back) or forward by more than max_delay_steps ticks since
+  the last frame; the law's history is then forgotten (`jumped` in the
+  result: the caller resets the law), the reference taken anew.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+FUTURE, TOO_OLD, OUT_OF_ORDER = "from the future", "too old", "out of order"
+
+
+@dataclass(frozen=True)
+class FrameDelay:
+    """One frame's timing: the tick its command acts on, its delay (ticks), and whether the clock jumped before it."""
+
+    tick: int
+    delay_steps: int
+    jumped: bool = False
+
+
+@dataclass
+class DelayCounters:
+    future: int = 0
+    too_old: int = 0
+    out_of_order: int = 0
+    clock_jumps: int = 0
+
+
+class DelayMeasurement:
+    """Per-frame delay from the clock and the exposure stamp; counts and refuses bad input (module doc)."""
+
+    def __init__(self, sample_time_s: float, max_delay_steps: int) -> None:
+        if not sample_time_s > 0 or int(max_delay_steps) < 1:
+            raise ValueError(f"need sample_time_s > 0 and max_delay_steps >= 1, got {sample_time_s!r}, {max_delay_steps!r}")
+        self.sample_time_ns = round(sample_time_s * 1e9)
+        self.max_delay_steps = int(max_delay_steps)
+        self.counters = DelayCounters()
+        self._reference_ns: int | None = None
+        self._last_now_ns: int | None = None
+        self._last_frame: int | None = None
+        self._last_tick: int | None = None
+
+    def _forget(self) -> None:
+        self._reference_ns = self._last_frame = self._last_tick = None
+
+    def measure(self, now_ns: int, exposure_ns: int) -> FrameDelay | str:
+        """The frame's FrameDelay, or the reason it is refused (FUTURE, TOO_OLD, OUT_OF_ORDER; counted)."""
+        ts = self.sample_time_ns
+        jumped = False
+        if self._last_now_ns is not None and (now_ns < self._last_now_ns or now_ns - self._last_now_ns > self.max_delay_steps * ts):
+            self.counters.clock_jumps += 1
+            self._forget()
+            jumped = True
+        self._last_now_ns = now_ns
+        delay = (now_ns - exposure_ns + ts // 1000) // ts
+        if delay < 1:
+            self.counters.future += 1
+            return FUTURE
+        if delay > self.max_delay_steps:
+            self.counters.too_old += 1
+            return TOO_OLD
+        if self._reference_ns is None:
+            self._reference_ns = exposure_ns
+        frame = round((exposure_ns - self._reference_ns) / ts)
+        if self._last_frame is not None and frame < self._last_frame:
+            self.counters.out_of_order += 1
+            return OUT_OF_ORDER
+        tick = frame + delay
+        if self._last_tick is not None and tick < self._last_tick:  # jitter of real-time stamps: never a tick before the last
+            tick = self._last_tick
+            delay = tick - frame
+            if delay > self.max_delay_steps:
+                self.counters.too_old += 1
+                return TOO_OLD
+        self._last_frame, self._last_tick = frame, tick
+        return FrameDelay(tick, int(delay), jumped)
