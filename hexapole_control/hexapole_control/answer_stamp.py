@@ -17,6 +17,12 @@ command is stamped with its tick). The largest lag seen so far is that lag
 
 is the tick exactly. The lag is forgotten when the clock goes backwards (a
 restarted simulator). Real time uses the clock as it is.
+
+When the simulator hands over late frames (a frame one or two ticks older
+than d, late_frames.py) the lag is no longer fixed and the largest seen would
+stamp later answers in the future: the controller then gives the nominal lag
+(d t_s, `lag_ns`), stamp = max(clock now, input stamp + d t_s), exact for
+every on-time frame and for a late frame whenever /clock has arrived first.
 """
 
 from __future__ import annotations
@@ -25,11 +31,14 @@ from __future__ import annotations
 class AnswerStamp:
     """Stamps of answers in lock-step, in integer nanoseconds (exact), from the node's clock and the stamp of the input answered."""
 
-    def __init__(self) -> None:
-        self.lag_ns: int | None = None
+    def __init__(self, lag_ns: int | None = None) -> None:
+        self.lag_ns: int | None = lag_ns
+        self._fixed = lag_ns is not None
         self._last_clock_ns: int | None = None
 
     def __call__(self, clock_now_ns: int, input_stamp_ns: int) -> int:
+        if self._fixed:
+            return max(clock_now_ns, input_stamp_ns + self.lag_ns)
         if self._last_clock_ns is not None and clock_now_ns < self._last_clock_ns:  # simulated time restarted
             self.lag_ns = None
         self._last_clock_ns = clock_now_ns

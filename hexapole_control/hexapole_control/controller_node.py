@@ -10,6 +10,7 @@ All control logic is in servo.py; this node converts messages and parameters.
 from __future__ import annotations
 
 import time
+from dataclasses import asdict
 
 import numpy as np
 import rclpy
@@ -20,6 +21,7 @@ from rclpy.node import Node
 
 from . import controller_parameters as cp
 from .answer_stamp import AnswerStamp
+from .measured_delay import DelayMeasurement
 from .ros_conventions import (
     CONTROL_QOS, LATCHED_QOS, TOPIC_ACTIVE_SETPOINT, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_SETPOINT,
     declare_parameters, fill_xyz, msg_to_ns, msg_to_time, ns_to_msg, point_to_array,
@@ -41,7 +43,9 @@ class ControllerNode(Node):
             raise ValueError(f"initial_setpoint_m {self.params['initial_setpoint_m']} is outside the workspace")
         self.shaper = ReferenceShaper(self.params["setpoint_max_speed_m_per_s"], self.params["sample_time_s"], self.gate.setpoint_m)
         self.rejected_measurements = 0
-        self._answer_stamp = AnswerStamp() if self.get_parameter("use_sim_time").value else None  # lock-step: the tick's time
+        nominal_lag_ns = round(int(self.params["delay_steps"]) * self.params["sample_time_s"] * 1e9)
+        self._answer_stamp = AnswerStamp(nominal_lag_ns) if self.get_parameter("use_sim_time").value else None  # lock-step: the tick's time
+        self.delays = DelayMeasurement(self.params["sample_time_s"], int(self.params["max_delay_steps"]))
         self.stale_measurements = 0
         self.inverse_fallbacks = 0
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -53,7 +57,7 @@ class ControllerNode(Node):
         self.diagnostics = NodeDiagnostics(self, lambda: {
             "mode": self.servo.mode, "rejected_setpoints": self.gate.rejected, "rejected_measurements": self.rejected_measurements,
             "stale_measurements": self.stale_measurements, "inverse_model": self.params["inverse_model"],
-            "inverse_fallbacks": self.inverse_fallbacks,
+            "inverse_fallbacks": self.inverse_fallbacks, "delay_model": self.params["delay_model"], **asdict(self.delays.counters),
             "setpoint_m": self.gate.setpoint_m.tolist(),
         })
         self.get_logger().info(f"mode {self.servo.mode}, P stability bound {cp.stability_bound(PROPORTIONAL, self.params) * 1e6:.3f} uN/m")
@@ -101,8 +105,16 @@ class ControllerNode(Node):
             self.stale_measurements += 1
             self.get_logger().warning(f"stale measurement dropped ({age_s:.3f} s old); {self.stale_measurements} so far", throttle_duration_sec=1.0)
             return
+        timing = self.delays.measure(now_ns, msg_to_ns(msg.header.stamp))
+        if isinstance(timing, str):  # from the future, too old, out of order: counted, no command (the output holds, then its watchdog)
+            self.rejected_measurements += 1
+            self.get_logger().warning(f"measurement refused ({timing}; delay counters {self.delays.counters})", throttle_duration_sec=1.0)
+            return
+        if timing.jumped:
+            self.servo.reset()
+            self.get_logger().warning(f"clock jump ({self.delays.counters.clock_jumps} so far): the law's history is forgotten")
         reference = self.shaper.step(self.gate.setpoint_m)
-        command = self.servo.update(measured, reference)
+        command = self.servo.update(measured, reference, timing.tick, timing.delay_steps)
         self.diagnostics.tick()
         now = ns_to_msg(now_ns)
         out = CoilCurrents()

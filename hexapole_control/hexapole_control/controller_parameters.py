@@ -73,8 +73,8 @@ DESCRIPTIONS = {
     "delay_model": "minimum variance: 'fixed' (the paper's law, every frame taken as delay_steps old) or 'measured' "
                    "(the delay-aware law: the predictor runs over each frame's measured delay, from its exposure stamp, "
                    "and the forces held since; not with disturbance_rejection)",
-    "max_delay_steps": "delay_model 'measured': frames older than this many ticks are refused as too old (counted), "
-                       "which bounds the delay estimate",
+    "max_delay_steps": "frames older than this many ticks (exposure to the tick the command acts on) are refused as too old "
+                       "(counted), which bounds the delay estimate of delay_model 'measured'",
 }
 LIVE_PARAMETERS = {"mode", "proportional_gain_n_per_m", "minimum_variance_gain_n_per_m", "allow_unstable_gain", "setpoint_max_speed_m_per_s",
                    "lateral_law", "pull_down_force_n", "inverse_model", "disturbance_rejection", "disturbance_observer_time_constant_s", "delay_model"}
@@ -131,7 +131,7 @@ def check(params: dict) -> str | None:
         return f"delay_model {params['delay_model']!r} is not one of {DELAY_MODELS}"
     if params["delay_model"] == MEASURED_DELAY and params["disturbance_rejection"]:
         return "delay_model 'measured' does not combine with disturbance_rejection"
-    if params["delay_model"] == MEASURED_DELAY and not int(params["delay_steps"]) <= int(params["max_delay_steps"]):
+    if not int(params["delay_steps"]) <= int(params["max_delay_steps"]):
         return f"max_delay_steps {params['max_delay_steps']} is below delay_steps {params['delay_steps']}"
     if params["mode"] == LATERAL and make_inverse_model(params).allocate(np.array([0.0, 0.0, -2.0 * pull]), np.zeros(3)).saturated:
         return f"pull_down_force_n = {pull:.3g} N leaves less than half the force capacity along -z at the centre"

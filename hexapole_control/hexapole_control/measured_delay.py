@@ -17,8 +17,9 @@ never passed on:
   while frames are in flight);
 - too old: d_k > max_delay_steps (a backlog, a stall): the delay estimate is
   bounded by refusing, so the law's history stays max_delay_steps long;
-- out of order: a frame older than one already answered (its command would
-  replace a fresher one);
+- out of order: a frame older than one already answered for the same tick
+  (its command would replace a fresher one's); an older frame for a later
+  tick is answered, with its longer delay;
 - clock jump: the clock went backwards (simulated time restarted, the wall
   clock stepped back) or forward by more than max_delay_steps ticks since
   the last frame; the law's history is then forgotten (`jumped` in the
@@ -85,9 +86,6 @@ class DelayMeasurement:
         if self._reference_ns is None:
             self._reference_ns = exposure_ns
         frame = round((exposure_ns - self._reference_ns) / ts)
-        if self._last_frame is not None and frame < self._last_frame:
-            self.counters.out_of_order += 1
-            return OUT_OF_ORDER
         tick = frame + delay
         if self._last_tick is not None and tick < self._last_tick:  # jitter of real-time stamps: never a tick before the last
             tick = self._last_tick
@@ -95,5 +93,8 @@ class DelayMeasurement:
             if delay > self.max_delay_steps:
                 self.counters.too_old += 1
                 return TOO_OLD
+        if tick == self._last_tick and frame < self._last_frame:
+            self.counters.out_of_order += 1
+            return OUT_OF_ORDER
         self._last_frame, self._last_tick = frame, tick
         return FrameDelay(tick, int(delay), jumped)

@@ -54,7 +54,8 @@ from hexapole_control.ros_diagnostics import WARN, OK, NodeDiagnostics
 from hexapole_tracker.image_messages import IMAGE_QOS, camera_info_message, image_message
 
 from .simulator_parameters import (
-    CAMERA_BACKEND, DEFAULTS, DESCRIPTIONS, LOCKSTEP, POSITION_BACKEND, REALTIME, make_camera_backend, make_plant, make_roi_follower,
+    CAMERA_BACKEND, DEFAULTS, DESCRIPTIONS, LOCKSTEP, POSITION_BACKEND, REALTIME, make_camera_backend, make_late_frames, make_plant,
+    make_roi_follower,
     RANGES, READ_ONLY,
 )
 
@@ -72,6 +73,10 @@ class SimulatorNode(Node):
         if p["measurement_backend"] not in (POSITION_BACKEND, CAMERA_BACKEND):
             raise ValueError(f"measurement_backend {p['measurement_backend']!r}: use {POSITION_BACKEND!r} or {CAMERA_BACKEND!r}")
         self.plant = make_plant(p)
+        self.late_frames = make_late_frames(p)  # lock-step only: older frames at chosen ticks (late_frames.py)
+        if self.late_frames.active and p["time_mode"] != LOCKSTEP:
+            raise ValueError("late_frame_pattern and late_frame_probabilities are for lock-step (real time has its own late frames)")
+        self._frame = self.plant.measurement
         self.camera = make_camera_backend(p) if p["measurement_backend"] == CAMERA_BACKEND else None
         self.roi_follower = make_roi_follower(p) if self.camera is not None and p["camera_roi_follows_bead"] else None
         self.ts = p["sample_time_s"]
@@ -105,7 +110,7 @@ class SimulatorNode(Node):
             self.create_timer(self.ts, self._realtime_tick)
         self.diagnostics = NodeDiagnostics(
             self, lambda: {"time_mode": p["time_mode"], "tick": self.plant.tick, "missed_deadlines": self.missed_deadlines,
-                           "missed_actions": self.missed_actions, "holding_sessions": len(self._holds),
+                           "missed_actions": self.missed_actions, "late_frames": self.late_frames.late_ticks, "holding_sessions": len(self._holds),
                            "coil_input": "fresh" if self._inputs_fresh() else "stale: zero current"},
             lambda: ((WARN, f"{self.missed_deadlines} missed deadlines, {self.missed_actions} missed actions")
                      if self.missed_deadlines or self.missed_actions else (OK, "running")),
@@ -189,7 +194,7 @@ class SimulatorNode(Node):
     # --- outputs ------------------------------------------------------------
     def _publish_frame(self, frame_stamp, now_stamp) -> None:
         self.diagnostics.tick()
-        m = self.plant.measurement
+        m = self._frame
         truth = PointStamped()
         truth.header.stamp, truth.header.frame_id = now_stamp, self.params["frame_id"]
         fill_xyz(truth.point, self.plant.position_m[0])
@@ -248,7 +253,8 @@ class SimulatorNode(Node):
             self.clock_pub.publish(Clock(clock=time_to_msg(now)))
             if self.plant.tick == 0:  # every node's clock shows tick 0 before frame 0 (rclpy reads /clock best-effort)
                 time.sleep(0.1)
-            frame_stamp = time_to_msg(start + self.plant.measurement.frame_index * self.ts)
+            self._frame, _ = self.late_frames.deliver(self.plant.measurement) if self.late_frames.active else (self.plant.measurement, 0)
+            frame_stamp = time_to_msg(start + self._frame.frame_index * self.ts)
             key = stamp_key(frame_stamp)
             self._wait_for_holds(now)
             try:
@@ -298,6 +304,7 @@ class SimulatorNode(Node):
                 self.missed_deadlines += 1
                 self.get_logger().warning(f"missed deadline ({self.missed_deadlines} so far)", throttle_duration_sec=1.0)
             self.plant.step(self._currents_for_next_step())
+            self._frame = self.plant.measurement
         # frame k - d was exposed around tick k - d: its wall time, or extrapolated before d ticks have passed
         self._tick_times.append(now)
         full = len(self._tick_times) == self._tick_times.maxlen

@@ -11,6 +11,7 @@ from hexapole_tracker.roi_follower import RoiFollower
 from hexapole_tracker.sensor_geometry import SensorGeometry, sensor_from_parameters, sensor_parameter_defaults
 
 from .actuator_truth import ActuatorTruth
+from .late_frames import LateFrames
 from .plant import DEFAULT_COVERSLIP_Z_M, BeadPlant, PlantConfig
 
 LOCKSTEP, REALTIME = "lockstep", "realtime"
@@ -56,8 +57,14 @@ DEFAULTS = {
     "camera_search_roi_px": (384, 384),
     "camera_search_after_lost_frames": 2,
     "camera_renderer": "table",
+    "late_frame_pattern": (0,),
+    "late_frame_probabilities": (0.0, 0.0),
 }
 DESCRIPTIONS = {
+    "late_frame_pattern": "lock-step: extra delay (0, 1 or 2 ticks) of the frame handed over at each tick, repeated as a cycle, "
+                          "e.g. [0, 0, 0, 0, 1]: every fifth frame one tick late (late_frames.py); [0]: none",
+    "late_frame_probabilities": "lock-step, when late_frame_pattern is all 0: probabilities (p1, p2) that a tick's frame is one or two "
+                                "ticks late, drawn i.i.d. from the seed's own stream",
     "time_mode": "'lockstep' (this node owns /clock, one sample per answered frame) or 'realtime' (wall clock)",
     "seed": "random seed of the Brownian motion and measurement noise",
     "sample_time_s": "camera frame period t_s, s",
@@ -134,6 +141,12 @@ def make_camera_backend(params: dict):
                           renderer=params["camera_renderer"], poisson_below_e=np.inf if reference else CameraConfig.poisson_below_e,
                           exposure_time_s=params["exposure_time_s"] if params["exposure_time_s"] > 0 else params["sample_time_s"])
     return CameraBackend(seed=int(params["seed"]), config=config)
+
+
+def make_late_frames(params: dict) -> LateFrames:
+    """Which frames the simulator hands over late (ValueError for refused values)."""
+    pattern = tuple(int(x) for x in params["late_frame_pattern"])
+    return LateFrames(pattern if any(pattern) else (), tuple(params["late_frame_probabilities"]), int(params["seed"]))
 
 
 def make_plant(params: dict, batch: int = 1) -> BeadPlant:
