@@ -23,7 +23,8 @@ never passed on:
 - clock jump: the clock went backwards (simulated time restarted, the wall
   clock stepped back) or forward by more than max_delay_steps ticks since
   the last frame; the law's history is then forgotten (`jumped` in the
-  result: the caller resets the law), the reference taken anew.
+  result of the next answered frame: the caller resets the law), the
+  reference taken anew.
 """
 
 from __future__ import annotations
@@ -63,6 +64,7 @@ class DelayMeasurement:
         self._last_now_ns: int | None = None
         self._last_frame: int | None = None
         self._last_tick: int | None = None
+        self._jumped = False  # a jump not yet reported with an answered frame
 
     def _forget(self) -> None:
         self._reference_ns = self._last_frame = self._last_tick = None
@@ -70,11 +72,10 @@ class DelayMeasurement:
     def measure(self, now_ns: int, exposure_ns: int) -> FrameDelay | str:
         """The frame's FrameDelay, or the reason it is refused (FUTURE, TOO_OLD, OUT_OF_ORDER; counted)."""
         ts = self.sample_time_ns
-        jumped = False
         if self._last_now_ns is not None and (now_ns < self._last_now_ns or now_ns - self._last_now_ns > self.max_delay_steps * ts):
             self.counters.clock_jumps += 1
             self._forget()
-            jumped = True
+            self._jumped = True
         self._last_now_ns = now_ns
         delay = (now_ns - exposure_ns + ts // 1000) // ts
         if delay < 1:
@@ -97,4 +98,5 @@ class DelayMeasurement:
             self.counters.out_of_order += 1
             return OUT_OF_ORDER
         self._last_frame, self._last_tick = frame, tick
+        jumped, self._jumped = self._jumped, False
         return FrameDelay(tick, int(delay), jumped)
