@@ -4,11 +4,18 @@ rclpy's own signal handler is off: SIGINT and SIGTERM only end the spin, so
 the node's `stop(reason)` still runs with the ROS context alive (the coil
 output publishes its final zero-current message there), then the node is
 destroyed and rclpy shut down.
+
+Real time (realtime_scheduling.py): with HEXAPOLE_REALTIME set (by the
+launcher) the options are applied once the node is built, and a refusal ends
+the node with its message (exit code 3). HEXAPOLE_EXECUTOR picks the executor:
+'single' (SingleThreadedExecutor, default) or 'events' (rclpy's experimental
+EventsExecutor).
 """
 
 from __future__ import annotations
 
 import inspect
+import os
 import signal
 import sys
 import threading
@@ -17,7 +24,21 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
+from .realtime_scheduling import ENV_VARIABLE, RealtimeOptions, SchedulingRefused, apply, collect_between_ticks
+
 SPIN_TIMEOUT_S = 0.1  # how soon a signal is noticed
+EXECUTOR_VARIABLE = "HEXAPOLE_EXECUTOR"
+
+
+def make_executor():
+    """The executor HEXAPOLE_EXECUTOR names: 'single' (default) or 'events'."""
+    kind = os.environ.get(EXECUTOR_VARIABLE, "single")
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    if kind != "single":
+        raise ValueError(f"{EXECUTOR_VARIABLE}={kind!r}: use 'single' or 'events'")
+    return SingleThreadedExecutor()
 
 
 def run_node(node_class, args=None) -> None:
@@ -34,10 +55,19 @@ def run_node(node_class, args=None) -> None:
     node = None
     try:
         node = node_class()
-        executor = SingleThreadedExecutor()
+        options = RealtimeOptions.from_env(os.environ.get(ENV_VARIABLE))
+        if options.any:
+            try:
+                for line in apply(options):
+                    node.get_logger().info(f"real time: {line}")
+            except SchedulingRefused as error:
+                print(f"{node_class.__name__}: {error}", file=sys.stderr, flush=True)
+                sys.exit(3)
+        executor = make_executor()
         executor.add_node(node)
         while not stopping.is_set() and rclpy.ok():
             executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+            collect_between_ticks(options)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ValueError as error:  # a refused configuration: say why and exit non-zero

@@ -37,6 +37,7 @@ CAMERA_MODULE = "hexapole_camera.camera_node"
 """A real image source (camera or file) instead of the simulator: name it in `nodes`, e.g. (CAMERA, CONTROLLER, COIL_OUTPUT)
 with with_tracker=True, its parameters (backend, path, ...) in the params file or overrides."""
 NODE_ENV = {TRACKER: {"OPENBLAS_NUM_THREADS": "1"}}  # BLAS threads double the tracker core's CPU time
+REALTIME_ENV, EXECUTOR_ENV = "HEXAPOLE_REALTIME", "HEXAPOLE_EXECUTOR"  # read by hexapole_control.node_runner
 
 
 def _die_with_parent() -> None:
@@ -85,10 +86,13 @@ class Graph:
     with_tracker: the simulator publishes camera images (measurement_backend
     'camera') and the tracker node turns them into bead positions; the z model
     comes from the tracker's z_model_file parameter (params file or overrides).
+    realtime: hexapole_control.realtime_scheduling.RealtimeOptions for every node (a node the system refuses
+    them exits with the reason, exit code 3); executor: 'single' or 'events' (node_runner.make_executor).
     """
 
     def __init__(self, params_file: str | Path, log_dir: str | Path, time_mode: str = "lockstep",
-                 overrides: dict[str, dict[str, str]] | None = None, nodes=tuple(NODE_MODULES), with_tracker: bool = False) -> None:
+                 overrides: dict[str, dict[str, str]] | None = None, nodes=tuple(NODE_MODULES), with_tracker: bool = False,
+                 realtime=None, executor: str | None = None) -> None:
         self.params_file = Path(params_file).resolve()
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -110,7 +114,12 @@ class Graph:
             command = [sys.executable, "-m", modules[name], "--ros-args", "--params-file", str(self.params_file)]
             for key, value in extra.items():
                 command += ["-p", f"{key}:={value}"]
-            self.nodes[name] = NodeProcess(name, command, self.log_dir / f"{name}.log", env=NODE_ENV.get(name, {}))
+            env = dict(NODE_ENV.get(name, {}))
+            if realtime is not None and realtime.any:
+                env[REALTIME_ENV] = realtime.to_env()
+            if executor:
+                env[EXECUTOR_ENV] = executor
+            self.nodes[name] = NodeProcess(name, command, self.log_dir / f"{name}.log", env=env)
 
     def _camera_sensor(self, simulator_overrides: dict):
         """The simulated camera's SensorGeometry: its camera_* defaults, the params file's simulator section, the overrides."""
@@ -175,6 +184,22 @@ class Graph:
         self.stop()
 
 
+def add_realtime_arguments(parser) -> None:
+    """The launcher's real-time options (scripts/run-graph, scripts/benchmark-loop)."""
+    parser.add_argument("--fifo-priority", type=int, default=0, help="run every node SCHED_FIFO at this priority, 1..99 (default 0: normal)")
+    parser.add_argument("--lock-memory", action="store_true", help="mlockall in every node (no page faults in a tick)")
+    parser.add_argument("--cpus", type=lambda text: tuple(int(c) for c in text.split(",")), default=(),
+                        help="pin every node to these CPUs, e.g. 1 or 0,1 (default: any)")
+    parser.add_argument("--freeze-gc", action="store_true", help="gc.freeze after start-up, collection only between ticks")
+    parser.add_argument("--executor", choices=("single", "events"), default=None,
+                        help="rclpy executor of the nodes: SingleThreadedExecutor (default) or EventsExecutor")
+
+
+def realtime_options(args):
+    from hexapole_control.realtime_scheduling import RealtimeOptions
+    return RealtimeOptions(args.fifo_priority, args.lock_memory, tuple(args.cpus), args.freeze_gc)
+
+
 def main(argv=None) -> int:
     """`scripts/run-graph`: start the graph, wait for Ctrl-C, stop it."""
     import argparse
@@ -184,9 +209,11 @@ def main(argv=None) -> int:
     parser.add_argument("--time-mode", choices=("lockstep", "realtime"), default="realtime", help="realtime: 200 Hz wall clock (default); lockstep: /clock from the simulator")
     parser.add_argument("--log-dir", default="log/graph", help="one log file per node (default: log/graph)")
     parser.add_argument("--camera", metavar="Z_MODEL", help="camera backend and tracker node, with this z model (scripts/calibrate-z)")
+    add_realtime_arguments(parser)
     args = parser.parse_args(argv)
     overrides = {TRACKER: {"z_model_file": str(Path(args.camera).resolve())}} if args.camera else None
-    graph = Graph(args.params, args.log_dir, time_mode=args.time_mode, overrides=overrides, with_tracker=bool(args.camera))
+    graph = Graph(args.params, args.log_dir, time_mode=args.time_mode, overrides=overrides, with_tracker=bool(args.camera),
+                  realtime=realtime_options(args), executor=args.executor)
     stop = {"now": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
     graph.start()

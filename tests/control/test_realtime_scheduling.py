@@ -1,0 +1,80 @@
+"""Real-time options of a loop process: applied when permitted (read back), refused with a clear message when not.
+
+Each case runs in a child process, so this test process keeps its own scheduling."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from hexapole_control.realtime_scheduling import RealtimeOptions
+
+CHILD = """
+import gc, os, sys
+from hexapole_control.realtime_scheduling import RealtimeOptions, SchedulingRefused, apply
+options = RealtimeOptions.from_env(sys.argv[1])
+try:
+    apply(options)
+except SchedulingRefused as error:
+    print("REFUSED", error)
+    sys.exit(3)
+print("POLICY", os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+print("CPUS", sorted(os.sched_getaffinity(0)))
+print("GC", int(gc.isenabled()), gc.get_freeze_count())
+print("LOCKED", next((l.split()[1] for l in open("/proc/self/status") if l.startswith("VmLck")), "?"))
+"""
+
+
+def run_child(options: RealtimeOptions, *prefix: str) -> subprocess.CompletedProcess:
+    return subprocess.run([*prefix, sys.executable, "-c", CHILD, options.to_env()], capture_output=True, text=True, timeout=60)
+
+
+def permitted() -> bool:
+    try:
+        pid = os.fork()
+    except OSError:
+        return False
+    if pid == 0:  # the child tries and exits with the answer
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            os._exit(0)
+        except OSError:
+            os._exit(1)
+    return os.waitpid(pid, 0)[1] == 0
+
+
+def test_options_round_trip_through_the_environment():
+    options = RealtimeOptions(80, True, (1,), True)
+    assert RealtimeOptions.from_env(options.to_env()) == options
+    assert not RealtimeOptions.from_env("").any
+
+
+@pytest.mark.skipif(not permitted(), reason="this process may not use SCHED_FIFO: the refusal test below covers it")
+def test_applied_when_permitted():
+    cpu = min(os.sched_getaffinity(0))
+    result = run_child(RealtimeOptions(10, True, (cpu,), True))
+    assert result.returncode == 0, result.stdout + result.stderr
+    lines = dict(line.split(" ", 1) for line in result.stdout.splitlines())
+    assert lines["POLICY"] == f"{os.SCHED_FIFO} 10"
+    assert lines["CPUS"] == f"[{cpu}]"
+    gc_enabled, frozen = lines["GC"].split()
+    assert gc_enabled == "0" and int(frozen) > 0
+    assert int(lines["LOCKED"]) > 0  # kB locked
+
+
+def test_refused_with_a_clear_message():
+    """When SCHED_FIFO is not permitted (or, where it is, with a priority out of range) the child says what and why."""
+    if permitted():
+        result = run_child(RealtimeOptions(100))  # out of 1..99 whatever the permissions
+        assert result.returncode == 3
+        assert "SCHED_FIFO priority 100" in result.stdout and "use a priority in 1 .. 99" in result.stdout
+    else:
+        result = run_child(RealtimeOptions(10))
+        assert result.returncode == 3
+        assert "SCHED_FIFO priority 10" in result.stdout and "CAP_SYS_NICE" in result.stdout
+
+
+def test_refused_cpu_affinity_names_the_cpus_there_are():
+    result = run_child(RealtimeOptions(cpus=(4096,)))
+    assert result.returncode == 3 and "CPU affinity [4096]" in result.stdout and "use CPUs of" in result.stdout
