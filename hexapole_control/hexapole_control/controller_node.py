@@ -23,7 +23,7 @@ from . import controller_parameters as cp
 from .answer_stamp import AnswerStamp
 from .measured_delay import DelayMeasurement
 from .ros_conventions import (
-    CONTROL_QOS, LATCHED_QOS, TOPIC_ACTIVE_SETPOINT, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_SETPOINT,
+    CONTROL_QOS, LOOP_READER_QOS, LATCHED_QOS, TOPIC_ACTIVE_SETPOINT, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_SETPOINT,
     declare_parameters, fill_xyz, msg_to_ns, msg_to_time, ns_to_msg, point_to_array,
 )
 from .reference_shaper import ReferenceShaper
@@ -52,7 +52,7 @@ class ControllerNode(Node):
         self.command_pub = self.create_publisher(CoilCurrents, TOPIC_COMMAND, CONTROL_QOS)
         self.status_pub = self.create_publisher(ControllerStatus, TOPIC_CONTROLLER_STATUS, CONTROL_QOS)
         self.active_setpoint_pub = self.create_publisher(PointStamped, TOPIC_ACTIVE_SETPOINT, LATCHED_QOS)
-        self.create_subscription(BeadPosition, TOPIC_BEAD_POSITION, self._on_position, CONTROL_QOS)
+        self.create_subscription(BeadPosition, TOPIC_BEAD_POSITION, self._on_position, LOOP_READER_QOS)
         self.create_subscription(PointStamped, TOPIC_SETPOINT, self._on_setpoint, CONTROL_QOS)
         self.diagnostics = NodeDiagnostics(self, lambda: {
             "mode": self.servo.mode, "rejected_setpoints": self.gate.rejected, "rejected_measurements": self.rejected_measurements,

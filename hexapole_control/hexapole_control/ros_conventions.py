@@ -36,6 +36,11 @@ CONTROL_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=History
 """Loop topics: reliable, matches `ros2 topic pub` (reliable, volatile). The depth (5 s at 200 Hz) lets a
 slow reader such as a recorder fall behind without losing samples; the loop's own readers never lag."""
 
+LOOP_READER_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1, durability=DurabilityPolicy.VOLATILE)
+"""The loop's own readers of the loop topics (controller: positions; coil output: commands; simulator: applied
+currents): only the newest sample is kept, so a reader that fell behind answers the newest data, never a backlog
+(issue 12, 1 kHz). Compatible with CONTROL_QOS publishers, whose depth still serves a slow recorder without loss."""
+
 LATCHED_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 """State that a late joiner must see (the active setpoint, lock-step holds): reliable, the last samples kept for it."""
 

@@ -7,7 +7,9 @@ from scipy.optimize import minimize_scalar
 
 from .actuator_geometry import ROTATION_ACTUATION_TO_MEASUREMENT
 from .bead import BeadProperties
-from .closed_loop_theory import LoopModel, loop_statistics, measurement_frame_statistics
+from .closed_loop_theory import (
+    LoopModel, loop_statistics, mean_square_spectral_radius, measurement_frame_random_delay_statistics, measurement_frame_statistics,
+)
 from .inverse_force_model import InverseForceModel
 from .stability import MINIMUM_VARIANCE, PROPORTIONAL, stability_bound_n_per_m
 
@@ -46,5 +48,31 @@ def report(bead: BeadProperties = BeadProperties(), inverse: InverseForceModel =
     return "\n".join(lines)
 
 
+DELAY_CASES = (("d = 2", {2: 1.0}), ("d = 3", {3: 1.0}), ("d = 4", {4: 1.0}), ("mix 2 / 3 / 4 w.p. 0.9 / 0.08 / 0.02", {2: 0.9, 3: 0.08, 4: 0.02}),
+               ("mix 2 / 3 w.p. 0.5 / 0.5", {2: 0.5, 3: 0.5}))
+
+
+def delay_report(bead: BeadProperties = BeadProperties(), inverse: InverseForceModel = InverseForceModel()) -> str:
+    """The minimum-variance law at gamma / (3 t_s) under constant and random (i.i.d.) delays: the paper's (fixed d = 2)
+    and the delay-aware (measured); jump-linear theory of closed_loop_theory, the simulator's full model."""
+    g, d = bead.drag_n_s_per_m, bead.diffusion_m2_per_s
+    model = LoopModel(MINIMUM_VARIANCE, g / (3 * 0.005), g, d)
+    lines = ["| delays (ticks from exposure to action) | law | mean-square spectral radius | measured std x_m, y_m, z_m (nm) | true std x_m, y_m, z_m (nm) |",
+             "| --- | --- | --- | --- | --- |"]
+    for name, mix in DELAY_CASES:
+        for law, label in (("fixed", "paper (fixed d = 2)"), ("measured", "delay-aware")):
+            radius = mean_square_spectral_radius(LoopModel(**{**model.__dict__, "anti_spring_n_per_m": float(np.mean(inverse.anti_spring_n_per_m()))}), mix, law)
+            try:
+                cov, cov_true = measurement_frame_random_delay_statistics(model, inverse.anti_spring_n_per_m(), NOISE_M, ROTATION_ACTUATION_TO_MEASUREMENT, mix, law)
+                measured = ", ".join(f"{v * 1e9:.1f}" for v in np.sqrt(np.diag(cov)))
+                true = ", ".join(f"{v * 1e9:.1f}" for v in np.sqrt(np.diag(cov_true)))
+            except ValueError:
+                measured = true = "unstable (no stationary std)"
+            lines.append(f"| {name} | {label} | {radius:.3f} | {measured} | {true} |")
+    return "\n".join(lines)
+
+
 if __name__ == "__main__":
     print(report())
+    print()
+    print(delay_report())
