@@ -31,7 +31,7 @@ from dataclasses import asdict
 from .output_safety import CoilOutputSafety, OutputDecision
 from .ros_diagnostics import OK, WARN, NodeDiagnostics
 from .ros_conventions import (
-    CONTROL_QOS, LOOP_READER_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, declare_parameters, msg_to_ns, msg_to_time, ns_to_msg,
+    CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, declare_parameters, loop_reader_qos, msg_to_ns, msg_to_time, ns_to_msg,
 )
 
 DEFAULTS = {
@@ -92,7 +92,7 @@ class CoilOutputNode(Node):
                                        p["tracking_lost_timeout_s"])
         self._answer_stamp = AnswerStamp() if self.get_parameter("use_sim_time").value else None
         self.applied_pub = self.create_publisher(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
-        self.create_subscription(CoilCurrents, TOPIC_COMMAND, self._on_command, LOOP_READER_QOS)
+        self.create_subscription(CoilCurrents, TOPIC_COMMAND, self._on_command, loop_reader_qos(self._answer_stamp is not None))
         self.create_subscription(BeadPosition, TOPIC_BEAD_POSITION, self._on_position, CONTROL_QOS)
         self.create_timer(p["watchdog_period_s"], self._on_watchdog)
         self._expected_commander = p["command_publisher_node"]

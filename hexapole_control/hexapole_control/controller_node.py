@@ -23,8 +23,8 @@ from . import controller_parameters as cp
 from .answer_stamp import AnswerStamp
 from .measured_delay import DelayMeasurement
 from .ros_conventions import (
-    CONTROL_QOS, LOOP_READER_QOS, LATCHED_QOS, TOPIC_ACTIVE_SETPOINT, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_SETPOINT,
-    declare_parameters, fill_xyz, msg_to_ns, msg_to_time, ns_to_msg, point_to_array,
+    CONTROL_QOS, LATCHED_QOS, TOPIC_ACTIVE_SETPOINT, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_SETPOINT,
+    declare_parameters, loop_reader_qos, fill_xyz, msg_to_ns, msg_to_time, ns_to_msg, point_to_array,
 )
 from .reference_shaper import ReferenceShaper
 from .ros_diagnostics import NodeDiagnostics
@@ -45,14 +45,14 @@ class ControllerNode(Node):
         self.rejected_measurements = 0
         nominal_lag_ns = round(int(self.params["delay_steps"]) * self.params["sample_time_s"] * 1e9)
         self._answer_stamp = AnswerStamp(nominal_lag_ns) if self.get_parameter("use_sim_time").value else None  # lock-step: the tick's time
-        self.delays = DelayMeasurement(self.params["sample_time_s"], int(self.params["max_delay_steps"]))
+        self.delays = DelayMeasurement(self.params["sample_time_s"], int(self.params["max_delay_steps"]), lockstep=self._answer_stamp is not None)
         self.stale_measurements = 0
         self.inverse_fallbacks = 0
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.command_pub = self.create_publisher(CoilCurrents, TOPIC_COMMAND, CONTROL_QOS)
         self.status_pub = self.create_publisher(ControllerStatus, TOPIC_CONTROLLER_STATUS, CONTROL_QOS)
         self.active_setpoint_pub = self.create_publisher(PointStamped, TOPIC_ACTIVE_SETPOINT, LATCHED_QOS)
-        self.create_subscription(BeadPosition, TOPIC_BEAD_POSITION, self._on_position, LOOP_READER_QOS)
+        self.create_subscription(BeadPosition, TOPIC_BEAD_POSITION, self._on_position, loop_reader_qos(self._answer_stamp is not None))
         self.create_subscription(PointStamped, TOPIC_SETPOINT, self._on_setpoint, CONTROL_QOS)
         self.diagnostics = NodeDiagnostics(self, lambda: {
             "mode": self.servo.mode, "rejected_setpoints": self.gate.rejected, "rejected_measurements": self.rejected_measurements,

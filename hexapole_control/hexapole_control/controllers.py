@@ -149,9 +149,9 @@ class DelayAwareMinimumVarianceController:
         self._delay = self.delay_steps
 
     def at(self, tick: int, delay_steps: int) -> None:
-        """The next command acts on `tick`; its frame was exposed `delay_steps` ticks before (1 .. max_delay_steps)."""
-        if not 1 <= int(delay_steps) <= self.max_delay_steps:
-            raise ValueError(f"delay_steps must be in 1 .. {self.max_delay_steps}, got {delay_steps!r}")
+        """The next command acts on `tick`; its frame was exposed `delay_steps` ticks before (0 .. max_delay_steps)."""
+        if not 0 <= int(delay_steps) <= self.max_delay_steps:
+            raise ValueError(f"delay_steps must be in 0 .. {self.max_delay_steps}, got {delay_steps!r}")
         last = max(self._starts, default=None)
         if last is not None and int(tick) < last:
             raise ValueError(f"tick {tick} is before the last commanded tick {last}: reset() first")

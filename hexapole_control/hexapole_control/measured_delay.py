@@ -9,12 +9,15 @@ and the frame's stamp, in integer nanoseconds:
     d_k = floor((now - exposure) / t_s + 1e-3)     (a command computed within tick k acts over [k, k + 1])
     k   = n + d_k,  n = round((exposure - reference) / t_s)
 
-with the reference the first exposure seen. Bad input is counted and refused,
+with the reference the first exposure seen. In lock-step (`lockstep=True`)
+every tick brings one frame, so a frame that the clock would put on the tick
+already answered belongs to the next (the clock trailed it by one tick).
+Bad input is counted and refused,
 never passed on:
 
-- from the future: d_k < 1 (a frame cannot be used before its exposure is
-  over: exposure stamps ahead of the clock, or a clock that stepped back
-  while frames are in flight);
+- from the future: d_k < 0, an exposure after the clock's now (stamps ahead
+  of the clock, or a clock that stepped back while frames are in flight);
+  d_k = 0 (a pipeline faster than a tick) is answered, with no force in flight;
 - too old: d_k > max_delay_steps (a backlog, a stall): the delay estimate is
   bounded by refusing, so the law's history stays max_delay_steps long;
 - out of order: a frame older than one already answered for the same tick
@@ -54,12 +57,13 @@ class DelayCounters:
 class DelayMeasurement:
     """Per-frame delay from the clock and the exposure stamp; counts and refuses bad input (module doc)."""
 
-    def __init__(self, sample_time_s: float, max_delay_steps: int) -> None:
+    def __init__(self, sample_time_s: float, max_delay_steps: int, lockstep: bool = False) -> None:
         if not sample_time_s > 0 or int(max_delay_steps) < 1:
             raise ValueError(f"need sample_time_s > 0 and max_delay_steps >= 1, got {sample_time_s!r}, {max_delay_steps!r}")
         self.sample_time_ns = round(sample_time_s * 1e9)
         self.max_delay_steps = int(max_delay_steps)
         self.counters = DelayCounters()
+        self.lockstep = lockstep
         self._reference_ns: int | None = None
         self._last_now_ns: int | None = None
         self._last_frame: int | None = None
@@ -78,7 +82,7 @@ class DelayMeasurement:
             self._jumped = True
         self._last_now_ns = now_ns
         delay = (now_ns - exposure_ns + ts // 1000) // ts
-        if delay < 1:
+        if delay < 0:
             self.counters.future += 1
             return FUTURE
         if delay > self.max_delay_steps:
@@ -88,6 +92,14 @@ class DelayMeasurement:
             self._reference_ns = exposure_ns
         frame = round((exposure_ns - self._reference_ns) / ts)
         tick = frame + delay
+        if self.lockstep and self._last_tick is not None and tick == self._last_tick:
+            # lock-step: one frame per tick, and /clock may trail the frame by one tick (answer_stamp.py), which only
+            # a late frame can show (an on-time one is stamped exposure + d t_s): the frame after tick k is tick k + 1
+            tick += 1
+            delay += 1
+            if delay > self.max_delay_steps:
+                self.counters.too_old += 1
+                return TOO_OLD
         if self._last_tick is not None and tick < self._last_tick:  # jitter of real-time stamps: never a tick before the last
             tick = self._last_tick
             delay = tick - frame

@@ -37,9 +37,16 @@ CONTROL_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=History
 slow reader such as a recorder fall behind without losing samples; the loop's own readers never lag."""
 
 LOOP_READER_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1, durability=DurabilityPolicy.VOLATILE)
-"""The loop's own readers of the loop topics (controller: positions; coil output: commands; simulator: applied
-currents): only the newest sample is kept, so a reader that fell behind answers the newest data, never a backlog
-(issue 12, 1 kHz). Compatible with CONTROL_QOS publishers, whose depth still serves a slow recorder without loss."""
+"""In real time, the loop's own readers of the loop topics (controller: positions; coil output: commands;
+simulator: applied currents): only the newest sample is kept, so a reader that fell behind answers the newest
+data, never a backlog (issue 12). Compatible with CONTROL_QOS publishers, whose depth still serves a slow
+recorder without loss. In lock-step there is no backlog by construction (the simulator waits for each answer)
+and every message is handled (a burst of garbage is answered message by message): CONTROL_QOS."""
+
+
+def loop_reader_qos(lockstep: bool) -> QoSProfile:
+    """The QoS of the loop's own readers: CONTROL_QOS in lock-step, LOOP_READER_QOS (newest only) in real time."""
+    return CONTROL_QOS if lockstep else LOOP_READER_QOS
 
 LATCHED_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 """State that a late joiner must see (the active setpoint, lock-step holds): reliable, the last samples kept for it."""

@@ -45,8 +45,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image
 
 from hexapole_control.ros_conventions import (
-    CONTROL_QOS, LOOP_READER_QOS, LATCHED_QOS, TOPIC_APPLIED, TOPIC_LOCKSTEP_HOLD, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_COMMAND, TOPIC_IMAGE, TOPIC_STAGE_COMMAND, TOPIC_STAGE_STATE, TOPIC_TRUE_POSITION,
-    declare_parameters, fill_xyz, msg_to_time, point_to_array, stamp_key, time_to_msg,
+    CONTROL_QOS, LATCHED_QOS, TOPIC_APPLIED, TOPIC_LOCKSTEP_HOLD, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_COMMAND, TOPIC_IMAGE, TOPIC_STAGE_COMMAND, TOPIC_STAGE_STATE, TOPIC_TRUE_POSITION,
+    declare_parameters, loop_reader_qos, fill_xyz, msg_to_time, point_to_array, stamp_key, time_to_msg,
 )
 
 from hexapole_control.lockstep_actions import TICK_TOLERANCE_S
@@ -97,7 +97,7 @@ class SimulatorNode(Node):
             self._setup_roi_follower()
         self.truth_pub = self.create_publisher(PointStamped, TOPIC_TRUE_POSITION, CONTROL_QOS)
         self.stage_pub = self.create_publisher(PointStamped, TOPIC_STAGE_STATE, CONTROL_QOS)
-        self.create_subscription(CoilCurrents, TOPIC_APPLIED, self._on_applied, LOOP_READER_QOS)
+        self.create_subscription(CoilCurrents, TOPIC_APPLIED, self._on_applied, loop_reader_qos(p["time_mode"] == LOCKSTEP))
         self.create_subscription(PointStamped, TOPIC_STAGE_COMMAND, self._on_stage, CONTROL_QOS)
         if p["time_mode"] == LOCKSTEP:
             self.clock_pub = self.create_publisher(Clock, "/clock", CONTROL_QOS)

@@ -96,8 +96,8 @@ def run_with_late_frames(delay_model: str, late: LateFrames, steps: int, seed: i
     return p_sim, p_ctrl, record
 
 
-@pytest.mark.parametrize("name, mix", [("d=2", {2: 1.0}), ("d=3", {3: 1.0}), ("d=4", {4: 1.0}),
-                                       pytest.param("mix", MIX, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("name, mix", [("d=2", {2: 1.0}), pytest.param("d=3", {3: 1.0}, marks=pytest.mark.slow),
+                                       pytest.param("d=4", {4: 1.0}, marks=pytest.mark.slow), pytest.param("mix", MIX, marks=pytest.mark.slow)])
 def test_offline_delay_aware_loop_matches_its_theory(name, mix):
     """The real plant and servo under late frames; the std of the measured and the true position per axis
     within 4 standard errors of the jump-linear theory (fixed seed; Gaussian approximation of the error)."""

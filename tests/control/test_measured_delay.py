@@ -24,9 +24,10 @@ def test_on_time_frames_act_d_ticks_after_their_exposure_and_real_time_latency_w
 
 def test_a_frame_from_the_future_is_refused_and_counted():
     delays = DelayMeasurement(0.005, 10)
-    assert delays.measure(at(10), at(10)) == FUTURE
+    assert delays.measure(at(10), at(10) + TS_NS // 2) == FUTURE
     assert delays.measure(at(10), at(11)) == FUTURE
     assert delays.counters.future == 2
+    assert delays.measure(at(10), at(10)) == FrameDelay(0, 0)  # a pipeline faster than a tick: answered, nothing in flight
 
 
 def test_a_burst_of_delayed_frames_keeps_the_delay_bounded():
@@ -69,8 +70,16 @@ def test_delay_aware_servo_under_bad_timing_gives_only_finite_currents_within_th
             continue
         if timing.jumped:
             servo.reset()
-        assert 1 <= timing.delay_steps <= params["max_delay_steps"]
+        assert 0 <= timing.delay_steps <= params["max_delay_steps"]
         command = servo.update(rng.normal(size=3) * 1e-6, np.zeros(3), timing.tick, timing.delay_steps)
         assert np.all(np.isfinite(command.allocation.currents_a)) and np.all(np.abs(command.allocation.currents_a) <= params["max_current_a"] + 1e-12)
     counters = delays.counters
     assert refused == counters.future + counters.too_old + counters.out_of_order > 0 and counters.clock_jumps > 0
+
+
+def test_in_lock_step_a_late_frame_behind_a_trailing_clock_still_gets_the_next_tick():
+    """/clock shows tick 12 while the frame of tick 13 (one tick late: frame 10) arrives; the frame after tick 12 is tick 13."""
+    delays = DelayMeasurement(0.005, 10, lockstep=True)
+    assert delays.measure(at(12), at(10)) == FrameDelay(2, 2)
+    assert delays.measure(at(12), at(10)) == FrameDelay(3, 3)  # the clock trails: still tick 13, delay 3
+    assert delays.measure(at(14), at(12)) == FrameDelay(4, 2)

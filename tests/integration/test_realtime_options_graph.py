@@ -1,0 +1,49 @@
+"""The launcher's real-time options reach every node: applied (the node process's policy read back) when permitted,
+and a refused option ends the node with the reason (here forced by a priority out of range, which no permission allows)."""
+
+from __future__ import annotations
+
+import os
+import time
+
+from hexapole_control.realtime_scheduling import RealtimeOptions
+from hexapole_sim.graph import NODE_MODULES, Graph
+
+
+def permitted() -> bool:
+    pid = os.fork()
+    if pid == 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            os._exit(0)
+        except OSError:
+            os._exit(1)
+    return os.waitpid(pid, 0)[1] == 0
+
+
+def wait_for_logs(graph: Graph, text: str, timeout_s: float = 60.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if all(node.log_path.exists() and text in node.log_path.read_text() for node in graph.nodes.values()):
+            return True
+        time.sleep(0.2)
+    return False
+
+
+def test_every_node_runs_sched_fifo_or_says_why_not(tmp_path):
+    graph = Graph("config/graph.yaml", tmp_path / "fifo", time_mode="realtime", realtime=RealtimeOptions(10, freeze_gc=True))
+    with graph:
+        if permitted():
+            assert wait_for_logs(graph, "real time: SCHED_FIFO priority 10"), {n: p.log_path.read_text()[-400:] for n, p in graph.nodes.items()}
+            for node in graph.nodes.values():
+                assert os.sched_getscheduler(node.process.pid) == os.SCHED_FIFO
+                assert os.sched_getparam(node.process.pid).sched_priority == 10
+        else:
+            assert wait_for_logs(graph, "real-time option refused: SCHED_FIFO priority 10")
+    refused = Graph("config/graph.yaml", tmp_path / "refused", time_mode="realtime", realtime=RealtimeOptions(100))  # out of 1..99: refused whatever the permissions
+    with refused:
+        assert wait_for_logs(refused, "real-time option refused: SCHED_FIFO priority 100"), "no refusal logged"
+        deadline = time.monotonic() + 30
+        while any(refused.running().values()) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert [node.process.returncode for node in refused.nodes.values()] == [3] * len(NODE_MODULES)
