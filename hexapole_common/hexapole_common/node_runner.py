@@ -6,11 +6,18 @@ output publishes its final zero-current message there), then the node is
 destroyed and rclpy shut down. A ValueError from the node's constructor is a
 refused configuration (its message on stderr, exit status 2); an exception
 raised while spinning is a bug and propagates with its traceback.
+
+Real time (realtime_scheduling.py): with HEXAPOLE_REALTIME set (by the
+launcher) the options are applied once the node is built, and a refusal ends
+the node with its message (exit code 3). HEXAPOLE_EXECUTOR picks the executor:
+'single' (SingleThreadedExecutor, default) or 'events' (rclpy's experimental
+EventsExecutor).
 """
 
 from __future__ import annotations
 
 import inspect
+import os
 import signal
 import sys
 import threading
@@ -19,7 +26,21 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
+from .realtime_scheduling import ENV_VARIABLE, RealtimeOptions, SchedulingRefused, apply, collect_between_ticks
+
 SPIN_TIMEOUT_S = 0.1  # how soon a signal is noticed
+EXECUTOR_VARIABLE = "HEXAPOLE_EXECUTOR"
+
+
+def make_executor():
+    """The executor HEXAPOLE_EXECUTOR names: 'single' (default) or 'events'."""
+    kind = os.environ.get(EXECUTOR_VARIABLE, "single")
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    if kind != "single":
+        raise ValueError(f"{EXECUTOR_VARIABLE}={kind!r}: use 'single' or 'events'")
+    return SingleThreadedExecutor()
 
 
 def run_node(node_class, args=None) -> None:
@@ -39,10 +60,19 @@ def run_node(node_class, args=None) -> None:
         except ValueError as error:  # a refused configuration at start-up: say why and exit non-zero
             print(f"{node_class.__name__}: {error}", file=sys.stderr)
             sys.exit(2)
-        executor = SingleThreadedExecutor()
+        options = RealtimeOptions.from_env(os.environ.get(ENV_VARIABLE))
+        if options.any:
+            try:
+                for line in apply(options):
+                    node.get_logger().info(f"real time: {line}")
+            except SchedulingRefused as error:
+                print(f"{node_class.__name__}: {error}", file=sys.stderr, flush=True)
+                sys.exit(3)
+        executor = make_executor()
         executor.add_node(node)
         while not stopping.is_set() and rclpy.ok():
             executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)  # an error raised in a callback is a bug: it propagates
+            collect_between_ticks(options)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -30,7 +30,7 @@ from dataclasses import asdict
 from .output_safety import CoilOutputSafety, OutputDecision
 from hexapole_common.ros_diagnostics import OK, WARN, NodeDiagnostics
 from hexapole_common.ros_conventions import (
-    CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, declare_parameters, msg_to_ns, msg_to_time, ns_to_msg,
+    CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, declare_parameters, loop_reader_qos, msg_to_ns, msg_to_time, ns_to_msg,
 )
 from hexapole_common.node_runner import run_node
 
@@ -95,7 +95,7 @@ class CoilOutputNode(Node):
         self._lost_answer_stamp = AnswerStamp() if self.get_parameter("use_sim_time").value else None  # frames lag their tick by d t_s
         self.held_frames = 0  # unusable frames answered with the last command (within tracking_lost_timeout_s)
         self.applied_pub = self.create_publisher(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
-        self.create_subscription(CoilCurrents, TOPIC_COMMAND, self._on_command, CONTROL_QOS)
+        self.create_subscription(CoilCurrents, TOPIC_COMMAND, self._on_command, loop_reader_qos(self._answer_stamp is not None))
         self.create_subscription(BeadPosition, TOPIC_BEAD_POSITION, self._on_position, CONTROL_QOS)
         self.create_timer(p["watchdog_period_s"], self._on_watchdog)
         self._expected_commander = p["command_publisher_node"]

@@ -47,7 +47,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from hexapole_common.ros_conventions import (
     CONTROL_QOS, LATCHED_QOS, TOPIC_APPLIED, TOPIC_LOCKSTEP_HOLD, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_COMMAND, TOPIC_IMAGE, TOPIC_STAGE_COMMAND,
     TOPIC_STAGE_STATE, TOPIC_TRUE_POSITION,
-    declare_parameters, fill_xyz, msg_to_time, point_to_array, stamp_key, time_to_msg,
+    declare_parameters, loop_reader_qos, fill_xyz, msg_to_time, point_to_array, stamp_key, time_to_msg,
 )
 
 from hexapole_common.lockstep_actions import TICK_TOLERANCE_S
@@ -55,7 +55,8 @@ from hexapole_common.ros_diagnostics import WARN, OK, NodeDiagnostics
 from hexapole_common.image_messages import IMAGE_QOS, camera_info_message, image_message
 
 from .simulator_parameters import (
-    CAMERA_BACKEND, DEFAULTS, DESCRIPTIONS, LOCKSTEP, POSITION_BACKEND, REALTIME, make_camera_backend, make_plant, make_roi_follower,
+    CAMERA_BACKEND, DEFAULTS, DESCRIPTIONS, LOCKSTEP, POSITION_BACKEND, REALTIME, make_camera_backend, make_late_frames, make_plant,
+    make_roi_follower,
     RANGES, READ_ONLY,
 )
 from hexapole_common.node_runner import run_node
@@ -74,6 +75,10 @@ class SimulatorNode(Node):
         if p["measurement_backend"] not in (POSITION_BACKEND, CAMERA_BACKEND):
             raise ValueError(f"measurement_backend {p['measurement_backend']!r}: use {POSITION_BACKEND!r} or {CAMERA_BACKEND!r}")
         self.plant = make_plant(p)
+        self.late_frames = make_late_frames(p)  # lock-step only: older frames at chosen ticks (late_frames.py)
+        if self.late_frames.active and p["time_mode"] != LOCKSTEP:
+            raise ValueError("late_frame_pattern and late_frame_probabilities are for lock-step (real time has its own late frames)")
+        self._frame = self.plant.measurement
         self.camera = make_camera_backend(p) if p["measurement_backend"] == CAMERA_BACKEND else None
         self.roi_follower = make_roi_follower(p) if self.camera is not None and p["camera_roi_follows_bead"] else None
         self.ts = p["sample_time_s"]
@@ -94,7 +99,7 @@ class SimulatorNode(Node):
             self._setup_roi_follower()
         self.truth_pub = self.create_publisher(PointStamped, TOPIC_TRUE_POSITION, CONTROL_QOS)
         self.stage_pub = self.create_publisher(PointStamped, TOPIC_STAGE_STATE, CONTROL_QOS)
-        self.create_subscription(CoilCurrents, TOPIC_APPLIED, self._on_applied, CONTROL_QOS)
+        self.create_subscription(CoilCurrents, TOPIC_APPLIED, self._on_applied, loop_reader_qos(p["time_mode"] == LOCKSTEP))
         self.create_subscription(PointStamped, TOPIC_STAGE_COMMAND, self._on_stage, CONTROL_QOS)
         if p["time_mode"] == LOCKSTEP:
             self.clock_pub = self.create_publisher(Clock, "/clock", CONTROL_QOS)
@@ -107,7 +112,7 @@ class SimulatorNode(Node):
             self.create_timer(self.ts, self._realtime_tick)
         self.diagnostics = NodeDiagnostics(
             self, lambda: {"time_mode": p["time_mode"], "tick": self.plant.tick, "missed_deadlines": self.missed_deadlines,
-                           "missed_actions": self.missed_actions, "holding_sessions": len(self._holds),
+                           "missed_actions": self.missed_actions, "late_frames": self.late_frames.late_ticks, "holding_sessions": len(self._holds),
                            "coil_input": "fresh" if self._inputs_fresh() else "stale: zero current"},
             lambda: ((WARN, f"{self.missed_deadlines} missed deadlines, {self.missed_actions} missed actions")
                      if self.missed_deadlines or self.missed_actions else (OK, "running")),
@@ -191,7 +196,7 @@ class SimulatorNode(Node):
     # --- outputs ------------------------------------------------------------
     def _publish_frame(self, frame_stamp, now_stamp) -> None:
         self.diagnostics.tick()
-        m = self.plant.measurement
+        m = self._frame
         truth = PointStamped()
         truth.header.stamp, truth.header.frame_id = now_stamp, self.params["frame_id"]
         fill_xyz(truth.point, self.plant.position_m[0])
@@ -250,7 +255,8 @@ class SimulatorNode(Node):
             self.clock_pub.publish(Clock(clock=time_to_msg(now)))
             if self.plant.tick == 0:  # every node's clock shows tick 0 before frame 0 (rclpy reads /clock best-effort)
                 time.sleep(0.1)
-            frame_stamp = time_to_msg(start + self.plant.measurement.frame_index * self.ts)
+            self._frame, _ = self.late_frames.deliver(self.plant.measurement) if self.late_frames.active else (self.plant.measurement, 0)
+            frame_stamp = time_to_msg(start + self._frame.frame_index * self.ts)
             key = stamp_key(frame_stamp)
             self._wait_for_holds(now)
             try:
@@ -300,6 +306,7 @@ class SimulatorNode(Node):
                 self.missed_deadlines += 1
                 self.get_logger().warning(f"missed deadline ({self.missed_deadlines} so far)", throttle_duration_sec=1.0)
             self.plant.step(self._currents_for_next_step())
+            self._frame = self.plant.measurement
         # frame k - d was exposed around tick k - d: its wall time, or extrapolated before d ticks have passed
         self._tick_times.append(now)
         full = len(self._tick_times) == self._tick_times.maxlen
