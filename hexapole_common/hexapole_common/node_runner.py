@@ -24,6 +24,7 @@ import threading
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.signals import SignalHandlerOptions
 
 from .realtime_scheduling import ENV_VARIABLE, RealtimeOptions, SchedulingRefused, apply, collect_between_ticks
@@ -36,7 +37,6 @@ def make_executor():
     """The executor HEXAPOLE_EXECUTOR names: 'single' (default) or 'events'."""
     kind = os.environ.get(EXECUTOR_VARIABLE, "single")
     if kind == "events":
-        from rclpy.experimental import EventsExecutor
         return EventsExecutor()
     if kind != "single":
         raise ValueError(f"{EXECUTOR_VARIABLE}={kind!r}: use 'single' or 'events'")

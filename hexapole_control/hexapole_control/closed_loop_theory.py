@@ -40,6 +40,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import block_diag
 
 from .controllers import make_controller, observer_gain
 from .stability import spectral_radius
@@ -356,7 +357,6 @@ def measurement_frame_random_delay_statistics(model: LoopModel, anti_spring_a_n_
     """Exact covariance (3, 3) of the measured and of the true position in the measurement frame under i.i.d. delays:
     the three actuation axes (each its own kappa) as one jump-linear system, the delay shared, the measurement
     noise white per measurement axis (so correlated between actuation axes), as measurement_frame_statistics."""
-    from scipy.linalg import block_diag
 
     p = _probabilities(delay_probabilities)
     axes = [jump_linear_loop(LoopModel(**{**model.__dict__, "anti_spring_n_per_m": float(kappa), "measurement_noise_m": 0.0}), p, delay_model)
