@@ -48,7 +48,10 @@ from .bag_recovery import main as recovery_main
 from .bag_writer import BagFull, BagWriter, UnknownType
 from .qos import adapted_policies, incompatible
 from .ros_interop import adapted_profile, message_class, qos_to_bag, split_ros_args, stop_on_signals
-from hexapole_common.lockstep_actions import LockstepActions
+try:  # lock-step recording needs hexapole_msgs; a recorder of other topics runs without it
+    from hexapole_common.lockstep_actions import LockstepActions
+except ImportError:
+    LockstepActions = None
 
 EXCLUDED_WITH_ALL = ("/rosout", "/parameter_events")
 EXIT_LIMIT = 3
@@ -102,8 +105,8 @@ class Recorder(Node):
         self._thread.start()
         self.holds = None
         if options.lockstep_lead_s is not None:  # lock-step: the simulator waits for this recorder (lockstep_actions)
-            # imported here: it needs hexapole_msgs, which a recorder of other topics may run without
-
+            if LockstepActions is None:
+                raise ValueError("--use-sim-time with --lockstep-lead needs hexapole_msgs (the lock-step hold message)")
             self.holds = LockstepActions(self, "hexapole_recorder")
             self.holds.hold(0.0)  # the first tick waits until every wanted topic is matched: no first message is missed
             self._held_until_s: float | None = None
