@@ -37,7 +37,7 @@ Beyond the paper, the delay-aware minimum-variance law
 `delay_model: measured`). The paper's law assumes every frame is d ticks old
 when its command acts; a late frame (d + 1, d + 2) then meets a predictor
 that counts too few forces in flight, and at a constant d = 3 the law
-designed for d = 2 is unstable (pole radius 1.18). Written as a predictor,
+designed for d = 2 is unstable (pole radius 1.113 with exposure averaging, docs/realtime.md). Written as a predictor,
 eq. (18) is F(k) = G (x_d - x_hat(k)) with G = K (d + 1) and
 
     x_hat(k) = m(k) + (1 / G) sum_{j = k - d_k .. k - 1} F(j)
@@ -325,5 +325,5 @@ def carry_history(source, target) -> bool:
 
 
 def paper_stability_bound_n_per_m(law: str, delay_steps: int, sample_time_s: float, drag_n_s_per_m: float) -> float:
-    """Largest stable gain of the paper's point-sampled discrete model (3.27e-6 N/m for P, d = 2)."""
+    """Largest stable gain of the paper's point-sampled discrete model (3.26e-6 N/m for P, d = 2)."""
     return stability_bound_n_per_m(law, delay_steps, sample_time_s, drag_n_s_per_m, exposure_time_s=0.0)
