@@ -1,9 +1,9 @@
-#!/usr/bin/env python3
 """Benchmark the frames lost to motion blur through images (issue 10): the far-hold moves of
 tests/integration/test_field_of_view.py in lock-step, once per value of the coil output's
 tracking_lost_timeout_s, in the same invocation. Prints a Markdown table; nothing is asserted.
 
-Needs the workspace sourced (`source scripts/env.sh`) and a ROS_DOMAIN_ID of your own.
+Run it from the repository with a ROS_DOMAIN_ID of your own: scripts/benchmark-lost-frames (it sets up and sources the
+workspace itself), or `ros2 run hexapole_bringup benchmark-lost-frames` in a sourced shell.
 """
 
 from __future__ import annotations
@@ -17,14 +17,20 @@ from pathlib import Path
 
 import numpy as np
 
+from hexapole_common.ros_conventions import TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CONTROLLER_STATUS
+from hexapole_experiments.run_data import load_run
+from hexapole_sim.camera import BeadCamera
+from hexapole_bringup.benchmark_common import command_line, table
+from hexapole_bringup.experiment import shaped_speed_m_per_s
+from hexapole_bringup.graph import COIL_OUTPUT, CONTROLLER
+from hexapole_bringup.graph_session import Action, Plan, SessionOptions, run_plan
+from hexapole_bringup.z_calibration_run import calibrate_offline, stage_steps_m
+
 TARGETS_UM = [(20.0, 0.0, 0.0), (-20.0, 15.0, 5.0), (45.0, -45.0, -8.0)]
 
 
 def full_range_z_model(path: Path) -> Path:
     """The z model of test_field_of_view.py: +-9.4 um, 6 frames per 200 nm step, Brownian blur (made once, kept)."""
-    from hexapole_sim.camera import BeadCamera
-    from hexapole_bringup.z_calibration_run import calibrate_offline, stage_steps_m
-
     if not path.exists():
         calibrate_offline(BeadCamera(), stage_steps_m(9.4e-6), frames_per_step=6, positions=6, seed=5, blur_m=30e-9).save(
             path, {"source": "scripts/benchmark-lost-frames (as tests/integration/test_field_of_view.py)"})
@@ -32,12 +38,6 @@ def full_range_z_model(path: Path) -> Path:
 
 
 def run_moves(timeout_s: float, z_model: Path, out: Path, hold_s: float, seed: int) -> list[str]:
-    from hexapole_common.ros_conventions import TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CONTROLLER_STATUS
-    from hexapole_bringup.experiment import shaped_speed_m_per_s
-    from hexapole_bringup.graph_session import Action, Plan, SessionOptions, run_plan
-    from hexapole_experiments.run_data import load_run
-    from hexapole_bringup.graph import COIL_OUTPUT, CONTROLLER
-
     speed = shaped_speed_m_per_s()
     actions, at, previous = [Action(0.0, {"setpoint_max_speed_m_per_s": speed})], 0.3, np.zeros(3)
     for target in TARGETS_UM:
@@ -58,7 +58,7 @@ def run_moves(timeout_s: float, z_model: Path, out: Path, hold_s: float, seed: i
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="benchmark-lost-frames", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--timeouts", default="0,0.015", help="tracking_lost_timeout_s values, s, in this order (default 0,0.015)")
     parser.add_argument("--hold", type=float, default=1.0, help="hold at each target, s (default 1)")
     parser.add_argument("--seed", type=int, default=31, help="simulator seed (default 31)")
@@ -66,15 +66,13 @@ def main(argv=None) -> int:
                         help="z model file; made (about 1 min) when missing (default: a file in the temporary directory)")
     args = parser.parse_args(argv)
     z_model = full_range_z_model(args.z_model)
-    print(f"`scripts/benchmark-lost-frames {' '.join(sys.argv[1:] if argv is None else argv)}`\n")
+    print(command_line("benchmark-lost-frames", argv) + "\n")
     rows = []
     with tempfile.TemporaryDirectory(prefix="hexapole-lost-frames-") as work:
         for i, value in enumerate(float(v) for v in args.timeouts.split(",")):
             rows.append(run_moves(value, z_model, Path(work) / f"run{i}", args.hold, args.seed))
     header = ["tracking_lost_timeout_s", "frames", "not TRACKING", "applied in the safe state", "missed deadlines", "wall s", "load average"]
-    print("| " + " | ".join(header) + " |\n|" + " --- |" * len(header))
-    for row in rows:
-        print("| " + " | ".join(row) + " |")
+    print(table(header, rows))
     return 0
 
 

@@ -1,4 +1,3 @@
-#!/usr/bin/env python3
 """Benchmark the bag recorder (issue 5): messages published against recorded, disk throughput, CPU, memory.
 
 Two scenarios, each for --minutes of real time:
@@ -10,8 +9,8 @@ reliable, keep-last 1000) on an absolute schedule and counts what it published; 
 (`python -m hexapole_bag.recorder_node`, what scripts/record runs) records them; psutil samples the
 recorder's CPU and resident memory every 0.5 s. Prints Markdown; nothing is asserted.
 
-Run it in a shell where the project environment is active:
-    source scripts/env.sh            # after scripts/setup
+Run it from the repository (scripts/benchmark-recorder sets up and sources the workspace itself;
+`ros2 run hexapole_bringup benchmark-recorder` runs the same in a sourced shell):
     export ROS_DOMAIN_ID=77          # optional: a free domain; otherwise one in 1..101 is picked at random
     scripts/benchmark-recorder [--quick] [--minutes M]
 """
@@ -20,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import random
 import shutil
 import signal
@@ -28,15 +26,26 @@ import subprocess
 import sys
 import tempfile
 import time
-from importlib.machinery import SourceFileLoader
-from importlib.util import module_from_spec, spec_from_loader
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-_loader = SourceFileLoader("benchmark_loop", str(REPO / "scripts" / "benchmark-loop"))
-_loop = module_from_spec(spec_from_loader("benchmark_loop", _loader))
-_loader.exec_module(_loop)
-machine_lines, table = _loop.machine_lines, _loop.table  # the same header and table format as benchmark-loop
+import rclpy
+from geometry_msgs.msg import PointStamped
+from hexapole_msgs.msg import BeadPosition, CoilCurrents, ControllerStatus
+from rclpy.duration import Duration
+from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo, Image
+
+from hexapole_bag.bag_reader import open_info
+from hexapole_common.ros_conventions import (
+    CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_IMAGE,
+    TOPIC_SETPOINT, time_to_msg,
+)
+from hexapole_bringup.benchmark_common import command_line, default_ros_domain_id, machine_lines, table
+
+try:
+    import psutil  # a test dependency (packages/test.txt): the recorder's CPU time and memory
+except ImportError:
+    psutil = None
 
 SCENARIOS = {
     "images": "200 Hz images (Image + CameraInfo) plus the control topics at 200 Hz",
@@ -48,14 +57,6 @@ SCENARIOS = {
 
 def topics_of(scenario: str, image_size: tuple[int, int]):
     """[(topic, message, rate Hz)] with the message built once (only stamps change per publish)."""
-    from geometry_msgs.msg import PointStamped
-    from hexapole_msgs.msg import BeadPosition, CoilCurrents, ControllerStatus
-    from sensor_msgs.msg import CameraInfo, Image
-
-    from hexapole_common.ros_conventions import TOPIC_CAMERA_INFO, TOPIC_IMAGE
-    from hexapole_common.ros_conventions import (
-        TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_SETPOINT,
-    )
     position = BeadPosition()
     position.header.frame_id = "hexapole_measurement"
     if scenario == "position":
@@ -76,12 +77,6 @@ def topics_of(scenario: str, image_size: tuple[int, int]):
 
 def run_publisher(scenario: str, seconds: float, image_size: tuple[int, int]) -> int:
     """Publish for `seconds` once every topic has a subscriber; print {topic: count, ...} as JSON."""
-    import rclpy
-    from rclpy.duration import Duration
-    from rclpy.node import Node
-
-    from hexapole_common.ros_conventions import CONTROL_QOS, time_to_msg
-
     rclpy.init()
     node = Node("benchmark_load")
     plan = topics_of(scenario, image_size)
@@ -126,16 +121,12 @@ def run_publisher(scenario: str, seconds: float, image_size: tuple[int, int]) ->
 # --- one scenario: recorder + publisher -------------------------------------------------------
 
 def bench(scenario: str, seconds: float, image_size: tuple[int, int], work: Path) -> str:
-    import psutil
-
-    from hexapole_bag.bag_reader import open_info
-
     bag = work / f"bag-{scenario}"
     topics = [topic for topic, *_ in topics_of(scenario, image_size)]
     recorder = subprocess.Popen([sys.executable, "-m", "hexapole_bag.recorder_node", "-o", str(bag), *topics],
                                 stdout=open(work / f"recorder-{scenario}.log", "w"), stderr=subprocess.STDOUT)
     process = psutil.Process(recorder.pid)
-    publisher = subprocess.Popen([sys.executable, __file__, "--publisher", scenario, "--seconds", str(seconds),
+    publisher = subprocess.Popen([sys.executable, "-m", __spec__.name, "--publisher", scenario, "--seconds", str(seconds),
                                   "--image-size", "x".join(map(str, image_size))], stdout=subprocess.PIPE, text=True)
     samples = []  # (time.time(), cpu user+system s, rss bytes)
     while publisher.poll() is None:
@@ -186,7 +177,7 @@ def bench(scenario: str, seconds: float, image_size: tuple[int, int], work: Path
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="benchmark-recorder", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--minutes", type=float, default=10.0, help="recording time per scenario (default 10)")
     parser.add_argument("--quick", action="store_true", help="30 s per scenario instead")
     parser.add_argument("--only", choices=tuple(SCENARIOS), action="append", help="run only this scenario (may be repeated)")
@@ -199,15 +190,11 @@ def main(argv=None) -> int:
     if args.publisher:
         return run_publisher(args.publisher, args.seconds, image_size)
     seconds = 30.0 if args.quick else args.minutes * 60
-    os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(1, 101)))  # like scripts/test; child processes inherit it
-    try:
-        import hexapole_bag.recorder_node  # noqa: F401  (built by colcon: present only with the workspace sourced)
-        import psutil  # noqa: F401
-    except ImportError as error:
-        print(f"benchmark-recorder: {error}; run `source scripts/env.sh` first (see --help)", file=sys.stderr)
+    if psutil is None:
+        print("benchmark-recorder: needs psutil (packages/test.txt); run scripts/setup", file=sys.stderr)
         return 2
-    command = "scripts/benchmark-recorder" + ("" if argv is None and len(sys.argv) == 1 else " " + " ".join(sys.argv[1:] if argv is None else argv))
-    print(f"`{command}`\n")
+    default_ros_domain_id()
+    print(command_line("benchmark-recorder", argv) + "\n")
     print("\n".join(machine_lines()), flush=True)
     print(f"- images: {image_size[0]}x{image_size[1]} mono8 ({image_size[0] * image_size[1] / 1024:.0f} KiB); all topics "
           "reliable, keep-last 1000 (CONTROL_QOS); the recorder with its defaults (chunks of at most 1 MiB or 1 s)", flush=True)

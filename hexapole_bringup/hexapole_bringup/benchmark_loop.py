@@ -1,4 +1,3 @@
-#!/usr/bin/env python3
 """Benchmark the control loop: offline loop, lock-step graph, real-time graph (issue 2).
 
 Prints Markdown: the machine and date, then one table per measurement. Nothing
@@ -8,9 +7,7 @@ is asserted; the numbers are for reading (docs/benchmarks.md keeps a run).
 from __future__ import annotations
 
 import argparse
-import datetime
 import os
-import random
 import re
 import shutil
 import subprocess
@@ -20,7 +17,35 @@ import threading
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PointStamped
+from hexapole_msgs.msg import BeadPosition, CoilCurrents
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+
+from hexapole_common import realtime_scheduling
+from hexapole_common.parameters_file import node_parameters, write_with_overrides
+from hexapole_common.ros_conventions import (
+    CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_TRUE_POSITION, msg_to_time, point_to_array, stamp_key,
+)
+from hexapole_control import controller_parameters
+from hexapole_control.bead import BeadProperties
+from hexapole_control.closed_loop_theory import random_delay_statistics
+from hexapole_sim import simulator_parameters
+from hexapole_sim.closed_loop import run_offline_loop
+from hexapole_sim.loop_theory import loop_model
+from hexapole_bringup.benchmark_common import command_line, default_ros_domain_id, machine_lines, table
+from hexapole_bringup.graph import (
+    COIL_OUTPUT, CONTROLLER, SIMULATOR, TRACKER, Graph, _die_with_parent, add_realtime_arguments, graph_params_file, realtime_options,
+)
+
+try:
+    import psutil  # a test dependency (packages/test.txt): the node processes' CPU time and memory
+except ImportError:
+    psutil = None
 
 DESCRIPTION = """\
 Benchmark the hexapole control loop and print Markdown tables:
@@ -29,8 +54,8 @@ Benchmark the hexapole control loop and print Markdown tables:
   3. real-time graph at 200 Hz: latency, missed deadlines, tick rate and jitter.
 With --camera Z_MODEL, 2 and 3 run through images (simulator camera, tracker node, controller, coil output).
 
-Run it in a shell where the project environment is active:
-    source scripts/env.sh            # after scripts/setup
+Run it from the repository (scripts/benchmark-loop sets up and sources the workspace itself;
+`ros2 run hexapole_bringup benchmark-loop` runs the same in a sourced shell):
     export ROS_DOMAIN_ID=77          # optional: a free domain; otherwise one in 1..101 is picked at random
     scripts/benchmark-loop [--quick]
 """
@@ -38,60 +63,21 @@ Run it in a shell where the project environment is active:
 
 # --- helpers -----------------------------------------------------------------
 
-def percentiles(values, qs=(50, 99, 100)):
-    import numpy as np
+def percentiles(values, qs=(50, 99, 100)) -> list[float]:
+    """The qs-th percentiles of values (NaN for each when there are none)."""
     values = np.asarray(values, dtype=float)
     return [float(np.percentile(values, q)) for q in qs] if values.size else [float("nan")] * len(qs)
 
 
-def table(header: list[str], rows: list[list]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join("---" for _ in header) + " |"]
-    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
-    return "\n".join(lines)
-
-
-def machine_lines() -> list[str]:
-    model = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    nproc = subprocess.run(["nproc"], capture_output=True, text=True).stdout.strip() or str(os.cpu_count())
-    load = " / ".join(f"{x:.2f}" for x in os.getloadavg())
-    try:
-        commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain"], capture_output=True, text=True).stdout.strip()
-        commit += " (with uncommitted changes)" if dirty else ""
-    except OSError:
-        commit = "unknown"
-    return [
-        f"- date: {datetime.datetime.now().astimezone().strftime('%Y-%m-%d %H:%M:%S %Z')}",
-        f"- machine: {nproc} CPUs (nproc), {model}",
-        f"- load average at start (1/5/15 min): {load}",
-        f"- commit: {commit}; Python {sys.version.split()[0]}; ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID')}; "
-        f"RMW {os.environ.get('RMW_IMPLEMENTATION', 'default (rmw_fastrtps_cpp)')}",
-    ]
-
-
 def write_params(path: Path, simulator_overrides: dict) -> Path:
-    """config/graph.yaml with simulator overrides (as tests/integration/conftest.py's params_file does)."""
-    import yaml
-    from hexapole_bringup.graph import SIMULATOR, graph_params_file
-    document = yaml.safe_load(graph_params_file().read_text())
-    document.setdefault(SIMULATOR, {"ros__parameters": {}})["ros__parameters"].update(simulator_overrides)
-    path.write_text(yaml.safe_dump(document))
-    return path
+    """The installed graph parameters with simulator overrides (as tests/integration/conftest.py's params_file does)."""
+    return write_with_overrides(graph_params_file(), {SIMULATOR: simulator_overrides}, path)
 
 
 class Probe:
     """An rclpy node spinning in a thread; keeps (time.time() at receipt, message) per topic."""
 
     def __init__(self, name: str) -> None:
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
         self.node = Node(name)
         self.received: dict[str, list] = {}
         self.executor = SingleThreadedExecutor()
@@ -122,11 +108,6 @@ class Probe:
 # --- 1. offline loop ----------------------------------------------------------
 
 def bench_offline(steps: int, repeats: int, batches=(1, 16, 128)) -> str:
-    import numpy as np
-    from hexapole_control import controller_parameters
-    from hexapole_sim import simulator_parameters
-    from hexapole_sim.closed_loop import run_offline_loop
-
     limit = controller_parameters.DEFAULTS["max_current_a"]  # = the coil output node's default current_limit_a
     rows = []
     for batch in batches:
@@ -154,17 +135,12 @@ MAX_TICKS_LINE = re.compile(r"max_ticks reached: (\d+) ticks, (\d+) missed deadl
 
 def camera_graph(z_model: str | None) -> dict:
     """Graph keyword arguments: with a z model, the simulator's camera backend and the tracker node."""
-    from hexapole_bringup.graph import TRACKER
     if not z_model:
         return {}
     return {"overrides": {TRACKER: {"z_model_file": str(Path(z_model).resolve())}}, "with_tracker": True}
 
 
 def bench_lockstep(frames: int, work: Path, z_model: str | None = None, renderer: str = "table") -> str:
-    from hexapole_msgs.msg import BeadPosition
-    from hexapole_common.ros_conventions import CONTROL_QOS, TOPIC_BEAD_POSITION
-    from hexapole_bringup.graph import SIMULATOR, Graph
-
     overrides = {"max_ticks": frames, "min_position_subscribers": 3, **({"camera_renderer": renderer} if z_model else {})}
     params = write_params(work / "lockstep.yaml", overrides)
     log_dir = work / (f"lockstep-camera-{renderer}-logs" if z_model else "lockstep-logs")
@@ -221,7 +197,6 @@ def bench_lockstep(frames: int, work: Path, z_model: str | None = None, renderer
 
 def node_usage(graph) -> dict:
     """Resident memory (bytes) and CPU time (s) of each node process, now."""
-    import psutil
     usage = {}
     for name, node in graph.nodes.items():
         try:
@@ -235,19 +210,7 @@ def node_usage(graph) -> dict:
 
 def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: float = 0.005, z_model: str | None = None,
                    delay_model: str = "fixed", realtime=None, executor: str | None = None) -> str:
-    import numpy as np
-    from hexapole_msgs.msg import BeadPosition, CoilCurrents
-    from hexapole_common.parameters_file import node_parameters
-    from geometry_msgs.msg import PointStamped
-    from hexapole_common.ros_conventions import (
-        CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_TRUE_POSITION, msg_to_time, point_to_array, stamp_key,
-    )
-    from hexapole_sim import simulator_parameters
-    from hexapole_bringup.graph import SIMULATOR, Graph
 
-    from hexapole_control.bead import BeadProperties
-    from hexapole_common.parameters_file import write_with_overrides
-    from hexapole_bringup.graph import COIL_OUTPUT, CONTROLLER, graph_params_file
 
     # the loop at another rate: the same timing scaled (exposure = t_s, optimal MV gain, watchdog looks every t_s)
     params = write_with_overrides(graph_params_file(), {
@@ -352,15 +315,6 @@ def delay_rows(frames, answers, applied, truth, window_start, window_end, ts, pa
     A frame's delay is the ticks from its exposure (its stamp) to the tick its answer acted on, estimated from the
     answer's receipt at the probe: floor((receipt - stamp) / t_s); unanswered frames are left out. The theory is
     the jump-linear one for i.i.d. delays with those frequencies (closed_loop_theory), for the law that ran."""
-    import numpy as np
-    from hexapole_control import controller_parameters
-    from hexapole_common.parameters_file import node_parameters
-    from hexapole_common.ros_conventions import msg_to_time, point_to_array, stamp_key
-    from hexapole_sim import simulator_parameters
-    from hexapole_bringup.graph import CONTROLLER, SIMULATOR
-    from hexapole_control.closed_loop_theory import random_delay_statistics
-    from hexapole_sim.loop_theory import loop_model
-
     delays = [int((answers[stamp_key(m.header.stamp)][0] - msg_to_time(m.header.stamp)) // ts)
               for _, m in frames if stamp_key(m.header.stamp) in answers]
     true = np.array([point_to_array(m.point) for t, m in truth if window_start <= t < window_end]) * 1e9
@@ -392,15 +346,6 @@ def bench_executors(round_trips: int, repeats: int = 3) -> str:
     round trip = two callbacks, each publishing the next message), driven by SingleThreadedExecutor.spin_once,
     rclpy's EventsExecutor, or a loop over one rcl wait set (wait, take, call: what an executor must do at least).
     The callbacks do nothing else, so the time per callback is the executor's plus DDS's (the same in all three)."""
-    import numpy as np
-    import rclpy
-    from hexapole_msgs.msg import BeadPosition
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.experimental import EventsExecutor
-    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
-    from rclpy.node import Node
-    from hexapole_common.ros_conventions import CONTROL_QOS
-
     def one(kind: str) -> tuple[float, float]:
         ping, pong = Node("bench_ping"), Node("bench_pong")
         count = [0]
@@ -470,7 +415,6 @@ class BusyLoad:
         self.count, self.processes = count, []
 
     def __enter__(self) -> "BusyLoad":
-        from hexapole_bringup.graph import _die_with_parent
         for _ in range(self.count):
             self.processes.append(subprocess.Popen([sys.executable, "-c", "while True: pass"], preexec_fn=_die_with_parent,
                                                    stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
@@ -487,7 +431,7 @@ class BusyLoad:
 # --- main ----------------------------------------------------------------------
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="benchmark-loop", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="a fast check: 300 steps/frames and 5 s of real time")
     parser.add_argument("--steps", type=int, help="N: offline loop steps and lock-step frames (default 2000; 300 with --quick)")
     parser.add_argument("--repeats", type=int, default=5, help="offline loop: runs per batch size, the median is reported (default 5)")
@@ -508,7 +452,6 @@ def main(argv=None) -> int:
     parser.add_argument("--rate", type=float, action="append", metavar="HZ",
                         help="real time: the loop rate(s), Hz (may be repeated; default 200; --soak: 200 for 10 min then 1000 for 2 min)")
     parser.add_argument("--log-dir", type=Path, help="keep the graph's node logs here (default: a temporary directory, removed)")
-    from hexapole_bringup.graph import add_realtime_arguments, realtime_options
     add_realtime_arguments(parser)
     args = parser.parse_args(argv)
     delay_models = args.delay_models.split(",")
@@ -517,17 +460,11 @@ def main(argv=None) -> int:
     seconds = args.realtime_seconds or (5.0 if args.quick else 60.0)
     which = ["soak"] if args.soak else (args.only or ["offline", "lockstep", "realtime"])
 
-    os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(1, 101)))  # like scripts/test; child processes inherit it
-    try:
-        import rclpy
-        import hexapole_msgs.msg  # noqa: F401  (built by colcon: present only with the workspace sourced)
-        import hexapole_bringup.graph  # noqa: F401
-    except ImportError as error:
-        print(f"benchmark-loop: {error}; run `source scripts/env.sh` first (see --help)", file=sys.stderr)
+    if psutil is None:
+        print("benchmark-loop: needs psutil (packages/test.txt); run scripts/setup", file=sys.stderr)
         return 2
-
-    command = "scripts/benchmark-loop" + ("" if argv is None and len(sys.argv) == 1 else " " + " ".join(sys.argv[1:] if argv is None else argv))
-    print(f"`{command}`\n")
+    default_ros_domain_id()
+    print(command_line("benchmark-loop", argv) + "\n")
     print("\n".join(machine_lines()), flush=True)
 
     work = Path(args.log_dir) if args.log_dir else Path(tempfile.mkdtemp(prefix="hexapole-benchmark-"))
@@ -538,8 +475,7 @@ def main(argv=None) -> int:
     try:
         with load:
             if realtime.fifo_priority:  # the probe too (after the load started: the busy processes stay normal), one below the nodes
-                from hexapole_common.realtime_scheduling import RealtimeOptions, apply
-                print("- the probe (this process): " + "; ".join(apply(RealtimeOptions(max(1, realtime.fifo_priority - 1)))), flush=True)
+                print("- the probe (this process): " + "; ".join(realtime_scheduling.apply(realtime_scheduling.RealtimeOptions(max(1, realtime.fifo_priority - 1)))), flush=True)
             if "offline" in which:
                 print("\n" + bench_offline(steps, args.repeats), flush=True)
             if {"lockstep", "realtime", "soak", "executors"} & set(which):

@@ -1,0 +1,62 @@
+"""What the benchmark commands (benchmark-loop, benchmark-recorder, benchmark-lost-frames) share: the Markdown header
+(the command line, the machine, the load, the commit), the Markdown table and the ROS domain they run in.
+
+Nothing here measures anything; the benchmarks print, nothing is asserted.
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+import random
+import subprocess
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+SOURCE = Path(__file__).resolve().parent  # in the source tree (colcon --symlink-install links the modules): git finds the commit
+
+
+def table(header: list[str], rows: list[list]) -> str:
+    """A Markdown table, one row per list, cells by str()."""
+    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join("---" for _ in header) + " |"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def command_line(command: str, argv: Sequence[str] | None) -> str:
+    """The invocation as `scripts/COMMAND ARGS` in backquotes: argv, or this process's arguments when None."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    return f"`scripts/{command}{''.join(' ' + arg for arg in args)}`"
+
+
+def machine_lines() -> list[str]:
+    """Markdown list items: date, CPUs and model, load average now, commit (dirty or not), Python, ROS domain and RMW."""
+    model = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    nproc = subprocess.run(["nproc"], capture_output=True, text=True).stdout.strip() or str(os.cpu_count())
+    load = " / ".join(f"{x:.2f}" for x in os.getloadavg())
+    try:
+        commit = subprocess.run(["git", "-C", str(SOURCE), "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(SOURCE), "status", "--porcelain"], capture_output=True, text=True).stdout.strip()
+        commit = (commit or "unknown") + (" (with uncommitted changes)" if dirty else "")
+    except OSError:
+        commit = "unknown"
+    return [
+        f"- date: {datetime.datetime.now().astimezone().strftime('%Y-%m-%d %H:%M:%S %Z')}",
+        f"- machine: {nproc} CPUs (nproc), {model}",
+        f"- load average at start (1/5/15 min): {load}",
+        f"- commit: {commit}; Python {sys.version.split()[0]}; ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID')}; "
+        f"RMW {os.environ.get('RMW_IMPLEMENTATION', 'default (rmw_fastrtps_cpp)')}",
+    ]
+
+
+def default_ros_domain_id() -> str:
+    """ROS_DOMAIN_ID as set, else one in 1..101 at random (like scripts/test), set in os.environ so node processes inherit it."""
+    return os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(1, 101)))
