@@ -30,6 +30,9 @@ setup(
             'track-stack = hexapole_bringup.offline_tools:track_stack_main',
             'reproduce-paper = hexapole_bringup.reproduce:main',
             'benchmark-tracker = hexapole_bringup.benchmark_tracker:main',
+            'benchmark-loop = hexapole_bringup.benchmark_loop:main',
+            'benchmark-recorder = hexapole_bringup.benchmark_recorder:main',
+            'benchmark-lost-frames = hexapole_bringup.benchmark_lost_frames:main',
         ],
     },
 )

@@ -1,17 +1,20 @@
 """What the benchmark commands (benchmark-loop, benchmark-recorder, benchmark-lost-frames) share: the Markdown header
-(the command line, the machine, the load, the commit), the Markdown table and the ROS domain they run in.
+(the command line, the machine, the load, the commit), the Markdown table, the working directory and the ROS domain they run in.
 
 Nothing here measures anything; the benchmarks print, nothing is asserted.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import os
 import random
+import shutil
 import subprocess
 import sys
-from collections.abc import Sequence
+import tempfile
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 SOURCE = Path(__file__).resolve().parent  # in the source tree (colcon --symlink-install links the modules): git finds the commit
@@ -60,3 +63,18 @@ def machine_lines() -> list[str]:
 def default_ros_domain_id() -> str:
     """ROS_DOMAIN_ID as set, else one in 1..101 at random (like scripts/test), set in os.environ so node processes inherit it."""
     return os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(1, 101)))
+
+
+@contextlib.contextmanager
+def work_directory(kept: Path | None, prefix: str, command: str, what: str) -> Iterator[Path]:
+    """The benchmark's working directory: `kept` (made if missing, left in place), else a temporary one that is removed
+    when the benchmark succeeds; when it fails the directory stays and stderr names it ("COMMAND: failed; WHAT kept in DIR")."""
+    work = Path(kept) if kept else Path(tempfile.mkdtemp(prefix=prefix))
+    work.mkdir(parents=True, exist_ok=True)
+    try:
+        yield work
+    except Exception:
+        print(f"{command}: failed; {what} kept in {work}", file=sys.stderr)
+        raise
+    if not kept:
+        shutil.rmtree(work, ignore_errors=True)

@@ -9,11 +9,8 @@ from __future__ import annotations
 import argparse
 import os
 import re
-import shutil
 import subprocess
 import sys
-import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -37,7 +34,8 @@ from hexapole_control.closed_loop_theory import random_delay_statistics
 from hexapole_sim import simulator_parameters
 from hexapole_sim.closed_loop import run_offline_loop
 from hexapole_sim.loop_theory import loop_model
-from hexapole_bringup.benchmark_common import command_line, default_ros_domain_id, machine_lines, table
+from hexapole_bringup.benchmark_common import command_line, default_ros_domain_id, machine_lines, table, work_directory
+from hexapole_bringup.topic_collector import TopicCollector
 from hexapole_bringup.graph import (
     COIL_OUTPUT, CONTROLLER, SIMULATOR, TRACKER, Graph, _die_with_parent, add_realtime_arguments, graph_params_file, realtime_options,
 )
@@ -72,37 +70,6 @@ def percentiles(values, qs=(50, 99, 100)) -> list[float]:
 def write_params(path: Path, simulator_overrides: dict) -> Path:
     """The installed graph parameters with simulator overrides (as tests/integration/conftest.py's params_file does)."""
     return write_with_overrides(graph_params_file(), {SIMULATOR: simulator_overrides}, path)
-
-
-class Probe:
-    """An rclpy node spinning in a thread; keeps (time.time() at receipt, message) per topic."""
-
-    def __init__(self, name: str) -> None:
-        self.node = Node(name)
-        self.received: dict[str, list] = {}
-        self.executor = SingleThreadedExecutor()
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self.thread.start()
-
-    def collect(self, msg_type, topic: str, qos) -> list:
-        store = self.received.setdefault(topic, [])
-        self.node.create_subscription(msg_type, topic, lambda msg: store.append((time.time(), msg)), qos)
-        return store
-
-    @staticmethod
-    def wait_for(condition, timeout_s: float, what) -> None:
-        """Poll condition until true; TimeoutError naming `what` (a string, or a function giving one)."""
-        deadline = time.monotonic() + timeout_s
-        while not condition():
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"timed out after {timeout_s:.0f} s waiting for {what() if callable(what) else what}")
-            time.sleep(0.01)
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.thread.join(timeout=5)
-        self.node.destroy_node()
 
 
 # --- 1. offline loop ----------------------------------------------------------
@@ -144,7 +111,7 @@ def bench_lockstep(frames: int, work: Path, z_model: str | None = None, renderer
     overrides = {"max_ticks": frames, "min_position_subscribers": 3, **({"camera_renderer": renderer} if z_model else {})}
     params = write_params(work / "lockstep.yaml", overrides)
     log_dir = work / (f"lockstep-camera-{renderer}-logs" if z_model else "lockstep-logs")
-    probe = Probe("benchmark_lockstep_probe")
+    probe = TopicCollector("benchmark_lockstep_probe")
     positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
     graph = Graph(params, log_dir, time_mode="lockstep", **camera_graph(z_model))
     started = time.time()
@@ -174,7 +141,8 @@ def bench_lockstep(frames: int, work: Path, z_model: str | None = None, renderer
     cpu_rows = [[name, f"{(cpu_last[name][1] - cpu_first[name][1]) / counted * 1e3:.2f}"] for name in graph.nodes]
     match = MAX_TICKS_LINE.search(sim_log.read_text())
     got = min(len(positions), frames)  # fewer than N: the probe missed frames (the simulator waits only for matching)
-    first, last = positions[0][0], positions[got - 1][0]
+    receipt = probe.receive_times[TOPIC_BEAD_POSITION]  # time.time() at the probe
+    first, last = receipt[0], receipt[got - 1]
     rate = (got - 1) / (last - first)
     row = [f"{got} of {frames}", f"{first - started:.2f}", f"{last - first:.3f}", f"{rate:,.0f}", f"{rate * 0.005:.2f}",
            f"{match.group(2)} (of {match.group(1)} ticks)"]
@@ -221,7 +189,7 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
     }, work / f"realtime-{sample_time_s * 1e3:g}ms-{delay_model}.yaml")
     sim = node_parameters(params, SIMULATOR, simulator_parameters.DEFAULTS)
     ts, delay = sim["sample_time_s"], int(sim["measurement_delay_steps"])
-    probe = Probe("benchmark_realtime_probe")
+    probe = TopicCollector("benchmark_realtime_probe")
     positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
     applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
     truth = probe.collect(PointStamped, TOPIC_TRUE_POSITION, CONTROL_QOS)
@@ -230,8 +198,8 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
     graph.start()
     try:
         def loop_closed() -> bool:  # some applied current answers a frame the probe saw
-            seen = {stamp_key(m.header.stamp) for _, m in positions[-50:]}
-            return any(stamp_key(m.measurement_stamp) in seen for _, m in applied[-50:])
+            seen = {stamp_key(m.header.stamp) for m in positions[-50:]}
+            return any(stamp_key(m.measurement_stamp) in seen for m in applied[-50:])
 
         probe.wait_for(loop_closed, 90, "the real-time loop to close (an applied current answering a frame)")
         window_start = time.time() + warmup_s
@@ -244,6 +212,7 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
     finally:
         graph.stop()
         probe.close()
+    positions, applied, truth = (probe.received(topic) for topic in (TOPIC_BEAD_POSITION, TOPIC_APPLIED, TOPIC_TRUE_POSITION))
 
     frames = [(t, m) for t, m in positions if window_start <= t < window_end]
     answers = {}
@@ -467,44 +436,36 @@ def main(argv=None) -> int:
     print(command_line("benchmark-loop", argv) + "\n")
     print("\n".join(machine_lines()), flush=True)
 
-    work = Path(args.log_dir) if args.log_dir else Path(tempfile.mkdtemp(prefix="hexapole-benchmark-"))
-    work.mkdir(parents=True, exist_ok=True)
     load = BusyLoad(args.load)
     if args.load:
         print(f"- load: {args.load} busy processes (python -c 'while True: pass', normal priority) for every measurement", flush=True)
-    try:
-        with load:
-            if realtime.fifo_priority:  # the probe too (after the load started: the busy processes stay normal), one below the nodes
-                print("- the probe (this process): " + "; ".join(realtime_scheduling.apply(realtime_scheduling.RealtimeOptions(max(1, realtime.fifo_priority - 1)))), flush=True)
-            if "offline" in which:
-                print("\n" + bench_offline(steps, args.repeats), flush=True)
-            if {"lockstep", "realtime", "soak", "executors"} & set(which):
-                rclpy.init()
-                try:
-                    if "executors" in which:
-                        print("\n" + bench_executors(300 if args.quick else 3000), flush=True)
-                    options = dict(realtime=realtime, executor=args.executor)
-                    if "soak" in which:  # issue 6: 10 min at 200 Hz, then 2 min at 1 kHz (--realtime-seconds: both that long)
-                        for sample_time_s, soak_s in ((0.005, 600.0), (0.001, 120.0)):
-                            for delay_model in delay_models:  # before / after, interleaved in one invocation
-                                length = 5.0 if args.quick else (args.realtime_seconds or soak_s)
-                                print("\n" + bench_realtime(length, args.warmup_seconds, work, sample_time_s, delay_model=delay_model, **options),
-                                      flush=True)
-                    if "lockstep" in which:
-                        for renderer in (args.renderers.split(",") if args.camera else ("table",)):  # through images: before and after issue 10
-                            print("\n" + bench_lockstep(steps, work, args.camera, renderer), flush=True)
-                    if "realtime" in which:
-                        for rate in args.rate or [200.0]:
-                            for delay_model in delay_models:
-                                print("\n" + bench_realtime(seconds, args.warmup_seconds, work, 1.0 / rate, z_model=args.camera,
-                                                            delay_model=delay_model, **options), flush=True)
-                finally:
-                    rclpy.try_shutdown()
-    except Exception:
-        print(f"benchmark-loop: failed; node logs kept in {work}", file=sys.stderr)
-        raise
-    if not args.log_dir:
-        shutil.rmtree(work, ignore_errors=True)
+    with work_directory(args.log_dir, "hexapole-benchmark-", "benchmark-loop", "node logs") as work, load:
+        if realtime.fifo_priority:  # the probe too (after the load started: the busy processes stay normal), one below the nodes
+            print("- the probe (this process): " + "; ".join(realtime_scheduling.apply(realtime_scheduling.RealtimeOptions(max(1, realtime.fifo_priority - 1)))), flush=True)
+        if "offline" in which:
+            print("\n" + bench_offline(steps, args.repeats), flush=True)
+        if {"lockstep", "realtime", "soak", "executors"} & set(which):
+            rclpy.init()
+            try:
+                if "executors" in which:
+                    print("\n" + bench_executors(300 if args.quick else 3000), flush=True)
+                options = dict(realtime=realtime, executor=args.executor)
+                if "soak" in which:  # issue 6: 10 min at 200 Hz, then 2 min at 1 kHz (--realtime-seconds: both that long)
+                    for sample_time_s, soak_s in ((0.005, 600.0), (0.001, 120.0)):
+                        for delay_model in delay_models:  # before / after, interleaved in one invocation
+                            length = 5.0 if args.quick else (args.realtime_seconds or soak_s)
+                            print("\n" + bench_realtime(length, args.warmup_seconds, work, sample_time_s, delay_model=delay_model, **options),
+                                  flush=True)
+                if "lockstep" in which:
+                    for renderer in (args.renderers.split(",") if args.camera else ("table",)):  # through images: before and after issue 10
+                        print("\n" + bench_lockstep(steps, work, args.camera, renderer), flush=True)
+                if "realtime" in which:
+                    for rate in args.rate or [200.0]:
+                        for delay_model in delay_models:
+                            print("\n" + bench_realtime(seconds, args.warmup_seconds, work, 1.0 / rate, z_model=args.camera,
+                                                        delay_model=delay_model, **options), flush=True)
+            finally:
+                rclpy.try_shutdown()
     return 0
 
 

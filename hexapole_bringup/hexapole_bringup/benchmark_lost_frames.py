@@ -20,7 +20,7 @@ import numpy as np
 from hexapole_common.ros_conventions import TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CONTROLLER_STATUS
 from hexapole_experiments.run_data import load_run
 from hexapole_sim.camera import BeadCamera
-from hexapole_bringup.benchmark_common import command_line, table
+from hexapole_bringup.benchmark_common import command_line, table, work_directory
 from hexapole_bringup.experiment import shaped_speed_m_per_s
 from hexapole_bringup.graph import COIL_OUTPUT, CONTROLLER
 from hexapole_bringup.graph_session import Action, Plan, SessionOptions, run_plan
@@ -68,9 +68,9 @@ def main(argv=None) -> int:
     z_model = full_range_z_model(args.z_model)
     print(command_line("benchmark-lost-frames", argv) + "\n")
     rows = []
-    with tempfile.TemporaryDirectory(prefix="hexapole-lost-frames-") as work:
+    with work_directory(None, "hexapole-lost-frames-", "benchmark-lost-frames", "session folders") as work:
         for i, value in enumerate(float(v) for v in args.timeouts.split(",")):
-            rows.append(run_moves(value, z_model, Path(work) / f"run{i}", args.hold, args.seed))
+            rows.append(run_moves(value, z_model, work / f"run{i}", args.hold, args.seed))
     header = ["tracking_lost_timeout_s", "frames", "not TRACKING", "applied in the safe state", "missed deadlines", "wall s", "load average"]
     print(table(header, rows))
     return 0

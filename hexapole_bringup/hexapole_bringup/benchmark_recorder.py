@@ -20,11 +20,9 @@ from __future__ import annotations
 import argparse
 import json
 import random
-import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -40,7 +38,7 @@ from hexapole_common.ros_conventions import (
     CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_IMAGE,
     TOPIC_SETPOINT, time_to_msg,
 )
-from hexapole_bringup.benchmark_common import command_line, default_ros_domain_id, machine_lines, table
+from hexapole_bringup.benchmark_common import command_line, default_ros_domain_id, machine_lines, table, work_directory
 
 try:
     import psutil  # a test dependency (packages/test.txt): the recorder's CPU time and memory
@@ -198,16 +196,9 @@ def main(argv=None) -> int:
     print("\n".join(machine_lines()), flush=True)
     print(f"- images: {image_size[0]}x{image_size[1]} mono8 ({image_size[0] * image_size[1] / 1024:.0f} KiB); all topics "
           "reliable, keep-last 1000 (CONTROL_QOS); the recorder with its defaults (chunks of at most 1 MiB or 1 s)", flush=True)
-    work = args.work_dir or Path(tempfile.mkdtemp(prefix="hexapole-benchmark-recorder-"))
-    work.mkdir(parents=True, exist_ok=True)
-    try:
+    with work_directory(args.work_dir, "hexapole-benchmark-recorder-", "benchmark-recorder", "bags and logs") as work:
         for scenario in args.only or list(SCENARIOS):
             print("\n" + bench(scenario, seconds, image_size, work), flush=True)
-    except Exception:
-        print(f"benchmark-recorder: failed; bags and logs kept in {work}", file=sys.stderr)
-        raise
-    if not args.work_dir:
-        shutil.rmtree(work, ignore_errors=True)
     return 0
 
 

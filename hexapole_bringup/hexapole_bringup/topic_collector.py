@@ -41,12 +41,17 @@ class TopicCollector:
         """How many publishers the subscription to `topic` is matched with (discovery done for that pair)."""
         return self.subscriptions[topic].get_publisher_count()
 
-    def wait_for(self, condition, timeout_s: float, what: str) -> None:
-        """Poll `condition` until true; AssertionError naming `what` after timeout_s."""
+    def received(self, topic: str) -> list[tuple[float, object]]:
+        """(time.time() at receipt, message) of every message received on `topic` so far."""
+        with self._lock:
+            return list(zip(self.receive_times[topic], self.messages[topic]))
+
+    def wait_for(self, condition, timeout_s: float, what) -> None:
+        """Poll `condition` until true; AssertionError naming `what` (a string, or a function giving one) after timeout_s."""
         deadline = time.monotonic() + timeout_s
         while not condition():
             if time.monotonic() > deadline:
-                raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+                raise AssertionError(f"timed out after {timeout_s} s waiting for {what() if callable(what) else what}")
             time.sleep(0.02)
 
     def close(self) -> None:
