@@ -27,12 +27,6 @@ def table(header: list[str], rows: list[list]) -> str:
     return "\n".join(lines)
 
 
-def command_line(command: str, argv: Sequence[str] | None) -> str:
-    """The invocation as `scripts/COMMAND ARGS` in backquotes: argv, or this process's arguments when None."""
-    args = list(sys.argv[1:] if argv is None else argv)
-    return f"`scripts/{command}{''.join(' ' + arg for arg in args)}`"
-
-
 def machine_lines() -> list[str]:
     """Markdown list items: date, CPUs and model, load average now, commit (dirty or not), Python, ROS domain and RMW."""
     model = "unknown"
@@ -60,9 +54,14 @@ def machine_lines() -> list[str]:
     ]
 
 
-def default_ros_domain_id() -> str:
-    """ROS_DOMAIN_ID as set, else one in 1..101 at random (like scripts/test), set in os.environ so node processes inherit it."""
-    return os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(1, 101)))
+def print_header(command: str, argv: Sequence[str] | None) -> None:
+    """The head of every benchmark's Markdown: the invocation as `scripts/COMMAND ARGS` (argv, or this process's arguments
+    when None) and machine_lines(). Sets ROS_DOMAIN_ID first when unset: one in 1..101 at random (like scripts/test), in
+    os.environ so that the node processes inherit it."""
+    os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(1, 101)))
+    args = list(sys.argv[1:] if argv is None else argv)
+    print(f"`scripts/{command}{''.join(' ' + arg for arg in args)}`\n")
+    print("\n".join(machine_lines()), flush=True)
 
 
 @contextlib.contextmanager

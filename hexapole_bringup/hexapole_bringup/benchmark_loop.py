@@ -34,7 +34,7 @@ from hexapole_control.closed_loop_theory import random_delay_statistics
 from hexapole_sim import simulator_parameters
 from hexapole_sim.closed_loop import run_offline_loop
 from hexapole_sim.loop_theory import loop_model
-from hexapole_bringup.benchmark_common import command_line, default_ros_domain_id, machine_lines, table, work_directory
+from hexapole_bringup.benchmark_common import print_header, table, work_directory
 from hexapole_bringup.topic_collector import TopicCollector
 from hexapole_bringup.graph import (
     COIL_OUTPUT, CONTROLLER, SIMULATOR, TRACKER, Graph, _die_with_parent, add_realtime_arguments, graph_params_file, realtime_options,
@@ -432,9 +432,7 @@ def main(argv=None) -> int:
     if psutil is None:
         print("benchmark-loop: needs psutil (packages/test.txt); run scripts/setup", file=sys.stderr)
         return 2
-    default_ros_domain_id()
-    print(command_line("benchmark-loop", argv) + "\n")
-    print("\n".join(machine_lines()), flush=True)
+    print_header("benchmark-loop", argv)
 
     load = BusyLoad(args.load)
     if args.load:

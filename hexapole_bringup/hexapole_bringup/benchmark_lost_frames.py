@@ -20,7 +20,7 @@ import numpy as np
 from hexapole_common.ros_conventions import TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CONTROLLER_STATUS
 from hexapole_experiments.run_data import load_run
 from hexapole_sim.camera import BeadCamera
-from hexapole_bringup.benchmark_common import command_line, table, work_directory
+from hexapole_bringup.benchmark_common import print_header, table, work_directory
 from hexapole_bringup.experiment import shaped_speed_m_per_s
 from hexapole_bringup.graph import COIL_OUTPUT, CONTROLLER
 from hexapole_bringup.graph_session import Action, Plan, SessionOptions, run_plan
@@ -65,8 +65,9 @@ def main(argv=None) -> int:
     parser.add_argument("--z-model", type=Path, default=Path(tempfile.gettempdir()) / "hexapole-zmodel-full-range.npz",
                         help="z model file; made (about 1 min) when missing (default: a file in the temporary directory)")
     args = parser.parse_args(argv)
+    print_header("benchmark-lost-frames", argv)
     z_model = full_range_z_model(args.z_model)
-    print(command_line("benchmark-lost-frames", argv) + "\n")
+    print(flush=True)
     rows = []
     with work_directory(None, "hexapole-lost-frames-", "benchmark-lost-frames", "session folders") as work:
         for i, value in enumerate(float(v) for v in args.timeouts.split(",")):

@@ -38,7 +38,7 @@ from hexapole_common.ros_conventions import (
     CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_IMAGE,
     TOPIC_SETPOINT, time_to_msg,
 )
-from hexapole_bringup.benchmark_common import command_line, default_ros_domain_id, machine_lines, table, work_directory
+from hexapole_bringup.benchmark_common import print_header, table, work_directory
 
 try:
     import psutil  # a test dependency (packages/test.txt): the recorder's CPU time and memory
@@ -191,9 +191,7 @@ def main(argv=None) -> int:
     if psutil is None:
         print("benchmark-recorder: needs psutil (packages/test.txt); run scripts/setup", file=sys.stderr)
         return 2
-    default_ros_domain_id()
-    print(command_line("benchmark-recorder", argv) + "\n")
-    print("\n".join(machine_lines()), flush=True)
+    print_header("benchmark-recorder", argv)
     print(f"- images: {image_size[0]}x{image_size[1]} mono8 ({image_size[0] * image_size[1] / 1024:.0f} KiB); all topics "
           "reliable, keep-last 1000 (CONTROL_QOS); the recorder with its defaults (chunks of at most 1 MiB or 1 s)", flush=True)
     with work_directory(args.work_dir, "hexapole-benchmark-recorder-", "benchmark-recorder", "bags and logs") as work:
