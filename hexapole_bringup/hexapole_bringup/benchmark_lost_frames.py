@@ -19,32 +19,19 @@ import numpy as np
 
 from hexapole_common.ros_conventions import TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_CONTROLLER_STATUS
 from hexapole_experiments.run_data import load_run
-from hexapole_sim.camera import BeadCamera
 from hexapole_bringup.benchmark_common import print_header, table, work_directory
-from hexapole_bringup.experiment import shaped_speed_m_per_s
 from hexapole_bringup.graph import COIL_OUTPUT, CONTROLLER
-from hexapole_bringup.graph_session import Action, Plan, SessionOptions, run_plan
-from hexapole_bringup.z_calibration_run import calibrate_offline, stage_steps_m
-
-TARGETS_UM = [(20.0, 0.0, 0.0), (-20.0, 15.0, 5.0), (45.0, -45.0, -8.0)]
+from hexapole_bringup.field_of_view_moves import far_hold_actions, save_full_range_z_model
+from hexapole_bringup.graph_session import Plan, SessionOptions, run_plan
 
 
 def full_range_z_model(path: Path) -> Path:
-    """The z model of test_field_of_view.py: +-9.4 um, 6 frames per 200 nm step, Brownian blur (made once, kept)."""
-    if not path.exists():
-        calibrate_offline(BeadCamera(), stage_steps_m(9.4e-6), frames_per_step=6, positions=6, seed=5, blur_m=30e-9).save(
-            path, {"source": "scripts/benchmark-lost-frames (as tests/integration/test_field_of_view.py)"})
-    return path
+    """The z model of test_field_of_view.py (field_of_view_moves.save_full_range_z_model), made once and kept."""
+    return path if path.exists() else save_full_range_z_model(path, "scripts/benchmark-lost-frames")
 
 
 def run_moves(timeout_s: float, z_model: Path, out: Path, hold_s: float, seed: int) -> list[str]:
-    speed = shaped_speed_m_per_s()
-    actions, at, previous = [Action(0.0, {"setpoint_max_speed_m_per_s": speed})], 0.3, np.zeros(3)
-    for target in TARGETS_UM:
-        target_m = np.array(target) * 1e-6
-        actions.append(Action(at, setpoint_m=tuple(target_m)))
-        at += np.linalg.norm(target_m - previous) / speed + 0.6 + hold_s
-        previous = target_m
+    actions, at = far_hold_actions(hold_s)
     plan = Plan("lost_frames", at, actions, {CONTROLLER: {"mode": "minimum_variance"}, COIL_OUTPUT: {"tracking_lost_timeout_s": timeout_s}})
     started = time.monotonic()
     folder = run_plan(plan, out, SessionOptions(measurement="camera", z_model_file=str(z_model), seed=seed))

@@ -19,20 +19,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hexapole_bringup.experiment import shaped_speed_m_per_s
 from hexapole_bringup.setpoint_publisher import SetpointRefused
 from hexapole_bringup.graph_session import Action, Plan, SessionOptions, run_plan
 from hexapole_experiments.run_data import load_run
 from hexapole_experiments.segments import steady_segments
-from hexapole_sim.camera import BeadCamera
 from hexapole_bringup.graph import CONTROLLER
 from hexapole_sim.loop_theory import defaults, expected_loop
-from hexapole_bringup.z_calibration_run import calibrate_offline, stage_steps_m
+from hexapole_bringup.field_of_view_moves import FAR_TARGETS_UM, far_hold_actions, save_full_range_z_model
 
 pytestmark = pytest.mark.graph
 
 HOLD_S = 2.5
-TARGETS_UM = [(20.0, 0.0, 0.0), (-20.0, 15.0, 5.0), (45.0, -45.0, -8.0)]
+TARGETS_UM = FAR_TARGETS_UM
 
 
 @pytest.fixture(scope="module")
@@ -41,20 +39,12 @@ def full_range_z_model(tmp_path_factory):
     the motion blur of a Brownian bead (as conftest.py's: the acceptance thresholds the calibration measures must have
     seen the loop's blurred frames)."""
     path = tmp_path_factory.mktemp("z_model_full") / "z_model.npz"
-    calibrate_offline(BeadCamera(), stage_steps_m(9.4e-6), frames_per_step=6, positions=6, seed=5, blur_m=30e-9).save(
-        path, {"source": "test_field_of_view.py"})
-    return path
+    return save_full_range_z_model(path, "test_field_of_view.py")
 
 
 @pytest.mark.slow  # about 90 s: 2700 frames through images and a full-range z model
 def test_the_bead_is_tracked_and_held_anywhere_in_the_field(tmp_path, full_range_z_model):
-    speed = shaped_speed_m_per_s()  # the moves at half the force capacity's speed (about 40 um/s), as every experiment
-    actions, at, previous = [Action(0.0, {"setpoint_max_speed_m_per_s": speed})], 0.3, np.zeros(3)
-    for target in TARGETS_UM:
-        target_m = np.array(target) * 1e-6
-        actions.append(Action(at, setpoint_m=tuple(target_m)))
-        at += np.linalg.norm(target_m - previous) / speed + 0.6 + HOLD_S
-        previous = target_m
+    actions, at = far_hold_actions(HOLD_S)  # the moves at half the force capacity's speed (about 40 um/s), as every experiment
     plan = Plan("field_of_view", at, actions, {CONTROLLER: {"mode": "minimum_variance"}})
     run = load_run(run_plan(plan, tmp_path / "run", SessionOptions(measurement="camera", z_model_file=str(full_range_z_model), seed=31)))
     lost = np.count_nonzero(run.positions["status"] != 0)
