@@ -1,0 +1,471 @@
+"""Benchmark the control loop: offline loop, lock-step graph, real-time graph (issue 2).
+
+Prints Markdown: the machine and date, then one table per measurement. Nothing
+is asserted; the numbers are for reading (docs/benchmarks.md keeps a run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PointStamped
+from hexapole_msgs.msg import BeadPosition, CoilCurrents
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+
+from hexapole_common import realtime_scheduling
+from hexapole_common.parameters_file import node_parameters, write_with_overrides
+from hexapole_common.ros_conventions import (
+    CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_TRUE_POSITION, msg_to_time, point_to_array, stamp_key,
+)
+from hexapole_control import controller_parameters
+from hexapole_control.bead import BeadProperties
+from hexapole_control.closed_loop_theory import random_delay_statistics
+from hexapole_sim import simulator_parameters
+from hexapole_sim.closed_loop import run_offline_loop
+from hexapole_sim.loop_theory import loop_model
+from hexapole_bringup.benchmark_common import print_header, table, work_directory
+from hexapole_bringup.topic_collector import TopicCollector
+from hexapole_bringup.graph import (
+    COIL_OUTPUT, CONTROLLER, SIMULATOR, TRACKER, Graph, _die_with_parent, add_realtime_arguments, graph_params_file, realtime_options,
+)
+
+try:
+    import psutil  # a test dependency (packages/test.txt): the node processes' CPU time and memory
+except ImportError:
+    psutil = None
+
+DESCRIPTION = """\
+Benchmark the hexapole control loop and print Markdown tables:
+  1. offline loop (hexapole_sim.closed_loop.run_offline_loop) steps/s for 1, 16 and 128 beads;
+  2. lock-step graph (simulator, controller, coil output as processes) frames/s;
+  3. real-time graph at 200 Hz: latency, missed deadlines, tick rate and jitter.
+With --camera Z_MODEL, 2 and 3 run through images (simulator camera, tracker node, controller, coil output).
+
+Run it from the repository (scripts/benchmark-loop sets up and sources the workspace itself;
+`ros2 run hexapole_bringup benchmark-loop` runs the same in a sourced shell):
+    export ROS_DOMAIN_ID=77          # optional: a free domain; otherwise one in 1..101 is picked at random
+    scripts/benchmark-loop [--quick]
+"""
+
+
+# --- helpers -----------------------------------------------------------------
+
+def percentiles(values, qs=(50, 99, 100)) -> list[float]:
+    """The qs-th percentiles of values (NaN for each when there are none)."""
+    values = np.asarray(values, dtype=float)
+    return [float(np.percentile(values, q)) for q in qs] if values.size else [float("nan")] * len(qs)
+
+
+def write_params(path: Path, simulator_overrides: dict) -> Path:
+    """The installed graph parameters with simulator overrides (as tests/integration/conftest.py's params_file does)."""
+    return write_with_overrides(graph_params_file(), {SIMULATOR: simulator_overrides}, path)
+
+
+# --- 1. offline loop ----------------------------------------------------------
+
+def bench_offline(steps: int, repeats: int, batches=(1, 16, 128)) -> str:
+    limit = controller_parameters.DEFAULTS["max_current_a"]  # = the coil output node's default current_limit_a
+    rows = []
+    for batch in batches:
+        times = []
+        for _ in range(repeats):
+            plant = simulator_parameters.make_plant(simulator_parameters.DEFAULTS, batch=batch)
+            servo = controller_parameters.make_servo(controller_parameters.DEFAULTS)
+            started = time.perf_counter()
+            run_offline_loop(plant, servo, steps, current_limit_a=limit)
+            times.append(time.perf_counter() - started)
+        median = float(np.median(times))
+        rows.append([batch, steps, f"{median:.3f}", f"{min(times):.3f} .. {max(times):.3f}", f"{steps / median:,.0f}",
+                     f"{steps * batch / median:,.0f}", f"{steps / median * 0.005:.1f}"])
+    return "\n".join([
+        f"#### 1. Offline loop (run_offline_loop, default plant and servo; median of {repeats} runs of {steps} steps)",
+        "",
+        table(["beads", "steps", "median time (s)", "range (s)", "steps/s", "bead-steps/s", "x real time (200 steps/s)"], rows),
+    ])
+
+
+# --- 2. lock-step graph --------------------------------------------------------
+
+MAX_TICKS_LINE = re.compile(r"max_ticks reached: (\d+) ticks, (\d+) missed deadlines")
+
+
+def camera_graph(z_model: str | None) -> dict:
+    """Graph keyword arguments: with a z model, the simulator's camera backend and the tracker node."""
+    if not z_model:
+        return {}
+    return {"overrides": {TRACKER: {"z_model_file": str(Path(z_model).resolve())}}, "with_tracker": True}
+
+
+def bench_lockstep(frames: int, work: Path, z_model: str | None = None, renderer: str = "table") -> str:
+    overrides = {"max_ticks": frames, "min_position_subscribers": 3, **({"camera_renderer": renderer} if z_model else {})}
+    params = write_params(work / "lockstep.yaml", overrides)
+    log_dir = work / (f"lockstep-camera-{renderer}-logs" if z_model else "lockstep-logs")
+    probe = TopicCollector("benchmark_lockstep_probe")
+    positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
+    graph = Graph(params, log_dir, time_mode="lockstep", **camera_graph(z_model))
+    started = time.time()
+    graph.start()
+    sim_log = graph.nodes[SIMULATOR].log_path
+    log_checked = [0.0]
+
+    def finished() -> bool:  # the simulator logged max_ticks (looked at twice a second) or the probe has all frames
+        if len(positions) >= frames:
+            return True
+        if time.monotonic() - log_checked[0] < 0.5:
+            return False
+        log_checked[0] = time.monotonic()
+        return sim_log.exists() and MAX_TICKS_LINE.search(sim_log.read_text()) is not None
+
+    try:
+        probe.wait_for(lambda: len(positions) >= 1, 90, "the first lock-step frame")
+        cpu_first, frames_first = node_usage(graph), len(positions)
+        # worst case every tick waits answer_timeout_s = 0.2 s: be generous, this is no timing assertion
+        probe.wait_for(finished, 90 + frames * 0.25, lambda: f"{frames} lock-step frames (got {len(positions)})")
+        cpu_last, frames_last = node_usage(graph), len(positions)
+        probe.wait_for(lambda: sim_log.exists() and MAX_TICKS_LINE.search(sim_log.read_text()), 30, "the simulator's max_ticks log line")
+    finally:
+        graph.stop()
+        probe.close()
+    counted = max(frames_last - frames_first, 1)
+    cpu_rows = [[name, f"{(cpu_last[name][1] - cpu_first[name][1]) / counted * 1e3:.2f}"] for name in graph.nodes]
+    match = MAX_TICKS_LINE.search(sim_log.read_text())
+    got = min(len(positions), frames)  # fewer than N: the probe missed frames (the simulator waits only for matching)
+    receipt = probe.receive_times[TOPIC_BEAD_POSITION]  # time.time() at the probe
+    first, last = receipt[0], receipt[got - 1]
+    rate = (got - 1) / (last - first)
+    row = [f"{got} of {frames}", f"{first - started:.2f}", f"{last - first:.3f}", f"{rate:,.0f}", f"{rate * 0.005:.2f}",
+           f"{match.group(2)} (of {match.group(1)} ticks)"]
+    what = (f"through images, {renderer} renderer: simulator camera, tracker, controller, coil output" if z_model
+            else "3 node processes")
+    return "\n".join([
+        f"#### 2. Lock-step graph ({what} + probe; config/graph.yaml, max_ticks = {frames})",
+        "",
+        table(["frames received", "start to first frame (s)", "first to last frame (s)", "frames/s", "x real time (200 frames/s)",
+               "missed deadlines (simulator log)"], [row]),
+        "",
+        f"CPU time per frame of each node process (user + system, over {counted} frames; wall time per frame "
+        f"{1e3 / rate:.2f} ms):",
+        "",
+        table(["node", "CPU ms per frame"], cpu_rows),
+    ])
+
+
+# --- 3. real-time graph --------------------------------------------------------
+
+def node_usage(graph) -> dict:
+    """Resident memory (bytes) and CPU time (s) of each node process, now."""
+    usage = {}
+    for name, node in graph.nodes.items():
+        try:
+            proc = psutil.Process(node.process.pid)
+            cpu = proc.cpu_times()
+            usage[name] = (proc.memory_info().rss, cpu.user + cpu.system)
+        except (psutil.Error, AttributeError):
+            usage[name] = (float("nan"), float("nan"))
+    return usage
+
+
+def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: float = 0.005, z_model: str | None = None,
+                   delay_model: str = "fixed", realtime=None, executor: str | None = None) -> str:
+
+
+    # the loop at another rate: the same timing scaled (exposure = t_s, optimal MV gain, watchdog looks every t_s)
+    params = write_with_overrides(graph_params_file(), {
+        "/**": {"sample_time_s": sample_time_s},
+        SIMULATOR: {"exposure_time_s": sample_time_s},
+        CONTROLLER: {"minimum_variance_gain_n_per_m": BeadProperties().drag_n_s_per_m / (3 * sample_time_s), "delay_model": delay_model},
+        COIL_OUTPUT: {"watchdog_period_s": sample_time_s},
+    }, work / f"realtime-{sample_time_s * 1e3:g}ms-{delay_model}.yaml")
+    sim = node_parameters(params, SIMULATOR, simulator_parameters.DEFAULTS)
+    ts, delay = sim["sample_time_s"], int(sim["measurement_delay_steps"])
+    probe = TopicCollector("benchmark_realtime_probe")
+    positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
+    applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
+    truth = probe.collect(PointStamped, TOPIC_TRUE_POSITION, CONTROL_QOS)
+    graph = Graph(params, work / f"realtime-{'camera-' if z_model else ''}logs-{sample_time_s * 1e3:g}ms-{delay_model}", time_mode="realtime",
+                  realtime=realtime, executor=executor, **camera_graph(z_model))
+    graph.start()
+    try:
+        def loop_closed() -> bool:  # some applied current answers a frame the probe saw
+            seen = {stamp_key(m.header.stamp) for m in positions[-50:]}
+            return any(stamp_key(m.measurement_stamp) in seen for m in applied[-50:])
+
+        probe.wait_for(loop_closed, 90, "the real-time loop to close (an applied current answering a frame)")
+        window_start = time.time() + warmup_s
+        window_end = window_start + seconds
+        probe.wait_for(lambda: time.time() > window_start, warmup_s + 5, "the start of the window")
+        usage_start, wall_start = node_usage(graph), time.monotonic()
+        probe.wait_for(lambda: time.time() > window_end, seconds + 30, "the end of the window")
+        usage_end, wall_end = node_usage(graph), time.monotonic()
+        probe.wait_for(lambda: time.time() > window_end + 0.5, 5, "the last answers")
+    finally:
+        graph.stop()
+        probe.close()
+    positions, applied, truth = (probe.received(topic) for topic in (TOPIC_BEAD_POSITION, TOPIC_APPLIED, TOPIC_TRUE_POSITION))
+
+    frames = [(t, m) for t, m in positions if window_start <= t < window_end]
+    answers = {}
+    for t, m in applied:
+        answers.setdefault(stamp_key(m.measurement_stamp), (t, msg_to_time(m.header.stamp)))
+    # Frame n's stamp is the simulator's wall time at tick n (time.time() in its timer callback).
+    tick_time = {m.frame_index: msg_to_time(m.header.stamp) for _, m in positions}
+
+    rx_latency, stamp_latency, unanswered, late, sim_missed, sim_known = [], [], 0, 0, 0, 0
+    for t, m in frames:
+        key = stamp_key(m.header.stamp)
+        if key not in answers:
+            unanswered += 1
+        else:
+            t_rx, t_stamp = answers[key]
+            rx_latency.append(t_rx - t)
+            stamp_latency.append(t_stamp - t)
+            late += (t_rx - t) > ts
+        # The simulator's deadline: frame n goes out at tick n + d and must be answered by tick n + d + 1. Through
+        # images frame_index counts the tracker's images, so the tick is estimated from the stamp (d + 1 periods later).
+        deadline = (msg_to_time(m.header.stamp) + (delay + 1) * ts) if z_model else tick_time.get(m.frame_index + delay + 1)
+        if deadline is not None:
+            sim_known += 1
+            sim_missed += key not in answers or answers[key][1] >= deadline
+    n = len(frames)
+    receipt = np.array([t for t, _ in frames])
+    intervals_ms = np.diff(receipt) * 1e3
+    tick_intervals_ms = np.diff([msg_to_time(m.header.stamp) for _, m in frames]) * 1e3
+    measured = np.array([point_to_array(m.position) for _, m in frames]) * 1e9
+    safe_events = sum(1 for t, m in applied if window_start <= t < window_end and m.safe_state)
+    fmt = lambda values: " / ".join(f"{v:.2f}" for v in values)  # noqa: E731
+    missed = unanswered + late
+    rows = [
+        ["window (s), after warm-up (s)", f"{seconds:g}, {warmup_s:g}"],
+        ["frames received", n],
+        ["achieved tick rate (frames received / window), frames/s", f"{n / seconds:.1f} (target {1 / ts:g})"],
+        ["inter-frame interval at the probe p50 / p99 / max (ms)", fmt(percentiles(intervals_ms))],
+        ["simulator tick interval (frame stamps) p50 / p99 / max (ms)", fmt(percentiles(tick_intervals_ms))],
+        ["latency: applied receipt - position receipt, p50 / p99 / max (ms)", fmt(percentiles(np.array(rx_latency) * 1e3))],
+        ["latency: applied header.stamp - position receipt, p50 / p99 / max (ms)", fmt(percentiles(np.array(stamp_latency) * 1e3))],
+        ["frames answered (applied with that measurement_stamp)", f"{n - unanswered} ({(n - unanswered) / max(n, 1):.1%})"],
+        [f"missed deadlines: no answer within {ts * 1e3:g} ms of the position's receipt",
+         f"{missed} ({missed / max(n, 1):.1%}; {unanswered} never answered)"],
+        ["missed deadlines by the simulator's clock: answer stamped at or after its next tick",
+         f"{sim_missed} of {sim_known} ({sim_missed / max(sim_known, 1):.1%})"],
+        ["safe-state messages of the coil output in the window (watchdog)", safe_events],
+        ["bead position std x / y / z over the window (nm)", " / ".join(f"{v:.0f}" for v in measured.std(axis=0)) if n else "-"],
+        *delay_rows(frames, answers, applied, truth, window_start, window_end, ts, params, delay_model),
+    ]
+    node_rows = [[name, f"{usage_start[name][0] / 2**20:.1f}", f"{usage_end[name][0] / 2**20:.1f}",
+                  f"{(usage_end[name][1] - usage_start[name][1]) / (wall_end - wall_start):.1%}"] for name in usage_start]
+    return "\n".join([
+        f"#### 3. Real-time graph ({1 / ts:g} Hz wall-clock timer; delay_model {delay_model}; "
+        f"{'real-time options ' + realtime.to_env() + '; ' if realtime is not None and realtime.any else ''}"
+        f"{'executor ' + executor + '; ' if executor else ''}"
+        f"load average at end {' / '.join(f'{x:.2f}' for x in os.getloadavg())}; "
+        f"{'through images: simulator camera, tracker, controller, coil output' if z_model else '3 node processes'} + probe; "
+        f"config/graph.yaml, t_s = {ts * 1e3:g} ms)",
+        "",
+        table(["quantity", "value"], rows),
+        "",
+        table(["node", "resident memory at window start (MiB)", "at window end (MiB)", "CPU over the window (one core = 100 %)"], node_rows),
+    ])
+
+
+def delay_rows(frames, answers, applied, truth, window_start, window_end, ts, params, delay_model) -> list[list]:
+    """The delays that occurred and the true position's std against the theory of that delay mix.
+
+    A frame's delay is the ticks from its exposure (its stamp) to the tick its answer acted on, estimated from the
+    answer's receipt at the probe: floor((receipt - stamp) / t_s); unanswered frames are left out. The theory is
+    the jump-linear one for i.i.d. delays with those frequencies (closed_loop_theory), for the law that ran."""
+    delays = [int((answers[stamp_key(m.header.stamp)][0] - msg_to_time(m.header.stamp)) // ts)
+              for _, m in frames if stamp_key(m.header.stamp) in answers]
+    true = np.array([point_to_array(m.point) for t, m in truth if window_start <= t < window_end]) * 1e9
+    if not delays or true.size == 0:
+        return [["delays / true std", "-"]]
+    values, counts = np.unique(np.clip(delays, 1, 10), return_counts=True)
+    mix = {int(v): c / counts.sum() for v, c in zip(values, counts)}
+    shares = ", ".join(f"{v}: {p:.2%}" for v, p in mix.items())
+    p_sim = node_parameters(params, SIMULATOR, simulator_parameters.DEFAULTS)
+    p_ctrl = node_parameters(params, CONTROLLER, controller_parameters.DEFAULTS)
+    try:  # per axis, the axis-mean model (its Kronecker system stays small for delays up to 10 ticks)
+        expected = np.full(3, random_delay_statistics(loop_model(p_sim, p_ctrl), mix, delay_model).true_std_m * 1e9)
+        theory = f"{expected[0]:.1f} (axis-mean model)"
+        ratio = " / ".join(f"{r:+.1%}" for r in true.std(axis=0) / expected - 1)
+    except ValueError as error:  # the paper's law at a mix with much d = 3 is not mean-square stable
+        theory, ratio = f"none ({error})", "-"
+    return [
+        ["delays that occurred, ticks from exposure to action (share of answered frames)", shares],
+        ["true position std x / y / z over the window (nm, simulator truth)", " / ".join(f"{v:.1f}" for v in true.std(axis=0))],
+        [f"theory of the true std for that delay mix, i.i.d. ({delay_model} law; nm)", theory],
+        ["true std against that theory", ratio],
+    ]
+
+
+# --- 4. executors ---------------------------------------------------------------
+
+def bench_executors(round_trips: int, repeats: int = 3) -> str:
+    """The executor's share of a tick: a ping-pong of BeadPosition messages between two nodes in one process (each
+    round trip = two callbacks, each publishing the next message), driven by SingleThreadedExecutor.spin_once,
+    rclpy's EventsExecutor, or a loop over one rcl wait set (wait, take, call: what an executor must do at least).
+    The callbacks do nothing else, so the time per callback is the executor's plus DDS's (the same in all three)."""
+    def one(kind: str) -> tuple[float, float]:
+        ping, pong = Node("bench_ping"), Node("bench_pong")
+        count = [0]
+        pub_a = ping.create_publisher(BeadPosition, "/bench/a", CONTROL_QOS)
+        pub_b = pong.create_publisher(BeadPosition, "/bench/b", CONTROL_QOS)
+        on_a = lambda msg: pub_b.publish(msg)  # noqa: E731
+        def on_b(msg):
+            count[0] += 1
+            if count[0] < round_trips:
+                pub_a.publish(msg)
+        sub_a = pong.create_subscription(BeadPosition, "/bench/a", on_a, CONTROL_QOS)
+        sub_b = ping.create_subscription(BeadPosition, "/bench/b", on_b, CONTROL_QOS)
+        deadline = time.monotonic() + 10
+        while (pub_a.get_subscription_count() < 1 or pub_b.get_subscription_count() < 1) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.3)
+        executor = {"single": SingleThreadedExecutor, "events": EventsExecutor}.get(kind, lambda: None)()
+        if executor is not None:
+            executor.add_node(ping)
+            executor.add_node(pong)
+        else:
+            wait_set = _rclpy.WaitSet(2, 0, 0, 0, 0, 0, ping.context.handle)
+            handlers = ((sub_a, on_a), (sub_b, on_b))
+        wall, cpu = time.perf_counter(), time.process_time()
+        pub_a.publish(BeadPosition())
+        while count[0] < round_trips:
+            if executor is not None:
+                executor.spin_once(timeout_sec=1.0)
+                continue
+            wait_set.clear_entities()
+            indices = [wait_set.add_subscription(sub.handle) for sub, _ in handlers]
+            wait_set.wait(1_000_000_000)
+            for index, (sub, handler) in zip(indices, handlers):
+                if wait_set.is_ready("subscription", index):
+                    taken = sub.handle.take_message(sub.msg_type, False)
+                    if taken is not None:
+                        handler(taken[0])
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+        if executor is not None:
+            executor.shutdown()
+        ping.destroy_node()
+        pong.destroy_node()
+        return wall / (2 * round_trips), cpu / (2 * round_trips)
+
+    rows, results = [], {}
+    for kind in ("single", "events", "waitset") * repeats:  # interleaved
+        results.setdefault(kind, []).append(one(kind))
+    base = np.median([w for w, _ in results["single"]])
+    names = {"single": "SingleThreadedExecutor.spin_once", "events": "EventsExecutor.spin_once", "waitset": "rcl wait set loop"}
+    for kind, values in results.items():
+        wall = np.median([w for w, _ in values])
+        cpu = np.median([c for _, c in values])
+        rows.append([names[kind], f"{wall * 1e6:.0f}", f"{cpu * 1e6:.0f}", f"{wall / base:.2f}", f"{wall / 0.001:.1%}"])
+    return "\n".join([
+        f"#### 4. Executors: one process, two nodes, {round_trips} BeadPosition round trips (2 callbacks each), median of {repeats}, interleaved; "
+        f"load average {' / '.join(f'{x:.2f}' for x in os.getloadavg())}",
+        "",
+        table(["executor", "wall per callback (us)", "CPU per callback (us)", "wall vs SingleThreadedExecutor", "share of a 1 ms tick"], rows),
+    ])
+
+
+class BusyLoad:
+    """N CPU-bound processes at normal priority beside the graph (`--load N`); always stopped, also on Ctrl-C or a crash
+    (each dies with this process, Linux parent-death signal)."""
+
+    def __init__(self, count: int) -> None:
+        self.count, self.processes = count, []
+
+    def __enter__(self) -> "BusyLoad":
+        for _ in range(self.count):
+            self.processes.append(subprocess.Popen([sys.executable, "-c", "while True: pass"], preexec_fn=_die_with_parent,
+                                                   stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for process in self.processes:
+            process.kill()
+        for process in self.processes:
+            process.wait(timeout=10)
+        self.processes.clear()
+
+
+# --- main ----------------------------------------------------------------------
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="benchmark-loop", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="a fast check: 300 steps/frames and 5 s of real time")
+    parser.add_argument("--steps", type=int, help="N: offline loop steps and lock-step frames (default 2000; 300 with --quick)")
+    parser.add_argument("--repeats", type=int, default=5, help="offline loop: runs per batch size, the median is reported (default 5)")
+    parser.add_argument("--realtime-seconds", type=float, help="length of the real-time window, s (default 60; 5 with --quick)")
+    parser.add_argument("--warmup-seconds", type=float, default=2.0, help="real time: run this long after the loop closes before the window (default 2)")
+    parser.add_argument("--soak", action="store_true", help="issue 6's soak: real time at 200 Hz for 10 min, then 1 kHz for 2 min (nothing else; "
+                        "--realtime-seconds S: each S long)")
+    parser.add_argument("--only", choices=("offline", "lockstep", "realtime", "executors"), action="append",
+                        help="run only this measurement (may be repeated)")
+    parser.add_argument("--camera", metavar="Z_MODEL", help="lock-step and real time through images: the simulator's camera backend "
+                        "and the tracker node with this z model (scripts/calibrate-z); default: the position backend")
+    parser.add_argument("--renderers", default="reference,table", help="with --camera: the simulator's camera_renderer values the "
+                        "lock-step graph runs with, in this order (default reference,table: before and after issue 10)")
+    parser.add_argument("--load", type=int, default=0, metavar="N",
+                        help="run N CPU-bound busy processes (normal priority) beside the graph for every measurement (default 0)")
+    parser.add_argument("--delay-models", default="fixed", help="real time and soak: the controller's delay_model(s), comma-separated, "
+                        "each its own run in this invocation, e.g. fixed,measured for before / after (default fixed)")
+    parser.add_argument("--rate", type=float, action="append", metavar="HZ",
+                        help="real time: the loop rate(s), Hz (may be repeated; default 200; --soak: 200 for 10 min then 1000 for 2 min)")
+    parser.add_argument("--log-dir", type=Path, help="keep the graph's node logs here (default: a temporary directory, removed)")
+    add_realtime_arguments(parser)
+    args = parser.parse_args(argv)
+    delay_models = args.delay_models.split(",")
+    realtime = realtime_options(args)
+    steps = args.steps or (300 if args.quick else 2000)
+    seconds = args.realtime_seconds or (5.0 if args.quick else 60.0)
+    which = ["soak"] if args.soak else (args.only or ["offline", "lockstep", "realtime"])
+
+    if psutil is None:
+        print("benchmark-loop: needs psutil (packages/test.txt); run scripts/setup", file=sys.stderr)
+        return 2
+    print_header("benchmark-loop", argv)
+
+    load = BusyLoad(args.load)
+    if args.load:
+        print(f"- load: {args.load} busy processes (python -c 'while True: pass', normal priority) for every measurement", flush=True)
+    with work_directory(args.log_dir, "hexapole-benchmark-", "benchmark-loop", "node logs") as work, load:
+        if realtime.fifo_priority:  # the probe too (after the load started: the busy processes stay normal), one below the nodes
+            print("- the probe (this process): " + "; ".join(realtime_scheduling.apply(realtime_scheduling.RealtimeOptions(max(1, realtime.fifo_priority - 1)))), flush=True)
+        if "offline" in which:
+            print("\n" + bench_offline(steps, args.repeats), flush=True)
+        if {"lockstep", "realtime", "soak", "executors"} & set(which):
+            rclpy.init()
+            try:
+                if "executors" in which:
+                    print("\n" + bench_executors(300 if args.quick else 3000), flush=True)
+                options = dict(realtime=realtime, executor=args.executor)
+                if "soak" in which:  # issue 6: 10 min at 200 Hz, then 2 min at 1 kHz (--realtime-seconds: both that long)
+                    for sample_time_s, soak_s in ((0.005, 600.0), (0.001, 120.0)):
+                        for delay_model in delay_models:  # before / after, interleaved in one invocation
+                            length = 5.0 if args.quick else (args.realtime_seconds or soak_s)
+                            print("\n" + bench_realtime(length, args.warmup_seconds, work, sample_time_s, delay_model=delay_model, **options),
+                                  flush=True)
+                if "lockstep" in which:
+                    for renderer in (args.renderers.split(",") if args.camera else ("table",)):  # through images: before and after issue 10
+                        print("\n" + bench_lockstep(steps, work, args.camera, renderer), flush=True)
+                if "realtime" in which:
+                    for rate in args.rate or [200.0]:
+                        for delay_model in delay_models:
+                            print("\n" + bench_realtime(seconds, args.warmup_seconds, work, 1.0 / rate, z_model=args.camera,
+                                                        delay_model=delay_model, **options), flush=True)
+            finally:
+                rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
