@@ -63,22 +63,41 @@ def _quantity_rows(report: Path) -> list[str]:
     return [line for line in report.read_text().splitlines() if line.startswith("| ") and line.count("|") == 7]
 
 
+def _section_rows(report: Path, titles) -> list[str]:
+    """The quantity rows of the sections with these titles, in report order."""
+    rows, inside = [], False
+    for line in report.read_text().splitlines():
+        if line.startswith("## "):
+            inside = line[3:] in titles
+        elif inside and line.startswith("| ") and line.count("|") == 7 and not line.startswith(("| quantity |", "| --- |")):
+            rows.append(line)
+    return rows
+
+
+BUSY_EXPERIMENTS = ("raster_scan", "stepping")
+"""The experiments whose actions come thickest (a setpoint every 2.5 s, steps every 0.5 s): where a session acting
+in wall time used to give a machine-dependent result (raster points held 6 or 7 of 8)."""
+
+
 def test_the_same_seed_on_a_busy_machine_records_the_same_messages_and_report(quick_run, tmp_path):
-    """Lock-step is deterministic: a second run beside two CPU-bound processes equals the first message for message."""
+    """Lock-step is deterministic: a second run beside two CPU-bound processes equals the first message for message
+    (the experiments with the densest actions; the full set is the quick run itself)."""
     quiet, _ = quick_run
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
     try:
-        code = reproduce.main(["--quick", "--out", str(tmp_path), "--seed", "1"])
+        code = reproduce.main(["--quick", "--only", *BUSY_EXPERIMENTS, "--out", str(tmp_path), "--seed", "1"])
     finally:
         for hog in hogs:
             hog.kill()
             hog.wait()
     assert code == 0
-    bags = sorted(quiet.glob("*/*/bag"))
-    assert len(bags) >= 6  # every experiment's runs
+    bags = sorted(bag for name in BUSY_EXPERIMENTS for bag in quiet.glob(f"{name}/*/bag"))
+    assert len(bags) >= len(BUSY_EXPERIMENTS)
     for bag in bags:
         assert differences(bag, tmp_path / bag.relative_to(quiet), RECORDED_TOPICS) == [], bag
-    assert _quantity_rows(tmp_path / "report.md") == _quantity_rows(quiet / "report.md")
+    titles = {reproduce.EXPERIMENTS[name].TITLE for name in BUSY_EXPERIMENTS}
+    busy = _section_rows(tmp_path / "report.md", titles)
+    assert busy and busy == _section_rows(quiet / "report.md", titles)
 
 
 def test_reanalysis_of_a_folder_without_runs_says_so(tmp_path, capsys):

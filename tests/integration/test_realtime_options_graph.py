@@ -7,7 +7,7 @@ import os
 import time
 
 from hexapole_common.realtime_scheduling import RealtimeOptions
-from hexapole_bringup.graph import NODE_MODULES, Graph
+from hexapole_bringup.graph import NODE_MODULES, Graph, graph_params_file
 
 
 def permitted() -> bool:
@@ -31,7 +31,7 @@ def wait_for_logs(graph: Graph, text: str, timeout_s: float = 60.0) -> bool:
 
 
 def test_every_node_runs_sched_fifo_or_says_why_not(tmp_path):
-    graph = Graph("config/graph.yaml", tmp_path / "fifo", time_mode="realtime", realtime=RealtimeOptions(10, freeze_gc=True))
+    graph = Graph(graph_params_file(), tmp_path / "fifo", time_mode="realtime", realtime=RealtimeOptions(10, freeze_gc=True))
     with graph:
         if permitted():
             assert wait_for_logs(graph, "real time: SCHED_FIFO priority 10"), {n: p.log_path.read_text()[-400:] for n, p in graph.nodes.items()}
@@ -40,7 +40,7 @@ def test_every_node_runs_sched_fifo_or_says_why_not(tmp_path):
                 assert os.sched_getparam(node.process.pid).sched_priority == 10
         else:
             assert wait_for_logs(graph, "real-time option refused: SCHED_FIFO priority 10")
-    refused = Graph("config/graph.yaml", tmp_path / "refused", time_mode="realtime", realtime=RealtimeOptions(100))  # out of 1..99: refused whatever the permissions
+    refused = Graph(graph_params_file(), tmp_path / "refused", time_mode="realtime", realtime=RealtimeOptions(100))  # out of 1..99: refused whatever the permissions
     with refused:
         assert wait_for_logs(refused, "real-time option refused: SCHED_FIFO priority 100"), "no refusal logged"
         deadline = time.monotonic() + 30
