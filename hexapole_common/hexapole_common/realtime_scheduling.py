@@ -104,6 +104,22 @@ def apply(options: RealtimeOptions, pid: int = 0) -> list[str]:
 YOUNG_OBJECTS_BEFORE_COLLECTION = 700  # Python's default threshold of generation 0
 
 
+def fifo_permitted() -> bool:
+    """Whether this process may use SCHED_FIFO: a forked child tries priority 1 and exits with the answer
+    (so this process keeps its own scheduling)."""
+    try:
+        pid = os.fork()
+    except OSError:
+        return False
+    if pid == 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            os._exit(0)
+        except OSError:
+            os._exit(1)
+    return os.waitpid(pid, 0)[1] == 0
+
+
 def collect_between_ticks(options: RealtimeOptions) -> None:
     """With freeze_gc: collect the youngest generation once it holds as many objects as Python would let it
     (called by the node runner between callbacks, so never inside a tick)."""

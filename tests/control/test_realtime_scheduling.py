@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from hexapole_common.realtime_scheduling import RealtimeOptions
+from hexapole_common.realtime_scheduling import RealtimeOptions, fifo_permitted
 
 CHILD = """
 import gc, os, sys
@@ -30,19 +30,6 @@ def run_child(options: RealtimeOptions, *prefix: str) -> subprocess.CompletedPro
     return subprocess.run([*prefix, sys.executable, "-c", CHILD, options.to_env()], capture_output=True, text=True, timeout=60)
 
 
-def permitted() -> bool:
-    try:
-        pid = os.fork()
-    except OSError:
-        return False
-    if pid == 0:  # the child tries and exits with the answer
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-            os._exit(0)
-        except OSError:
-            os._exit(1)
-    return os.waitpid(pid, 0)[1] == 0
-
 
 def test_options_round_trip_through_the_environment():
     options = RealtimeOptions(80, True, (1,), True)
@@ -50,8 +37,8 @@ def test_options_round_trip_through_the_environment():
     assert not RealtimeOptions.from_env("").any
 
 
-@pytest.mark.skipif(not permitted(), reason="this process may not use SCHED_FIFO: the refusal test below covers it")
-def test_applied_when_permitted():
+@pytest.mark.skipif(not fifo_permitted(), reason="this process may not use SCHED_FIFO: the refusal test below covers it")
+def test_applied_when_fifo_permitted():
     cpu = min(os.sched_getaffinity(0))
     result = run_child(RealtimeOptions(10, True, (cpu,), True))
     assert result.returncode == 0, result.stdout + result.stderr
@@ -65,7 +52,7 @@ def test_applied_when_permitted():
 
 def test_refused_with_a_clear_message():
     """When SCHED_FIFO is not permitted (or, where it is, with a priority out of range) the child says what and why."""
-    if permitted():
+    if fifo_permitted():
         result = run_child(RealtimeOptions(100))  # out of 1..99 whatever the permissions
         assert result.returncode == 3
         assert "SCHED_FIFO priority 100" in result.stdout and "use a priority in 1 .. 99" in result.stdout

@@ -6,19 +6,9 @@ from __future__ import annotations
 import os
 import time
 
-from hexapole_common.realtime_scheduling import RealtimeOptions
+from hexapole_common.realtime_scheduling import RealtimeOptions, fifo_permitted
 from hexapole_bringup.graph import NODE_MODULES, Graph, graph_params_file
 
-
-def permitted() -> bool:
-    pid = os.fork()
-    if pid == 0:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-            os._exit(0)
-        except OSError:
-            os._exit(1)
-    return os.waitpid(pid, 0)[1] == 0
 
 
 def wait_for_logs(graph: Graph, text: str, timeout_s: float = 60.0) -> bool:
@@ -33,7 +23,7 @@ def wait_for_logs(graph: Graph, text: str, timeout_s: float = 60.0) -> bool:
 def test_every_node_runs_sched_fifo_or_says_why_not(tmp_path):
     graph = Graph(graph_params_file(), tmp_path / "fifo", time_mode="realtime", realtime=RealtimeOptions(10, freeze_gc=True))
     with graph:
-        if permitted():
+        if fifo_permitted():
             assert wait_for_logs(graph, "real time: SCHED_FIFO priority 10"), {n: p.log_path.read_text()[-400:] for n, p in graph.nodes.items()}
             for node in graph.nodes.values():
                 assert os.sched_getscheduler(node.process.pid) == os.SCHED_FIFO
