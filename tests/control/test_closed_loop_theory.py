@@ -6,7 +6,7 @@ from hexapole_control.closed_loop_theory import LoopModel, loop_statistics
 
 bead = BeadProperties()
 FIG8_GAINS = [0.32, 0.64, 0.96, 1.28, 1.44, 1.68, 1.92, 2.16]
-PHYSICS_MD_STD_NM = [121, 93, 82, 78, 77, 77, 79, 83]  # the discrete theory column of physics.md
+PHYSICS_MD_STD_NM = [121, 93, 82, 78, 77, 77, 79, 83]  # the discrete theory column of docs/physical-models.md
 
 
 def model(law, gain, **kw):

@@ -9,7 +9,7 @@ from hexapole_control.inverse_force_model import InverseForceModel
 from hexapole_sim.actuator_truth import ActuatorTruth
 
 truth = ActuatorTruth()
-PATTERN = np.array([1.0, -1.0, -1.0, -1.0, -1.0, -1.0])  # the x-axis pattern of physics.md: F_hat_x = 16
+PATTERN = np.array([1.0, -1.0, -1.0, -1.0, -1.0, -1.0])  # the one-axis pattern of the force model (all six coils at I_max): F_hat_x = 16
 
 
 def calibrated_gain(i_max_a: float) -> float:
@@ -48,7 +48,7 @@ def test_the_saturation_depends_on_the_summed_current_not_on_the_commanded_force
     for _ in range(10):  # any allocated force, up to capacity: the same factor
         allocation = model.allocate(rng.normal(size=3) * 2e-12, rng.uniform(-5e-6, 5e-6, 3))
         assert np.sum(np.abs(allocation.currents_a)) == pytest.approx(3 * 1.8, rel=1e-12)
-    # the unallocated one-axis pattern of physics.md (all six coils at I_max) saturates already at 1.2 A
+    # the unallocated one-axis pattern (all six coils at I_max) saturates already at 1.2 A
     force = np.linalg.norm(truth.force_n(np.zeros(3), PATTERN * 1.2))
     assert force == pytest.approx(8.48e-12 * ((4.5 + 0.3 * (7.2 - 4.5)) / 7.2) ** 2, rel=1e-3)
 
