@@ -160,6 +160,17 @@ class Graph:
             os.killpg(process.pid, sig)
             process.wait(timeout=10)
 
+    def log_tails(self, lines: int = 8, width: int = 300) -> str:
+        """The last `lines` lines of every node's log (each cut to `width` characters), for a failure message."""
+        parts = []
+        for name, node in self.nodes.items():
+            try:
+                text = node.log_path.read_text(errors="replace").splitlines()[-lines:]
+            except OSError as error:
+                text = [f"(no log: {error})"]
+            parts.append(f"--- {name} ({'running' if self.running()[name] else 'not running'})\n" + "\n".join(t[:width] for t in text))
+        return "\n".join(parts)
+
     def running(self) -> dict[str, bool]:
         return {n: (p.process is not None and p.process.poll() is None) for n, p in self.nodes.items()}
 

@@ -49,7 +49,14 @@ def kill_and_restart(graph: Graph, probe, applied: list, victim: str, bound_s: f
     assert all(c == 0.0 for c in safe.currents_a)
     restart_mark = len(applied)
     graph.start(victim)
-    probe.wait_for(lambda: sum(answered(m) for m in applied[restart_mark:]) >= 50, wait_s, f"control resumed after restarting {victim}")
+
+    def not_resumed() -> str:
+        since = applied[restart_mark:]
+        reasons = sorted({m.reason for m in since if m.safe_state})
+        return (f"control resumed after restarting {victim}: {len(since)} applied currents since, {sum(answered(m) for m in since)} "
+                f"answered, safe-state reasons {reasons}\n{graph.log_tails()}")
+
+    probe.wait_for(lambda: sum(answered(m) for m in applied[restart_mark:]) >= 50, wait_s, not_resumed)
     return safe.reason
 
 
