@@ -42,6 +42,7 @@ from hexapole_common.image_messages import IMAGE_QOS, camera_info_message, image
 from hexapole_common.roi_follower import RoiFollower
 from hexapole_common.sensor_geometry import SensorGeometry
 
+from .genicam_roi import needs_move
 from .image_sources import BACKENDS, CameraFrames, ImageSourceError, Roi, make_source
 from hexapole_common.node_runner import run_node
 
@@ -57,6 +58,8 @@ DEFAULTS = {
     "tracking_roi_px": (128, 128),
     "search_roi_px": (384, 384),
     "search_after_lost_frames": 2,
+    "hardware_roi": False,
+    "hardware_roi_hysteresis_px": 2,
     "pixel_size_m": 100e-9,
     "frame_rate_hz": 0.0,
     "start_time_s": 0.0,
@@ -78,6 +81,10 @@ DESCRIPTIONS = {
     "tracking_roi_px": "roi_follows_bead: rows, columns of the ROI (the z model's)",
     "search_roi_px": "roi_follows_bead: rows, columns of the ROI that searches for a lost bead",
     "search_after_lost_frames": "roi_follows_bead: positions in a row without a fresh x, y before the search starts",
+    "hardware_roi": "harvesters: the camera reads only the ROI off its sensor (GenICam Width, Height, OffsetX, OffsetY), "
+                    "instead of whole frames cut in software; needs roi_px, roi_centre_on_bead or roi_follows_bead",
+    "hardware_roi_hysteresis_px": "hardware_roi with roi_follows_bead: move the camera's ROI (an acquisition restart, frames lost) "
+                                  "only when the bead is more than this many pixels off its centre",
     "pixel_size_m": "pixel size at the sample, m (camera_info; the tracker's z model must have the same)",
     "frame_rate_hz": "files: playback rate and time base of the stamps, Hz (0: the file's own rate)",
     "start_time_s": "files: stamp of the first frame, s (0: the ROS clock when it is published)",
@@ -100,13 +107,21 @@ class CameraNode(Node):
         for name in ("start_time_s", "capture_latency_s"):
             if not (np.isfinite(p[name]) and p[name] >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {p[name]!r}")
-        source = make_source(p["backend"], p["device"], p["path"], p["cti_file"], raw=p["encoding"] == "mono16")
+        if p["hardware_roi"] and not (p["roi_follows_bead"] or p["roi_centre_on_bead"] or Roi.from_values(p["roi_px"])):
+            raise ValueError("hardware_roi needs an ROI: roi_px, roi_centre_on_bead or roi_follows_bead")
+        if not 0 <= p["hardware_roi_hysteresis_px"] <= 32:
+            raise ValueError(f"hardware_roi_hysteresis_px must be in 0 .. 32, got {p['hardware_roi_hysteresis_px']!r}")
+        source = make_source(p["backend"], p["device"], p["path"], p["cti_file"], raw=p["encoding"] == "mono16",
+                             hardware_roi=bool(p["hardware_roi"]))
         self.frames = CameraFrames(source, p["encoding"], Roi.from_values(p["roi_px"]), bool(p["roi_centre_on_bead"]),
                                    bool(p["loop"]), float(p["frame_rate_hz"]))
         self.frames.start()  # ImageSourceError (a ValueError): refused with the reason
         self.image_pub = self.create_publisher(Image, TOPIC_IMAGE, IMAGE_QOS)
         self.info_pub = self.create_publisher(CameraInfo, TOPIC_CAMERA_INFO, IMAGE_QOS)
         self.follower = self._make_follower() if p["roi_follows_bead"] else None
+        self.roi_moves = 0  # hardware_roi: the camera's ROI reprogrammed
+        if self.follower is not None and self.frames.hardware_roi:
+            self._move_hardware_roi()
         self.published = 0
         self.missing = 0  # live: reads that gave no frame
         self.resyncs = 0  # files: playback re-anchored to the clock after falling behind
@@ -117,7 +132,8 @@ class CameraNode(Node):
         self._thread = None
         self.diagnostics = NodeDiagnostics(
             self, lambda: {"backend": p["backend"], "source": source.description, "roi_px": self._roi_text(),
-                           "frames_published": self.published, "missing_frames": self.missing, "resyncs": self.resyncs, "state": self.state},
+                           "frames_published": self.published, "missing_frames": self.missing, "resyncs": self.resyncs,
+                           "hardware_roi_moves": self.roi_moves, "state": self.state},
             lambda: (WARN, f"{self.missing} reads gave no frame") if self.missing else (OK, self.state),
         )
         if source.is_file:
@@ -151,9 +167,18 @@ class CameraNode(Node):
         elif note:
             self.get_logger().info(note)
 
+    def _move_hardware_roi(self) -> None:
+        """hardware_roi: reprogram the camera's ROI to the follower's when it is off by more than the hysteresis (or resized)."""
+        with self._follower_lock:
+            wanted = self.follower.roi()
+        if needs_move(self.frames.roi, wanted, int(self.params["hardware_roi_hysteresis_px"])):
+            self.frames.set_hardware_roi(wanted)
+            self.roi_moves += 1
+
     def _roi_text(self) -> str:
         if self.follower is not None:
-            return f"{self.follower.sensor.roi_px[1]} x {self.follower.sensor.roi_px[0]} following the bead"
+            where = "in the camera" if self.frames.hardware_roi else "cut from whole frames"
+            return f"{self.follower.sensor.roi_px[1]} x {self.follower.sensor.roi_px[0]} following the bead ({where})"
         r = self.frames.roi
         return "whole frame" if r is None else f"x {r.x_px}, y {r.y_px}, {r.width_px} x {r.height_px}"
 
@@ -162,7 +187,7 @@ class CameraNode(Node):
         source's whole frame, CameraInfo.roi the window published."""
         stamp, frame_id = time_to_msg(max(stamp_s, 0.0)), self.params["camera_frame_id"]
         roi = self.frames.roi
-        if self.follower is not None:
+        if self.follower is not None and not self.frames.hardware_roi:
             with self._follower_lock:
                 roi = self.follower.roi()
             frame = np.ascontiguousarray(roi.crop(frame))
@@ -170,6 +195,11 @@ class CameraNode(Node):
         self.image_pub.publish(image_message(frame, self.params["encoding"], stamp, frame_id))
         self.published += 1
         self.diagnostics.tick()
+        if self.follower is not None and self.frames.hardware_roi:
+            try:
+                self._move_hardware_roi()
+            except ImageSourceError as error:  # the camera refused the move: keep the ROI it has, say so
+                self.get_logger().error(f"hardware ROI not moved: {error}", throttle_duration_sec=1.0)
 
     def _now_s(self) -> float:
         return msg_to_time(self.get_clock().now().to_msg())

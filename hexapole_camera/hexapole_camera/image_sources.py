@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 
 from hexapole_tracker.bead_search import find_bead_rc
+from hexapole_camera.genicam_roi import GenicamRoi, GenicamRoiError
 from hexapole_common.image_format import encoding_format
 from hexapole_common.sensor_geometry import Roi
 
@@ -204,11 +205,13 @@ class HarvestersSource:
 
     is_file = False
 
-    def __init__(self, cti_file: str = "", device: str = "", fetch_timeout_s: float = 2.0) -> None:
+    def __init__(self, cti_file: str = "", device: str = "", fetch_timeout_s: float = 2.0, hardware_roi: bool = False) -> None:
         self.cti_file, self.device, self.fetch_timeout_s = cti_file, device, fetch_timeout_s
         self.description = f"GenICam device {device or '0'!r}"
         self.frame_rate_hz, self.size_px = 0.0, (0, 0)
         self.last_error = ""
+        self.hardware_roi = bool(hardware_roi)
+        self.window: GenicamRoi | None = None  # hardware_roi: the camera's ROI features (hexapole_camera.genicam_roi)
         self._harvester, self._acquirer = None, None
 
     def open(self) -> None:
@@ -226,25 +229,42 @@ class HarvestersSource:
         if not devices:
             self.close()
             raise ImageSourceError(f"no GenICam device found through the GenTL producer {producer!r}")
+        found = ", ".join(f"{getattr(d, 'model', '?')} {getattr(d, 'serial_number', '?')}" for d in devices)
         if self.device == "" or self.device.isdigit():
             index = int(self.device or 0)
             if index >= len(devices):
+                message = f"GenICam device index {index}: only {len(devices)} device(s) found: {found}"
                 self.close()
-                raise ImageSourceError(f"GenICam device index {index}: only {len(devices)} device(s) found: "
-                                       + ", ".join(f"{getattr(d, 'model', '?')} {getattr(d, 'serial_number', '?')}" for d in devices))
+                raise ImageSourceError(message)
             key = index
         else:
             if not any(getattr(d, "serial_number", None) == self.device for d in devices):
-                self.close()
-                raise ImageSourceError(f"no GenICam device with serial number {self.device!r}; found: "
-                                       + ", ".join(f"{getattr(d, 'model', '?')} {getattr(d, 'serial_number', '?')}" for d in devices))
+                message = f"no GenICam device with serial number {self.device!r}; found: {found}"
+                self.close()  # after the message: the device list is gone once the producer is closed
+                raise ImageSourceError(message)
             key = {"serial_number": self.device}
         self.description = f"GenICam device {self.device or '0'!r} through {os.path.basename(producer)}"
         self._acquirer = harvester.create(key)
         nodes = self._acquirer.remote_device.node_map
         self.frame_rate_hz = float(getattr(getattr(nodes, "AcquisitionFrameRate", None), "value", 0.0))  # not every camera has it
+        if self.hardware_roi:  # start from the whole sensor: CameraFrames then programs the ROI (set_window)
+            try:
+                self.window = GenicamRoi.from_node_map(nodes, self.description)
+                rows, cols = self.window.sensor_px
+                self.window.apply(Roi(0, 0, cols, rows), camera=self.description)
+            except GenicamRoiError as error:
+                self.close()
+                raise ImageSourceError(str(error)) from None
         self.size_px = (int(getattr(getattr(nodes, "Height", None), "value", 0)), int(getattr(getattr(nodes, "Width", None), "value", 0)))
         self._acquirer.start()
+
+    def set_window(self, roi: Roi) -> Roi:
+        """hardware_roi: program the camera's own ROI nearest `roi` (acquisition restarted, so every later frame has it);
+        returns the ROI set. ImageSourceError when the camera refuses it."""
+        try:
+            return self.window.apply(roi, self._acquirer.stop, self._acquirer.start, self.description)
+        except GenicamRoiError as error:
+            raise ImageSourceError(str(error)) from None
 
     def read(self) -> np.ndarray | None:
         try:
@@ -283,8 +303,12 @@ class HarvestersSource:
             self._harvester = None
 
 
-def make_source(backend: str, device: str = "", path: str = "", cti_file: str = "", raw: bool = False) -> ImageSource:
-    """The source these settings name (not opened yet); raw: live OpenCV frames without BGR conversion (16-bit cameras)."""
+def make_source(backend: str, device: str = "", path: str = "", cti_file: str = "", raw: bool = False,
+                hardware_roi: bool = False) -> ImageSource:
+    """The source these settings name (not opened yet); raw: live OpenCV frames without BGR conversion (16-bit cameras);
+    hardware_roi: a GenICam camera reads only the ROI off its sensor (HarvestersSource.set_window)."""
+    if hardware_roi and backend != "harvesters":
+        raise ImageSourceError(f"hardware_roi needs backend 'harvesters' (a GenICam camera); {backend!r} frames are cut in software")
     if backend == "opencv":
         device = str(device).strip()
         if not device:
@@ -295,7 +319,7 @@ def make_source(backend: str, device: str = "", path: str = "", cti_file: str = 
             raise ImageSourceError(f"backend {backend!r} needs a path")
         return OpenCvSource(str(path), is_file=True) if backend == "video_file" else TiffStackSource(str(path))
     if backend == "harvesters":
-        return HarvestersSource(cti_file, str(device).strip())
+        return HarvestersSource(cti_file, str(device).strip(), hardware_roi=hardware_roi)
     raise ImageSourceError(f"unknown backend {backend!r}: use one of {', '.join(BACKENDS)}")
 
 
@@ -334,6 +358,8 @@ class CameraFrames:
                     self.roi.check_inside(first.shape)
                 except ValueError as error:
                     raise ImageSourceError(str(error)) from None
+            if self.hardware_roi and self.roi is not None:
+                self.set_hardware_roi(self.roi)
             self.frame_rate_hz = self.requested_rate_hz or self.source.frame_rate_hz
             if self.source.is_file and not self.frame_rate_hz > 0:
                 raise ImageSourceError(f"{self.source.description} has no frame rate: set frame_rate_hz")
@@ -370,10 +396,26 @@ class CameraFrames:
             if raw is None:
                 return None
             frame = self._checked(raw)
+            if self.hardware_roi and self.roi is not None:  # the camera cut it: the ROI's size
+                if frame.shape != self.roi.shape:
+                    raise ImageSourceError(f"frame of {frame.shape[1]} x {frame.shape[0]} px from a camera whose ROI is "
+                                           f"{self.roi.width_px} x {self.roi.height_px} px")
+                self.frames_read += 1
+                return frame
             if frame.shape != tuple(self.frame_size_px):
                 raise ImageSourceError(f"frame size changed from {self.frame_size_px} to {frame.shape}")
         self.frames_read += 1
         return np.ascontiguousarray(self.roi.crop(frame) if self.roi is not None else frame)
+
+    @property
+    def hardware_roi(self) -> bool:
+        """True when the camera itself reads only the ROI off its sensor (frame_size_px stays the whole sensor)."""
+        return bool(getattr(self.source, "hardware_roi", False))
+
+    def set_hardware_roi(self, roi: Roi) -> Roi:
+        """Program the camera's ROI nearest `roi` (hardware_roi sources); later frames are that ROI. Returns it."""
+        self.roi = self.source.set_window(roi)
+        return self.roi
 
     def close(self) -> None:
         self.source.close()

@@ -15,12 +15,13 @@ Also here: camera nodes with a misconfigured backend stop at start with the reas
 
 from __future__ import annotations
 
-import importlib.util
+import os
 import subprocess
 import sys
 import time
 
 import cv2
+import genicam
 import numpy as np
 import pytest
 from hexapole_msgs.msg import BeadPosition
@@ -228,8 +229,11 @@ def test_misconfigured_camera_nodes_stop_at_start_with_the_reason(tmp_path):
         "pixel_size_m must be finite and positive": dict(backend="video_file", path=str(video), pixel_size_m=0.0),
     }
     cv2.imwritemulti(str(tmp_path / "stack.tif"), list(frames[:2]))
-    if importlib.util.find_spec("harvesters") is None:
-        cases["needs the Python package harvesters (pip install harvesters)"] = dict(backend="harvesters")
+    tlsimu = os.path.join(os.path.dirname(genicam.__file__), "TLSimu.cti")  # the GenICam reference producer (packages/test.txt)
+    cases["has no OffsetX / OffsetY feature"] = dict(backend="harvesters", cti_file=tlsimu, encoding="mono8", hardware_roi="true",
+                                                     roi_follows_bead="true")
+    cases["hardware_roi needs an ROI"] = dict(backend="harvesters", cti_file=tlsimu, encoding="mono8", hardware_roi="true")
+    cases["hardware_roi needs backend 'harvesters'"] = dict(backend="video_file", path=str(video), hardware_roi="true", roi_px="[0,0,64,64]")
     processes = {reason: node("hexapole_camera.camera_node", subprocess.PIPE, **params) for reason, params in cases.items()}
     for reason, process in processes.items():
         output = process.communicate(timeout=60)[0].decode()
