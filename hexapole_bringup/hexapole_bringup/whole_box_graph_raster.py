@@ -30,6 +30,8 @@ from hexapole_experiments.whole_box_raster import GAIN_N_PER_M, expected
 NAME = "whole_box_raster"
 TITLE = "Beyond the paper: the whole-box raster through the lock-step graph, both inverse models"
 INVERSE_MODELS = {"exact": ExactInverseForceModel, "linearised": InverseForceModel}
+POINTS_TABLE = "whole_box_raster/whole_box_raster_points.md"
+"""The per-point table, in the output folder."""
 GRAPH_SETTLE_S = 0.5
 """Dropped at the start of every hold (the shaped reference has arrived; the loop's transient decays in ~0.1 s), s."""
 
@@ -72,6 +74,7 @@ def analyse(runs, out) -> Result:
         points = [tuple(a["setpoint_m"]) for a in run.run.get("plan", {}).get("actions", []) if a.get("setpoint_m") is not None]
         found = steady_segments(run, GRAPH_SETTLE_S)
         mean_z, std_z, zero_z, worst_offset = [], [], [], 0.0
+        held = {"point_m": [], "std_m": [], "mean_m": [], "predicted_m": [], "mean_se_m": [], "std_expected_m": [], "std_rel_se": []}
         for point in points:
             holds = [seg for seg in found if np.allclose(seg.reference_m, point, atol=1e-12)]
             if not holds:
@@ -84,6 +87,8 @@ def analyse(runs, out) -> Result:
             zero_z.append(deviation.mean(axis=0) / mean_se)
             std_z.append((deviation.std(axis=0) / std_expected - 1) / std_rel_se)
             worst_offset = max(worst_offset, float(np.linalg.norm(predicted)))
+            for key, value in zip(held, (point, deviation.std(axis=0), deviation.mean(axis=0), predicted, mean_se, std_expected, std_rel_se)):
+                held[key].append(np.asarray(value, dtype=float))
         mean_z, std_z = np.array(mean_z), np.array(std_z)
         allowed = pairs_beyond_allowed(max(mean_z.size, 1))
         label = "exact inverse" if model == "exact" else "eq. 9"
@@ -100,5 +105,40 @@ def analyse(runs, out) -> Result:
         result.rows.append(Row(f"{label}: mean offsets against zero (chi2 over {np.size(zero_z)} pairs)", "",
                                "consistent with zero" if model == "exact" else "not zero", f"chi2 {zero_chi2:.0f}, p = {p_zero:.2g}",
                                "p > 1e-3" if model == "exact" else "p < 1e-3", p_zero > 1e-3 if model == "exact" else p_zero < 1e-3))
-        result.values[model] = {"mean_z": mean_z, "std_z": std_z, "zero_chi2": zero_chi2}
+        result.values[model] = {"mean_z": mean_z, "std_z": std_z, "zero_chi2": zero_chi2, **{k: np.array(v) for k, v in held.items()}}
+    if result.values:
+        path = out / POINTS_TABLE
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(points_table_markdown(result.values) + "\n")
+        result.notes.append(f"per point and axis: {POINTS_TABLE}")
     return result
+
+
+def _triple(values, fmt: str) -> str:
+    return " / ".join(format(v, fmt) for v in values)
+
+
+def points_table_markdown(values: dict) -> str:
+    """Every point's std against the exact theory and its mean error in standard errors, for each inverse model run
+    (values: analyse's Result.values): the exact inverse's mean against zero, eq. 9's against its predicted offset."""
+    lines = []
+    for model, v in values.items():
+        if not len(v["point_m"]):
+            continue
+        label = "exact inverse" if model == "exact" else "eq. 9"
+        theory = _triple(1e9 * v["std_expected_m"][0], ".1f")
+        lines += [f"{label}: std per axis x_m / y_m / z_m against the exact theory {theory} nm "
+                  f"(one point's standard error {_triple(100 * v['std_rel_se'][0], '.1f')} %, of its mean {_triple(1e9 * v['mean_se_m'][0], '.1f')} nm)", ""]
+        header = "| point (um) | std (nm) | std - theory (SE) | mean (nm) |"
+        rule = "| --- | --- | --- | --- |"
+        if model == "exact":
+            header, rule = header + " mean (SE) |", rule + " --- |"
+        else:
+            header, rule = header + " predicted (nm) | mean - predicted (SE) |", rule + " --- | --- |"
+        lines += [header, rule]
+        for i, point in enumerate(v["point_m"]):
+            row = [_triple(1e6 * point, "+.1f"), _triple(1e9 * v["std_m"][i], ".1f"), _triple(v["std_z"][i], "+.1f"), _triple(1e9 * v["mean_m"][i], "+.1f")]
+            row += [_triple(v["mean_z"][i], "+.1f")] if model == "exact" else [_triple(1e9 * v["predicted_m"][i], "+.1f"), _triple(v["mean_z"][i], "+.1f")]
+            lines.append("| " + " | ".join(row) + " |")
+        lines.append("")
+    return "\n".join(lines).rstrip()

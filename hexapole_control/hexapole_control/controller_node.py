@@ -35,7 +35,7 @@ class ControllerNode(Node):
     def __init__(self) -> None:
         super().__init__("hexapole_controller")
         self.params = declare_parameters(self, cp.DEFAULTS, cp.DESCRIPTIONS, cp.RANGES, cp.READ_ONLY)
-        self.inverse_model = cp.make_inverse_model(self.params)
+        self.inverse_model = self._make_inverse_model(self.params)
         self.servo = cp.make_servo(self.params, self.inverse_model)
         self.gate = SetpointGate(tuple(self.params["workspace_half_width_m"]), self.params["frame_id"],
                                  field_of_view_half_width_m=tuple(self.params["field_of_view_half_width_m"]), z_range_m=tuple(self.params["z_range_m"]))
@@ -62,6 +62,14 @@ class ControllerNode(Node):
         })
         self.get_logger().info(f"mode {self.servo.mode}, P stability bound {cp.stability_bound(PROPORTIONAL, self.params) * 1e6:.3f} uN/m")
 
+    @staticmethod
+    def _make_inverse_model(params: dict):
+        """The inverse model, called once so that the exact inverse's compiled kernel is loaded from numba's cache
+        (or compiled, the first time in a checkout) now and not in the first tick's time."""
+        model = cp.make_inverse_model(params)
+        model.allocate(np.zeros(3), np.zeros(3))
+        return model
+
     def _on_set_parameters(self, changes) -> SetParametersResult:
         proposed = dict(self.params)
         for change in changes:
@@ -73,7 +81,7 @@ class ControllerNode(Node):
             self.get_logger().warning(f"parameter change refused: {problem}")
             return SetParametersResult(successful=False, reason=problem)
         self.params = proposed
-        self.inverse_model = cp.make_inverse_model(proposed)
+        self.inverse_model = self._make_inverse_model(proposed)
         servo = cp.make_servo(proposed, self.inverse_model)
         servo.carry_history_from(self.servo)  # a gain change keeps the minimum-variance law's forces in flight
         self.servo = servo

@@ -10,8 +10,9 @@ the centre-linearised model (eq. 9) and the exact inverse
   exact model's domain widened to the sphere here);
 - over the whole workspace box (+-50 um lateral, +-9 um axial, an 11 x 11 x 5
   grid, 1 pN in 50 directions): the largest error of each model;
-- the time per single call (median over repeated calls, with the ratio
-  against eq. 9 in the same run).
+- the time per single call, within capacity and beyond it (the median of
+  repeats of many calls, the two models taking turns, with the ratio against
+  eq. 9 in the same run).
 
 Feedback has to absorb eq. (9)'s error; the paper names a full-workspace
 inverse model as future work.
@@ -116,35 +117,46 @@ def box_worst_errors() -> tuple[float, float]:
     return float(force_errors(grid, InverseForceModel())[0].max()), float(exact.max())
 
 
-def time_per_call_s(model: InverseForceModel, force_n_value: np.ndarray, position_m: np.ndarray, calls: int = 2000, repeats: int = 5) -> float:
-    """Median over repeats of the mean wall time of one single-bead allocate() call, s."""
-    times = []
+def time_per_call_s(models, force_n_value: np.ndarray, position_m: np.ndarray, calls: int = 2000, repeats: int = 5) -> list[float]:
+    """For each model, the median over repeats of the mean wall time of one single-bead allocate() call, s.
+
+    The models take turns within every repeat, so a change of the machine's load affects them alike; one call
+    each beforehand loads what is compiled (the exact inverse's numba kernel) so that no repeat pays for it."""
+    times = [[] for _ in models]
+    for model in models:
+        model.allocate(force_n_value, position_m)
     for _ in range(repeats):
-        started = time.perf_counter()
-        for _ in range(calls):
-            model.allocate(force_n_value, position_m)
-        times.append((time.perf_counter() - started) / calls)
-    return float(np.median(times))
+        for model, record in zip(models, times):
+            started = time.perf_counter()
+            for _ in range(calls):
+                model.allocate(force_n_value, position_m)
+            record.append((time.perf_counter() - started) / calls)
+    return [float(np.median(record)) for record in times]
 
 
-def timing_table_markdown(calls: int = 2000) -> str:
-    """Time per call of both models: a typical control force, and a force beyond capacity, at a far point."""
-    position = np.array([40e-6, -30e-6, 8e-6])
-    cases = (("0.06 pN (a trapped bead's force)", np.array([0.05e-12, 0.02e-12, -0.03e-12])),
-             ("1.5 pN (moving)", np.array([1.5e-12, 0.2e-12, -0.1e-12])),
-             ("30 pN (beyond capacity)", np.array([30e-12, 0.0, 0.0])))
+TIMING_POSITION_M = np.array([40e-6, -30e-6, 8e-6])
+TIMING_CASES = (("within capacity: 0.06 pN (a trapped bead's force)", np.array([0.05e-12, 0.02e-12, -0.03e-12])),
+                ("within capacity: 1.5 pN (moving)", np.array([1.5e-12, 0.2e-12, -0.1e-12])),
+                ("beyond capacity: 30 pN", np.array([30e-12, 0.0, 0.0])))
+
+
+def timing_table_markdown(calls: int = 2000, repeats: int = 5) -> str:
+    """Time per call of both models (medians of `repeats` x `calls`), within and beyond capacity, at a far point."""
     linear, exact = InverseForceModel(), ExactInverseForceModel()
     lines = ["| desired force at (40, -30, 8) um | eq. 9 (us per call) | exact (us per call) | ratio |", "| --- | --- | --- | --- |"]
-    for label, force in cases:
-        t_lin = time_per_call_s(linear, force, position, calls)
-        t_ex = time_per_call_s(exact, force, position, calls)
-        lines.append(f"| {label} | {t_lin * 1e6:.0f} | {t_ex * 1e6:.0f} | {t_ex / t_lin:.1f} |")
+    for label, force in TIMING_CASES:
+        allocation = exact.allocate(force, TIMING_POSITION_M)
+        if bool(allocation.saturated) != label.startswith("beyond") or allocation.fallback:
+            raise RuntimeError(f"timing case {label!r} is not what it says (saturated {allocation.saturated}, fallback {allocation.fallback})")
+        t_lin, t_ex = time_per_call_s((linear, exact), force, TIMING_POSITION_M, calls, repeats)
+        lines.append(f"| {label} | {t_lin * 1e6:.0f} | {t_ex * 1e6:.0f} | {t_ex / t_lin:.2f} |")
     return "\n".join(lines)
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m hexapole_control.inverse_model_error", description=__doc__.split("\n\n")[0])
     parser.add_argument("--calls", type=int, default=2000, help="calls per timing repeat (default 2000)")
+    parser.add_argument("--repeats", type=int, default=5, help="timing repeats, the median is reported (default 5)")
     parser.add_argument("--no-timing", action="store_true", help="only the error tables")
     args = parser.parse_args(argv)
     print(error_table_markdown())
@@ -153,7 +165,7 @@ def main(argv=None) -> int:
           f"largest error eq. 9 {100 * lin_worst:.3f} %, exact {100 * ex_worst:.2e} %")
     if not args.no_timing:
         print()
-        print(timing_table_markdown(args.calls))
+        print(timing_table_markdown(args.calls, args.repeats))
     return 0
 
 

@@ -163,3 +163,48 @@ def test_batches_mix_good_and_bad_rows():
     assert allocation.fallback.tolist() == [FALLBACK_NONE, FALLBACK_NONFINITE_FORCE, FALLBACK_INVALID_POSITION, FALLBACK_OUTSIDE_DOMAIN]
     assert allocation.currents_a.shape == (4, 6) and np.all(np.isfinite(allocation.currents_a))
     assert allocation.saturated.tolist() == [False, False, False, True]
+
+
+CORNERS_WHERE_EQ9_IS_FAR_M = [np.array([sx * 50e-6, -sx * 50e-6, sz * 9e-6]) for sx in (-1, 1) for sz in (-1, 1)]
+
+
+@pytest.mark.parametrize("corner", CORNERS_WHERE_EQ9_IS_FAR_M, ids=lambda c: "({:+.0f},{:+.0f},{:+.0f}) um".format(*(c * 1e6)))
+def test_beyond_capacity_at_the_corners_where_eq9_is_far_off(corner):
+    """At the (-x, +y) and (+x, -y) corners eq. (9)'s capacity is a poor start (the search from it alone left 2-3 % of
+    beyond-capacity forces to eq. 9): every one is exact, along its direction, at the limit, and the largest feasible."""
+    rng = np.random.default_rng(11)
+    directions = rng.normal(size=(300, 3))
+    forces = rng.uniform(2e-12, 20e-12, (300, 1)) * directions / np.linalg.norm(directions, axis=-1, keepdims=True)
+    positions = np.broadcast_to(corner, forces.shape)
+    allocation = MODEL.allocate(forces, positions)
+    assert np.all(allocation.fallback == FALLBACK_NONE)
+    applied = allocation.applied_force_n
+    error = np.linalg.norm(forward(allocation.i_hat, positions) - applied, axis=-1)
+    assert np.all(error <= 1e-6 * np.linalg.norm(applied, axis=-1) + ABSOLUTE_FLOOR_N)
+    assert np.allclose(applied, allocation.scale[:, None] * forces, rtol=1e-12, atol=0)
+    saturated = allocation.saturated
+    assert saturated.mean() > 0.5  # the case under test
+    assert np.allclose(np.abs(allocation.i_hat[saturated]).max(axis=-1), 1.0, atol=1e-9)
+    assert not MODEL.allocate(applied[saturated] * (1 - 1e-6), positions[saturated]).saturated.any()
+    assert MODEL.allocate(applied[saturated] * (1 + 1e-6), positions[saturated]).saturated.all()
+
+
+def test_capacity_by_continuation_agrees_with_the_bounded_search():
+    """The two ways to the capacity (bounded Newton from eq. 9's capacity, bisection along the solution path from
+    zero force) are independent; where both converge they give the same capacity and currents."""
+    import hexapole_control.exact_inverse_force_model as exact
+    rng = np.random.default_rng(12)
+    agreed = 0
+    for _ in range(200):
+        p_hat = to_actuation(rng.uniform(-1, 1, 3) * (BOX_M + EXACT_DOMAIN_MARGIN_M)) / POLE_DISTANCE_M
+        direction = to_actuation(rng.normal(size=3)) / MODEL.force_gain_n
+        terms = exact._row_terms(p_hat, MODEL.bias_charges)
+        args = (direction, p_hat, MODEL.j_di, MODEL.j_p, MODEL.di_limit)
+        d_search, t_search, ok_search = exact._capacity(*terms, *args, exact.MAX_NEWTON_STEPS, exact.RESIDUAL_TOLERANCE)
+        linear_capacity = exact._linear_capacity(*args)
+        d_path, t_path, ok_path = exact._capacity_by_continuation(*terms, *args, linear_capacity, exact.MAX_NEWTON_STEPS, exact.RESIDUAL_TOLERANCE)
+        assert ok_path
+        if ok_search:
+            assert t_path == pytest.approx(t_search, rel=1e-9) and np.allclose(d_path, d_search, rtol=0, atol=1e-9)
+            agreed += 1
+    assert agreed == 200

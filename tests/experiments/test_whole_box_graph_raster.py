@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pytest
 
-from hexapole_bringup import reproduce
+from hexapole_bringup import reproduce, whole_box_graph_raster
 pytestmark = [pytest.mark.graph, pytest.mark.slow]
 
 
@@ -20,6 +20,9 @@ def test_whole_box_raster_through_the_graph_matches_the_theory_with_both_inverse
         assert (tmp_path / "whole_box_raster" / f"whole_box_raster_{model}" / "run.json").exists()
     rows = [line for line in report.splitlines() if line.startswith("| exact inverse:") or line.startswith("| eq. 9:")]
     assert len(rows) == 8 and all(line.endswith("| yes |") for line in rows), rows
+    points = (tmp_path / whole_box_graph_raster.POINTS_TABLE).read_text().splitlines()
+    assert sum(line.startswith("| +50.0 / +50.0 / +9.0 |") for line in points) == 2  # a corner, once per inverse model
+    assert sum(line.startswith("| ") and "/" in line.split("|")[1] for line in points) == 16  # 8 corners x 2 models
     # re-analysis from the saved bags gives the same table
     assert reproduce.main(["--from", str(tmp_path), "--only", "whole_box_raster"]) == 0
     again = [line for line in (tmp_path / "report.md").read_text().splitlines() if line.startswith("| exact inverse:") or line.startswith("| eq. 9:")]
