@@ -197,21 +197,49 @@ def _largest_ratio(d_i, limit):
 
 
 @njit(cache=CACHE, nogil=True)
+def _residual(force, scale, vector):
+    """force - scale vector (3,)."""
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = force[i] - scale * vector[i]
+    return out
+
+
+@njit(cache=CACHE, nogil=True)
+def _scaled(vector, scale):
+    """scale vector (3,)."""
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = scale * vector[i]
+    return out
+
+
+@njit(cache=CACHE, nogil=True)
+def _eq9(force, scale, p_hat, j_di, j_p):
+    """Eq. (9)'s difference currents (3,) for the normalised force scale * force at p_hat."""
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = (scale * force[i] - j_p[i] * p_hat[i]) / j_di[i]
+    return out
+
+
+@njit(cache=CACHE, nogil=True)
 def _newton(f0, linear, symmetric, target, start, steps, residual_tolerance):
     """Newton on F_hat(dI) = target from start, at most `steps` steps: (dI, converged)."""
     d_i = start.copy()
     tolerance = residual_tolerance * (1.0 + max(abs(target[0]), abs(target[1]), abs(target[2])))
     for _ in range(steps):
         force, jacobian = _force_and_jacobian(f0, linear, symmetric, d_i)
-        residual = force - target
+        residual = _residual(force, 1.0, target)
         if _within(residual, tolerance):
             return d_i, True
-        d_i = d_i - _solve3(jacobian, residual)
+        step = _solve3(jacobian, residual)
         for i in range(3):
+            d_i[i] -= step[i]
             if not math.isfinite(d_i[i]):
                 d_i[i] = start[i]
     force, _ = _force_and_jacobian(f0, linear, symmetric, d_i)
-    return d_i, _within(force - target, tolerance)
+    return d_i, _within(_residual(force, 1.0, target), tolerance)
 
 
 @njit(cache=CACHE, nogil=True)
@@ -236,18 +264,19 @@ def _bounded_newton(f0, linear, symmetric, direction, start, t, active, bound, s
     d_i[active] = bound
     for _ in range(steps):
         force, jacobian = _force_and_jacobian(f0, linear, symmetric, d_i)
-        residual = force - t * direction
+        residual = _residual(force, t, direction)
         if _within(residual, tolerance):
             break
         for i in range(3):
             jacobian[i, active] = -direction[i]
         step = _solve3(jacobian, residual)
         t = t - step[active]
-        step[active] = 0.0
-        d_i = d_i - step
+        for i in range(3):
+            if i != active:
+                d_i[i] -= step[i]
     force, _ = _force_and_jacobian(f0, linear, symmetric, d_i)
     finite = math.isfinite(t) and math.isfinite(d_i[0]) and math.isfinite(d_i[1]) and math.isfinite(d_i[2])
-    return d_i, t, finite and t >= 0 and _within(force - t * direction, tolerance)
+    return d_i, t, finite and t >= 0 and _within(_residual(force, t, direction), tolerance)
 
 
 @njit(cache=CACHE, nogil=True)
@@ -261,12 +290,15 @@ def _capacity(f0, linear, symmetric, direction, p_hat, j_di, j_p, limit, steps, 
     axis first), each with that solution's sign, then with the other sign; the first solution within the limits
     is the capacity."""
     linear_capacity = _linear_capacity(direction, p_hat, j_di, j_p, limit)
-    start, _ = _newton(f0, linear, symmetric, linear_capacity * direction, (linear_capacity * direction - j_p * p_hat) / j_di,
-                       min(PRELIMINARY_STEPS, steps), residual_tolerance)
+    start, _ = _newton(f0, linear, symmetric, _scaled(direction, linear_capacity), _eq9(direction, linear_capacity, p_hat, j_di, j_p), min(PRELIMINARY_STEPS, steps),
+                       residual_tolerance)
     tolerance = residual_tolerance * (1.0 + linear_capacity * max(abs(direction[0]), abs(direction[1]), abs(direction[2])))
-    order = np.argsort(-np.abs(start) / limit)
+    first, _ = _largest_ratio(start, limit)  # the axes by decreasing |dI_a| / limit_a
+    second, third = (first + 1) % 3, (first + 2) % 3
+    if abs(start[third]) / limit[third] > abs(start[second]) / limit[second]:
+        second, third = third, second
     for flip in (1.0, -1.0):
-        for active in order:
+        for active in (first, second, third):
             sign = 1.0 if not start[active] < 0 else -1.0  # +1 for 0 or NaN (NaN does not converge)
             d_i, t, converged = _bounded_newton(f0, linear, symmetric, direction, start, linear_capacity, active,
                                                 flip * sign * limit[active], steps, tolerance)
@@ -289,12 +321,12 @@ def _capacity_by_continuation(f0, linear, symmetric, direction, p_hat, j_di, j_p
     from the last feasible one, to CONTINUATION_BRACKET relative, then the bounded Newton from there on the axis closest
     to its bound. (dI, t, ok)."""
     zero = np.zeros(3)
-    low_d, ok = _feasible(f0, linear, symmetric, zero, -j_p * p_hat / j_di, limit, steps, residual_tolerance)
+    low_d, ok = _feasible(f0, linear, symmetric, zero, _eq9(zero, 0.0, p_hat, j_di, j_p), limit, steps, residual_tolerance)
     if not ok:
         return low_d, 0.0, False
     low, high = 0.0, linear_capacity
     for _ in range(CONTINUATION_EXPANSIONS):  # a bracket [feasible, infeasible]
-        d_i, ok = _feasible(f0, linear, symmetric, high * direction, low_d, limit, steps, residual_tolerance)
+        d_i, ok = _feasible(f0, linear, symmetric, _scaled(direction, high), low_d, limit, steps, residual_tolerance)
         if not ok:
             break
         low, low_d, high = high, d_i, 2.0 * high
@@ -302,7 +334,7 @@ def _capacity_by_continuation(f0, linear, symmetric, direction, p_hat, j_di, j_p
         return low_d, low, False
     while high - low > CONTINUATION_BRACKET * high:
         middle = 0.5 * (low + high)
-        d_i, ok = _feasible(f0, linear, symmetric, middle * direction, low_d, limit, steps, residual_tolerance)
+        d_i, ok = _feasible(f0, linear, symmetric, _scaled(direction, middle), low_d, limit, steps, residual_tolerance)
         if ok:
             low, low_d = middle, d_i
         else:
@@ -325,7 +357,7 @@ def _solve_rows(p_hat, target, direction, wanted, q0, j_di, j_p, limit, steps, r
     largest_limit = max(limit[0], limit[1], limit[2])
     for row in range(n):
         f0, linear, symmetric = _row_terms(p_hat[row], q0)
-        start = (target[row] - j_p * p_hat[row]) / j_di  # eq. (9)
+        start = _eq9(target[row], 1.0, p_hat[row], j_di, j_p)
         # forces far beyond eq. (9)'s capacity are not tried in full: they are beyond capacity anyway
         if max(abs(start[0]), abs(start[1]), abs(start[2])) <= capacity_guard * largest_limit:
             d_i, ok = _newton(f0, linear, symmetric, target[row], start, steps, residual_tolerance)
