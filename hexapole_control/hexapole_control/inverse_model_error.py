@@ -10,9 +10,9 @@ the centre-linearised model (eq. 9) and the exact inverse
   exact model's domain widened to the sphere here);
 - over the whole workspace box (+-50 um lateral, +-9 um axial, an 11 x 11 x 5
   grid, 1 pN in 50 directions): the largest error of each model;
-- the time per single call, within capacity and beyond it (the median of
-  repeats of many calls, the two models taking turns, with the ratio against
-  eq. 9 in the same run).
+- the time per single call, within capacity and beyond it: wall and CPU
+  time, the medians of repeats of many calls, the two models taking turns,
+  with the ratio against eq. 9 in the same run.
 
 Feedback has to absorb eq. (9)'s error; the paper names a full-workspace
 inverse model as future work.
@@ -117,21 +117,23 @@ def box_worst_errors() -> tuple[float, float]:
     return float(force_errors(grid, InverseForceModel())[0].max()), float(exact.max())
 
 
-def time_per_call_s(models, force_n_value: np.ndarray, position_m: np.ndarray, calls: int = 2000, repeats: int = 5) -> list[float]:
-    """For each model, the median over repeats of the mean wall time of one single-bead allocate() call, s.
+def time_per_call_s(models, force_n_value: np.ndarray, position_m: np.ndarray, calls: int = 2000, repeats: int = 5) -> list[tuple[float, float]]:
+    """For each model, the medians over repeats of the mean wall time and the mean CPU time (this process) of
+    one single-bead allocate() call, s.
 
     The models take turns within every repeat, so a change of the machine's load affects them alike; one call
-    each beforehand loads what is compiled (the exact inverse's numba kernel) so that no repeat pays for it."""
+    each beforehand loads what is compiled (the exact inverse's numba kernel) so that no repeat pays for it.
+    On a busy machine the wall time includes the waits for a core; the CPU time is the call's own cost."""
     times = [[] for _ in models]
     for model in models:
         model.allocate(force_n_value, position_m)
     for _ in range(repeats):
         for model, record in zip(models, times):
-            started = time.perf_counter()
+            wall, cpu = time.perf_counter(), time.process_time()
             for _ in range(calls):
                 model.allocate(force_n_value, position_m)
-            record.append((time.perf_counter() - started) / calls)
-    return [float(np.median(record)) for record in times]
+            record.append(((time.perf_counter() - wall) / calls, (time.process_time() - cpu) / calls))
+    return [tuple(float(x) for x in np.median(np.array(record), axis=0)) for record in times]
 
 
 TIMING_POSITION_M = np.array([40e-6, -30e-6, 8e-6])
@@ -143,13 +145,14 @@ TIMING_CASES = (("within capacity: 0.06 pN (a trapped bead's force)", np.array([
 def timing_table_markdown(calls: int = 2000, repeats: int = 5) -> str:
     """Time per call of both models (medians of `repeats` x `calls`), within and beyond capacity, at a far point."""
     linear, exact = InverseForceModel(), ExactInverseForceModel()
-    lines = ["| desired force at (40, -30, 8) um | eq. 9 (us per call) | exact (us per call) | ratio |", "| --- | --- | --- | --- |"]
+    lines = ["| desired force at (40, -30, 8) um | eq. 9 (us per call) | exact (us per call) | ratio | eq. 9 CPU (us per call) | exact CPU (us per call) |",
+             "| --- | --- | --- | --- | --- | --- |"]
     for label, force in TIMING_CASES:
         allocation = exact.allocate(force, TIMING_POSITION_M)
         if bool(allocation.saturated) != label.startswith("beyond") or allocation.fallback:
             raise RuntimeError(f"timing case {label!r} is not what it says (saturated {allocation.saturated}, fallback {allocation.fallback})")
-        t_lin, t_ex = time_per_call_s((linear, exact), force, TIMING_POSITION_M, calls, repeats)
-        lines.append(f"| {label} | {t_lin * 1e6:.0f} | {t_ex * 1e6:.0f} | {t_ex / t_lin:.2f} |")
+        (wall_lin, cpu_lin), (wall_ex, cpu_ex) = time_per_call_s((linear, exact), force, TIMING_POSITION_M, calls, repeats)
+        lines.append(f"| {label} | {wall_lin * 1e6:.0f} | {wall_ex * 1e6:.0f} | {wall_ex / wall_lin:.2f} | {cpu_lin * 1e6:.0f} | {cpu_ex * 1e6:.0f} |")
     return "\n".join(lines)
 
 
