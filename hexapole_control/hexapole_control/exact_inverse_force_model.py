@@ -24,19 +24,25 @@ with v_j = u_j / r_j^3 and M_j = dv_j/dp = E / r_j^3 - 3 u_j u_j^T / r_j^5,
 u_j = p_hat - r_hat_j. At the centre the linear part is J_dI of eq. (6) and
 the constant part is zero; the position term of eq. (9), J_p p_hat, is the
 first-order part of 2 J_0 b_0. Newton's method with this analytic Jacobian,
-started from eq. (9), converges to machine precision in 3-5 steps inside the
-box. A desired force beyond capacity is replaced by the largest feasible force
-along its own direction: Newton on (dI, t) with F_hat(dI) = t u and the
-limiting difference current held at its bound (tried first on the axis that
-two Newton steps towards the exact solution at eq. 9's capacity push hardest,
-then on the others, until the other two currents are within their limits).
+started from eq. (9), converges in 3-5 steps inside the box to a residual of
+RESIDUAL_TOLERANCE. A desired force beyond capacity is replaced by the
+largest feasible force along its own direction: Newton on (dI, t) with
+F_hat(dI) = t u and one difference current held at its bound (tried first on
+the axis that two Newton steps towards the exact solution at eq. 9's capacity
+push hardest, then on the others, until the other two currents are within
+their limits); where that start is too far off, a bisection on t along the
+solution path from zero force brackets the capacity first
+(_capacity_by_continuation).
 
 The solve is compiled (numba, one loop over the rows, scalar 3 x 3
 arithmetic): the controller calls it with one row per tick, and as numpy
 expressions the beyond-capacity path was some 500 small array operations
 whose call overhead, not the arithmetic, set its time (docs/inverse-model.md,
-"Cost"). Compiled on first use and cached on disk beside the module
-(numba's cache=True), so a process after the first starts in milliseconds.
+"Cost"). Compiled on first use (about 7 s of CPU) and cached on disk beside
+the module (numba's cache=True), so a later process loads it in about 0.3 s
+of CPU. The module's constants are read by the kernels when they compile,
+except MAX_NEWTON_STEPS, RESIDUAL_TOLERANCE and CAPACITY_GUARD, which every
+call passes.
 
 Domain: the workspace box widened by EXACT_DOMAIN_MARGIN_M on every side, so
 that a bead trapped at the edge of the box, with its Brownian excursions and
