@@ -251,70 +251,114 @@ def _matrix_sqrt(q: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class JumpLinearLoop:
-    """The per-delay matrices of one axis's loop (state layout above)."""
+    """The per-mode matrices of one axis's loop (state layout above); a mode is a delay d, or (d, output) with output faults."""
 
-    transitions: dict  # d -> A_d (n, n)
-    inputs: dict  # d -> B_d (n, 6)
-    readouts: dict  # d -> C_d (n,): the measured position m(k) = C_d s(k)
+    transitions: dict  # mode -> A (n, n)
+    inputs: dict  # mode -> B (n, 6)
+    readouts: dict  # mode -> C (n,): the measured position m(k) = C s(k)
     noise_covariance: np.ndarray  # Q (6, 6), with the measurement noise nu in the frame
 
 
-def jump_linear_loop(model: LoopModel, delays, delay_model: str = "measured") -> JumpLinearLoop:
+COMMAND, ZERO, HOLD = "command", "zero", "hold"
+"""What the coil output applies at a tick: our command; zero current (its safe state); the currents of the tick before, held."""
+OUTPUT_MODES = (COMMAND, ZERO, HOLD)
+
+
+def jump_linear_loop(model: LoopModel, delays, delay_model: str = "measured", outputs=None, law_history: str = "applied") -> JumpLinearLoop:
     """The matrices of the loop (law minimum_variance, gain model.gain_n_per_m, nominal delay model.delay_steps)
-    for each delay in `delays` (ticks from a frame's exposure to the tick its command acts on)."""
+    for each delay in `delays` (ticks from a frame's exposure to the tick its command acts on); keyed by the delay.
+
+    outputs (beyond the paper's loop): the coil output's modes (COMMAND, ZERO, HOLD); the matrices are then keyed by
+    (d, mode). law_history 'applied': the law's history holds what was applied (zero, the held force); 'commanded':
+    its own commands, whatever was applied. The force on the bead: the command plus the anti-spring left at the
+    measured position, kappa (x - m); zero current gives no force at all; held currents give the force of the tick
+    before plus the anti-spring's change with the bead, kappa (x(k) - x(k-1)). The last is exact when the held
+    currents are not zero (no HOLD after a ZERO: mixes of COMMAND with either one)."""
     if model.law != "minimum_variance" or model.observer_time_constant_s > 0:
         raise ValueError("the jump-linear theory covers the minimum-variance law without the disturbance observer")
     delays = sorted({int(d) for d in delays})
     if delays[0] < 1:
         raise ValueError(f"delays must be >= 1, got {delays}")
+    if law_history not in ("applied", "commanded"):
+        raise ValueError(f"law_history must be 'applied' or 'commanded', got {law_history!r}")
+    modes = [(d, COMMAND) for d in delays] if outputs is None else [(d, o) for d in delays for o in outputs]
+    if any(o not in OUTPUT_MODES for _, o in modes):
+        raise ValueError(f"output modes must be among {OUTPUT_MODES}, got {outputs!r}")
     d0, ts, drag, e = model.delay_steps, model.sample_time_s, model.drag_n_s_per_m, model.exposure_time_s
     n_frames, n_forces = max(delays), max(max(delays), d0)
     ix, ia, iforce = 0, 1, 1 + n_frames
     iprev, igc = iforce + n_forces, iforce + n_forces + 1
-    n = igc + 1
+    ixp = igc + 1  # x(k-1)
+    n = ixp + 1
+    unit = np.eye(n)
     gain = model.gain_n_per_m * (d0 + 1)
     transitions, inputs, readouts = {}, {}, {}
-    for d in delays:
+    for d, output in modes:
         span = d if delay_model == "measured" else d0
         a, b = np.zeros((n, n)), np.zeros((n, len(CHANNELS)))
         read = np.zeros(n)
         read[ia + d - 1] = 1.0  # m(k) = a(k - d)
-        applied = -gain * read
-        applied[iforce:iforce + span] -= 1.0
-        force = applied + model.anti_spring_n_per_m * (np.eye(n)[ix] - read)
-        a[ix] = np.eye(n)[ix] + (ts / drag) * force  # x(k+1) = x + (t_s/gamma) force + h_A + h_B + h_C
+        commanded = -gain * read
+        commanded[iforce:iforce + span] -= 1.0
+        if output == COMMAND:
+            force, book = commanded + model.anti_spring_n_per_m * (unit[ix] - read), commanded
+        elif output == ZERO:
+            force, book = np.zeros(n), np.zeros(n) if law_history == "applied" else commanded
+        else:
+            force = unit[iprev] + model.anti_spring_n_per_m * (unit[ix] - unit[ixp])
+            book = unit[iforce] if law_history == "applied" else commanded
+        a[ix] = unit[ix] + (ts / drag) * force  # x(k+1) = x + (t_s/gamma) force + h_A + h_B + h_C
         b[ix, [0, 2, 3]] = 1.0
         if e > 0:  # the new frame a(k) = x + (E / 8 gamma)(force - force(k-1)) + (g_A - g_C(k-1)) / E + nu
-            a[ia] = np.eye(n)[ix] + (e / (8.0 * drag)) * (force - np.eye(n)[iprev])
+            a[ia] = unit[ix] + (e / (8.0 * drag)) * (force - unit[iprev])
             a[ia, igc] -= 1.0 / e
             b[ia, 1] = 1.0 / e
         else:
-            a[ia] = np.eye(n)[ix]
+            a[ia] = unit[ix]
         b[ia, 5] = 1.0
         for i in range(1, n_frames):  # the older frames shift down
             a[ia + i, ia + i - 1] = 1.0
-        a[iforce] = applied
+        a[iforce] = book
         for i in range(1, n_forces):
             a[iforce + i, iforce + i - 1] = 1.0
         a[iprev] = force
         b[igc, 4] = 1.0
-        transitions[d], inputs[d], readouts[d] = a, b, read
+        a[ixp] = unit[ix]
+        key = d if outputs is None else (d, output)
+        transitions[key], inputs[key], readouts[key] = a, b, read
     return JumpLinearLoop(transitions, inputs, readouts, model.noise_covariance())
 
 
 def _probabilities(delay_probabilities: dict) -> dict:
-    p = {int(d): float(w) for d, w in delay_probabilities.items() if w > 0}
+    p = {(int(d[0]), d[1]) if isinstance(d, tuple) else int(d): float(w) for d, w in delay_probabilities.items() if w > 0}
     total = sum(p.values())
     if not p or abs(total - 1.0) > 1e-9 or min(p.values()) < 0:
         raise ValueError(f"delay probabilities must be non-negative and sum to 1, got {delay_probabilities!r}")
     return p
 
 
-def mean_square_spectral_radius(model: LoopModel, delay_probabilities: dict, delay_model: str = "measured") -> float:
+def _loop_for(model: LoopModel, p: dict, delay_model: str, law_history: str) -> JumpLinearLoop:
+    """The loop whose modes are the keys of p: delays d, or (d, output mode) pairs."""
+    if all(isinstance(key, tuple) for key in p):
+        return jump_linear_loop(model, {d for d, _ in p}, delay_model, sorted({o for _, o in p}), law_history)
+    return jump_linear_loop(model, p, delay_model)
+
+
+def output_fault_probabilities(fault_probabilities: dict, delay_steps: int) -> dict:
+    """{(d, mode): p} at the constant delay d for the coil output's modes drawn i.i.d. per tick: {ZERO: p_0, HOLD: p_h}
+    (the rest COMMAND)."""
+    faults = {str(o): float(w) for o, w in fault_probabilities.items()}
+    if set(faults) - {ZERO, HOLD} or any(w < 0 for w in faults.values()) or sum(faults.values()) > 1:
+        raise ValueError(f"fault probabilities must be {{'zero': p, 'hold': p}}, non-negative, summing to at most 1, got {fault_probabilities!r}")
+    return {(int(delay_steps), COMMAND): 1.0 - sum(faults.values()), **{(int(delay_steps), o): w for o, w in faults.items()}}
+
+
+def mean_square_spectral_radius(model: LoopModel, delay_probabilities: dict, delay_model: str = "measured", law_history: str = "applied") -> float:
     """Spectral radius of sum_d p_d A_d (x) A_d: below 1 means the second moments converge (mean-square stable);
-    for a constant delay it is the square of the largest pole radius."""
+    for a constant delay it is the square of the largest pole radius. Keys: delays d, or (d, output mode) pairs
+    (output_fault_probabilities)."""
     p = _probabilities(delay_probabilities)
-    loop = jump_linear_loop(model, p, delay_model)
+    loop = _loop_for(model, p, delay_model, law_history)
     second = sum(w * np.kron(loop.transitions[d], loop.transitions[d]) for d, w in p.items())
     return float(np.max(np.abs(np.linalg.eigvals(second))))
 
@@ -333,11 +377,12 @@ def _stationary_second_moment(loop: JumpLinearLoop, p: dict) -> np.ndarray:
 
 
 def random_delay_statistics(model: LoopModel, delay_probabilities: dict, delay_model: str = "measured",
-                            max_lag: int = 1024) -> LoopStatistics:
+                            max_lag: int = 1024, law_history: str = "applied") -> LoopStatistics:
     """Exact stationary std of the measured and the true position (m) for delays drawn i.i.d. per tick with these
-    probabilities ({d: p}), and the measured autocovariance; raises ValueError when not mean-square stable."""
+    probabilities ({d: p}; or {(d, output mode): p} with the coil output's faults, output_fault_probabilities), and the
+    measured autocovariance; raises ValueError when not mean-square stable."""
     p = _probabilities(delay_probabilities)
-    loop = jump_linear_loop(model, p, delay_model)
+    loop = _loop_for(model, p, delay_model, law_history)
     cov = _stationary_second_moment(loop, p)
     mean_a = sum(w * loop.transitions[d] for d, w in p.items())
     mean_c = sum(w * loop.readouts[d] for d, w in p.items())
@@ -353,13 +398,14 @@ def random_delay_statistics(model: LoopModel, delay_probabilities: dict, delay_m
 
 
 def measurement_frame_random_delay_statistics(model: LoopModel, anti_spring_a_n_per_m, noise_m, rotation: np.ndarray,
-                                              delay_probabilities: dict, delay_model: str = "measured") -> tuple[np.ndarray, np.ndarray]:
+                                              delay_probabilities: dict, delay_model: str = "measured",
+                                              law_history: str = "applied") -> tuple[np.ndarray, np.ndarray]:
     """Exact covariance (3, 3) of the measured and of the true position in the measurement frame under i.i.d. delays:
     the three actuation axes (each its own kappa) as one jump-linear system, the delay shared, the measurement
     noise white per measurement axis (so correlated between actuation axes), as measurement_frame_statistics."""
 
     p = _probabilities(delay_probabilities)
-    axes = [jump_linear_loop(LoopModel(**{**model.__dict__, "anti_spring_n_per_m": float(kappa), "measurement_noise_m": 0.0}), p, delay_model)
+    axes = [_loop_for(LoopModel(**{**model.__dict__, "anti_spring_n_per_m": float(kappa), "measurement_noise_m": 0.0}), p, delay_model, law_history)
             for kappa in np.asarray(anti_spring_a_n_per_m, dtype=float)]
     q = block_diag(*[axis.noise_covariance for axis in axes])
     nu = [i * len(CHANNELS) + 5 for i in range(3)]

@@ -1,6 +1,8 @@
 """Controller node: feedback linearisation plus P or minimum-variance control (or 'lateral': 2-D, z pulled down).
 
-Subscribes /hexapole/bead/position and /hexapole/setpoint (PointStamped, metres);
+Subscribes /hexapole/bead/position, /hexapole/setpoint (PointStamped, metres) and
+/hexapole/coil_currents/applied (what the coil output applied, with the stamp it takes
+effect: the delay-aware law's history with law_history 'applied');
 publishes /hexapole/coil_currents/command, /hexapole/controller/status and, on every
 setpoint offered, /hexapole/controller/active_setpoint (the setpoint in force, with the
 offered message's stamp: accepted if it equals the offer, refused otherwise).
@@ -20,9 +22,9 @@ from rclpy.node import Node
 
 from . import controller_parameters as cp
 from .answer_stamp import AnswerStamp
-from .measured_delay import DelayMeasurement
+from .measured_delay import NO_FRAME, DelayMeasurement
 from hexapole_common.ros_conventions import (
-    CONTROL_QOS, LATCHED_QOS, TOPIC_ACTIVE_SETPOINT, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_SETPOINT,
+    CONTROL_QOS, LATCHED_QOS, TOPIC_ACTIVE_SETPOINT, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_SETPOINT,
     declare_parameters, loop_reader_qos, fill_xyz, msg_to_ns, msg_to_time, ns_to_msg, point_to_array,
 )
 from .reference_shaper import ReferenceShaper
@@ -48,16 +50,19 @@ class ControllerNode(Node):
         self.delays = DelayMeasurement(self.params["sample_time_s"], int(self.params["max_delay_steps"]), lockstep=self._answer_stamp is not None)
         self.stale_measurements = 0
         self.inverse_fallbacks = 0
+        self.applied_reports = {"as commanded": 0, "held": 0, "other": 0, "refused": 0}  # the output's reports, by what they were
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.command_pub = self.create_publisher(CoilCurrents, TOPIC_COMMAND, CONTROL_QOS)
         self.status_pub = self.create_publisher(ControllerStatus, TOPIC_CONTROLLER_STATUS, CONTROL_QOS)
         self.active_setpoint_pub = self.create_publisher(PointStamped, TOPIC_ACTIVE_SETPOINT, LATCHED_QOS)
         self.create_subscription(BeadPosition, TOPIC_BEAD_POSITION, self._on_position, loop_reader_qos(self._answer_stamp is not None))
         self.create_subscription(PointStamped, TOPIC_SETPOINT, self._on_setpoint, CONTROL_QOS)
+        self.create_subscription(CoilCurrents, TOPIC_APPLIED, self._on_applied, CONTROL_QOS)  # every report: each is a tick's history
         self.diagnostics = NodeDiagnostics(self, lambda: {
             "mode": self.servo.mode, "rejected_setpoints": self.gate.rejected, "rejected_measurements": self.rejected_measurements,
             "stale_measurements": self.stale_measurements, "inverse_model": self.params["inverse_model"],
             "inverse_fallbacks": self.inverse_fallbacks, "delay_model": self.params["delay_model"], **asdict(self.delays.counters),
+            "law_history": self.params["law_history"], **{f"applied_{kind.replace(' ', '_')}": n for kind, n in self.applied_reports.items()},
             "setpoint_m": self.gate.setpoint_m.tolist(),
         })
         self.get_logger().info(f"mode {self.servo.mode}, P stability bound {cp.stability_bound(PROPORTIONAL, self.params) * 1e6:.3f} uN/m")
@@ -89,6 +94,22 @@ class ControllerNode(Node):
         active.header.stamp, active.header.frame_id = msg.header.stamp, self.params["frame_id"]
         fill_xyz(active.point, self.gate.setpoint_m)
         self.active_setpoint_pub.publish(active)
+
+    def _on_applied(self, msg: CoilCurrents) -> None:
+        """A current the coil output applied, from its stamp on: into the law's history when it reads them (servo.report_applied)."""
+        if not self.servo.reads_applied:
+            return
+        currents = np.asarray(msg.currents_a, dtype=float)
+        tick = self.delays.tick_of(msg_to_ns(msg.header.stamp))
+        if currents.shape != (6,) or not np.all(np.isfinite(currents)) or isinstance(tick, str):
+            if tick != NO_FRAME:  # before the first frame there is no history to correct: not a refusal
+                self.applied_reports["refused"] += 1
+                self.get_logger().warning(f"applied-current report refused ({tick if isinstance(tick, str) else 'malformed currents'}); "
+                                          f"{self.applied_reports['refused']} so far", throttle_duration_sec=1.0)
+            return
+        answered_ns = msg_to_ns(msg.measurement_stamp)
+        kind = self.servo.report_applied(tick, currents, self.delays.frame_of(answered_ns) if answered_ns else None)
+        self.applied_reports[kind] += 1
 
     def _on_position(self, msg: BeadPosition) -> None:
         started = time.perf_counter()

@@ -13,7 +13,7 @@ from .bead import BeadProperties
 from .controllers import DELAY_MODELS, FIXED_DELAY, MEASURED_DELAY, MinimumVarianceController, paper_stability_bound_n_per_m
 from .exact_inverse_force_model import EXACT, INVERSE_MODELS, make_inverse_model as make_named_inverse_model
 from .inverse_force_model import DEFAULT_BIAS, InverseForceModel
-from .servo import DEFAULT_PULL_DOWN_FORCE_N, LATERAL, LATERAL_LAWS, MODES, VisualServo
+from .servo import APPLIED, DEFAULT_PULL_DOWN_FORCE_N, LATERAL, LATERAL_LAWS, LAW_HISTORIES, MODES, VisualServo
 from .setpoint_gate import DEFAULT_WORKSPACE_HALF_WIDTH_M
 from .stability import MINIMUM_VARIANCE, PROPORTIONAL
 
@@ -43,6 +43,7 @@ DEFAULTS = {
     "disturbance_observer_time_constant_s": 0.2,
     "delay_model": FIXED_DELAY,
     "max_delay_steps": 10,
+    "law_history": APPLIED,
 }
 DESCRIPTIONS = {
     "mode": "control law: 'proportional', 'minimum_variance', 'off' (zero current) or 'lateral' (x, y by lateral_law, "
@@ -75,9 +76,13 @@ DESCRIPTIONS = {
                    "and the forces held since; not with disturbance_rejection)",
     "max_delay_steps": "frames older than this many ticks (exposure to the tick the command acts on) are refused as too old "
                        "(counted), which bounds the delay estimate of delay_model 'measured'",
+    "law_history": "delay_model 'measured': 'applied' (the forces in the law's history are what the coil output reports it applied "
+                   "on /hexapole/coil_currents/applied: zero current in its safe state, a held command) or 'commanded' (the law "
+                   "assumes its own commands were applied)",
 }
 LIVE_PARAMETERS = {"mode", "proportional_gain_n_per_m", "minimum_variance_gain_n_per_m", "allow_unstable_gain", "setpoint_max_speed_m_per_s",
-                   "lateral_law", "pull_down_force_n", "inverse_model", "disturbance_rejection", "disturbance_observer_time_constant_s", "delay_model"}
+                   "lateral_law", "pull_down_force_n", "inverse_model", "disturbance_rejection", "disturbance_observer_time_constant_s", "delay_model",
+                   "law_history"}
 READ_ONLY = set(DEFAULTS) - LIVE_PARAMETERS  # the parameter descriptors say so (ros2 param describe)
 # (lowest, highest) in the parameter's unit, declared as Floating/IntegerRange: the physically meaningful span;
 # check() below adds the rules that depend on other parameters (the stability bound, the force capacity).
@@ -129,6 +134,8 @@ def check(params: dict) -> str | None:
         return f"disturbance_observer_time_constant_s must be finite and at least sample_time_s, got {tau!r}"
     if params["delay_model"] not in DELAY_MODELS:
         return f"delay_model {params['delay_model']!r} is not one of {DELAY_MODELS}"
+    if params["law_history"] not in LAW_HISTORIES:
+        return f"law_history {params['law_history']!r} is not one of {LAW_HISTORIES}"
     if params["delay_model"] == MEASURED_DELAY and params["disturbance_rejection"]:
         return "delay_model 'measured' does not combine with disturbance_rejection"
     if not int(params["delay_steps"]) <= int(params["max_delay_steps"]):
@@ -156,4 +163,4 @@ def make_servo(params: dict, inverse_model: InverseForceModel | None = None) -> 
                        lateral_law=params["lateral_law"], pull_down_force_n=float(params["pull_down_force_n"]),
                        observer_time_constant_s=observer, drag_n_s_per_m=float(params["drag_n_s_per_m"]),
                        sample_time_s=float(params["sample_time_s"]), delay_model=params["delay_model"],
-                       max_delay_steps=int(params["max_delay_steps"]))
+                       max_delay_steps=int(params["max_delay_steps"]), law_history=params["law_history"])

@@ -57,6 +57,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .applied_force_history import AppliedForceHistory
 from .stability import MINIMUM_VARIANCE, PROPORTIONAL, stability_bound_n_per_m
 
 
@@ -132,8 +133,9 @@ class DelayAwareMinimumVarianceController:
 
     Per tick: `at(tick, delay_steps)` names the tick the next command acts on and the frame's delay
     (ticks from its exposure to that tick); without it the tick advances by one at the nominal delay,
-    which is the paper's law. The history maps ticks to the force that starts there (held until the
-    next); the newest command for a tick replaces an older one for the same tick.
+    which is the paper's law. The history (applied_force_history.py) maps ticks to the force that starts
+    there (held until the next): our commands, replaced by what the coil output reports it applied
+    (`report_applied`) when it reports something else (its safe state's zero current, a held command).
     """
 
     law = MINIMUM_VARIANCE
@@ -144,32 +146,33 @@ class DelayAwareMinimumVarianceController:
         self.gain_n_per_m = np.asarray(gain_n_per_m, dtype=float)
         self.delay_steps = int(delay_steps)  # nominal d: G = K (d + 1)
         self.max_delay_steps = int(max_delay_steps)
-        self._starts: dict[int, np.ndarray] = {}  # tick -> force held from that tick on (ascending ticks)
+        self.history = AppliedForceHistory(self.max_delay_steps)
         self._tick: int | None = None  # tick of the next command
         self._delay = self.delay_steps
+        self._last_command_tick: int | None = None
 
     def at(self, tick: int, delay_steps: int) -> None:
         """The next command acts on `tick`; its frame was exposed `delay_steps` ticks before (0 .. max_delay_steps)."""
         if not 0 <= int(delay_steps) <= self.max_delay_steps:
             raise ValueError(f"delay_steps must be in 0 .. {self.max_delay_steps}, got {delay_steps!r}")
-        last = max(self._starts, default=None)
+        last = self._last_command_tick
         if last is not None and int(tick) < last:
             raise ValueError(f"tick {tick} is before the last commanded tick {last}: reset() first")
         self._tick, self._delay = int(tick), int(delay_steps)
 
     def held_force_n(self, tick: int) -> np.ndarray | float:
-        """The force held over `tick` (N): the newest command starting at or before it (0 before any)."""
-        start = max((t for t in self._starts if t <= tick), default=None)
-        return 0.0 if start is None else self._starts[start]
+        """The force held over `tick` (N): the newest command or report starting at or before it (0 before any)."""
+        return self.history.held_force_n(tick)
 
     def forces_in_flight_n(self, tick: int, delay_steps: int) -> np.ndarray | float:
         """Sum of the forces held over ticks tick - delay_steps .. tick - 1, N."""
-        return sum((self.held_force_n(j) for j in range(tick - delay_steps, tick)), 0.0)
+        return self.history.forces_in_flight_n(tick, delay_steps)
 
     def _next(self) -> tuple[int, int]:
         if self._tick is not None:
             return self._tick, self._delay
-        return max(self._starts, default=-1) + 1, self.delay_steps
+        last = self._last_command_tick
+        return (-1 if last is None else last) + 1, self.delay_steps
 
     def desired_force(self, error_m: np.ndarray, measured_m: np.ndarray | None = None) -> np.ndarray:
         """Force (N) for the error e = x_d - x_m (m) of a frame `delay` ticks old, minus the forces held since its exposure."""
@@ -177,19 +180,21 @@ class DelayAwareMinimumVarianceController:
         force = _gain_against(self.gain_n_per_m, error_m) * (self.delay_steps + 1) * np.asarray(error_m, dtype=float)
         return force - self.forces_in_flight_n(tick, delay)
 
-    def commit(self, applied_force_n: np.ndarray) -> None:
-        """Record the force applied from the command's tick on (after scaling); older ticks than needed are forgotten."""
-        tick, _ = self._next()
-        self._starts[tick] = np.array(applied_force_n, dtype=float)
-        self._tick = None
-        keep_from = tick - self.max_delay_steps
-        older = [t for t in self._starts if t < keep_from]
-        for t in older[:-1] if older else ():  # keep the newest older start: it is the force held at keep_from
-            del self._starts[t]
+    def commit(self, applied_force_n: np.ndarray, currents_a: np.ndarray | None = None) -> None:
+        """Record the force applied from the command's tick on (after scaling), and the currents commanded for it (A),
+        by which the output's report of this command is recognised."""
+        tick, delay = self._next()
+        self.history.command(tick, applied_force_n, currents_a, frame=tick - delay)
+        self._tick, self._last_command_tick = None, tick
+
+    def report_applied(self, tick: int, currents_a: np.ndarray, frame: int | None, force_of) -> str:
+        """The coil output applied `currents_a` (A) from `tick` on, answering `frame` (None: no frame); force_of maps
+        currents to the force (N) they give. Returns what it was (applied_force_history.AS_COMMANDED, HELD, OTHER)."""
+        return self.history.report(tick, currents_a, frame, force_of)
 
     def reset(self) -> None:
-        self._starts.clear()
-        self._tick, self._delay = None, self.delay_steps
+        self.history.reset()
+        self._tick, self._delay, self._last_command_tick = None, self.delay_steps, None
 
     @property
     def static_stiffness_n_per_m(self) -> np.ndarray:
@@ -319,8 +324,8 @@ def carry_history(source, target) -> bool:
     elif isinstance(target, DelayAwareMinimumVarianceController):
         if source.max_delay_steps != target.max_delay_steps:
             return False
-        target._starts = {tick: force.copy() for tick, force in source._starts.items()}
-        target._tick, target._delay = source._tick, source._delay
+        target.history = source.history.copy()
+        target._tick, target._delay, target._last_command_tick = source._tick, source._delay, source._last_command_tick
     return True
 
 

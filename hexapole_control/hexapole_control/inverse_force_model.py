@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .actuator_geometry import POLE_DISTANCE_M, to_actuation, to_measurement
+from .force_model import force_n
 
 DEFAULT_BIAS = (1.0, 1.0, -1.0)
 """Common parts (c_x, c_y, c_z) of the normalised pair currents; our choice, see module doc."""
@@ -171,3 +172,10 @@ class InverseForceModel:
         d_i = i_hat[..., 0::2] - i_hat[..., 1::2]
         p_hat = to_actuation(position_m) / self.pole_distance_m
         return to_measurement(self.force_gain_n * (self.j_di * d_i + self.j_p * p_hat))
+
+    def force_of_currents_n(self, currents_a: np.ndarray, position_m: np.ndarray) -> np.ndarray:
+        """The six-pole model's force (eqs. 1-4), newtons, measurement frame, for any coil currents (..., 6) in amperes
+        (zero current: zero force) at positions (..., 3), metres, measurement frame: what a current the output applied
+        instead of our command gives (applied_force_history.py)."""
+        i_hat = np.asarray(currents_a, dtype=float) / self.max_current_a
+        return to_measurement(force_n(to_actuation(np.asarray(position_m, dtype=float)), i_hat, self.force_gain_n, self.pole_distance_m))

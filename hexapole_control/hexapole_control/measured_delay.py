@@ -28,6 +28,14 @@ never passed on:
   the last frame; the law's history is then forgotten (`jumped` in the
   result of the next answered frame: the caller resets the law), the
   reference taken anew.
+
+The coil output's reports of what it applied (its applied-current stamps, the
+time a current takes effect) are put on the same ticks: a current applied at
+time t acts from tick n + floor((t - exposure_n) / t_s + 1e-3), n the newest
+frame answered (`tick_of`), and the frame a report answers is
+round((stamp - reference) / t_s) (`frame_of`); in lock-step both exactly. A
+report stamped more than max_delay_steps ticks after the newest frame's tick is
+refused (counted): it would overrule commands not yet applied.
 """
 
 from __future__ import annotations
@@ -35,6 +43,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 FUTURE, TOO_OLD, OUT_OF_ORDER = "from the future", "too old", "out of order"
+NO_FRAME = "before any frame"
 
 
 @dataclass(frozen=True)
@@ -52,6 +61,7 @@ class DelayCounters:
     too_old: int = 0
     out_of_order: int = 0
     clock_jumps: int = 0
+    future_reports: int = 0  # applied-current reports stamped more than max_delay_steps ticks after the newest frame's tick
 
 
 class DelayMeasurement:
@@ -68,10 +78,29 @@ class DelayMeasurement:
         self._last_now_ns: int | None = None
         self._last_frame: int | None = None
         self._last_tick: int | None = None
+        self._last_exposure_ns: int | None = None
         self._jumped = False  # a jump not yet reported with an answered frame
 
     def _forget(self) -> None:
-        self._reference_ns = self._last_frame = self._last_tick = None
+        self._reference_ns = self._last_frame = self._last_tick = self._last_exposure_ns = None
+
+    def frame_of(self, exposure_ns: int) -> int | None:
+        """The frame index of an exposure stamp (ns) on this measurement's ticks; None before any frame (or after a clock jump)."""
+        if self._reference_ns is None:
+            return None
+        return round((exposure_ns - self._reference_ns) / self.sample_time_ns)
+
+    def tick_of(self, stamp_ns: int) -> int | str:
+        """The tick from which a current applied at stamp_ns (ns) acts; NO_FRAME before any frame (or after a clock jump),
+        FUTURE (counted) for a stamp more than max_delay_steps ticks after the newest frame's tick (a clock not the loop's)."""
+        if self._last_exposure_ns is None:
+            return NO_FRAME
+        ts = self.sample_time_ns
+        tick = self._last_frame + (stamp_ns - self._last_exposure_ns + ts // 1000) // ts
+        if tick > self._last_tick + self.max_delay_steps:
+            self.counters.future_reports += 1
+            return FUTURE
+        return tick
 
     def measure(self, now_ns: int, exposure_ns: int) -> FrameDelay | str:
         """The frame's FrameDelay, or the reason it is refused (FUTURE, TOO_OLD, OUT_OF_ORDER; counted)."""
@@ -109,6 +138,6 @@ class DelayMeasurement:
         if tick == self._last_tick and frame < self._last_frame:
             self.counters.out_of_order += 1
             return OUT_OF_ORDER
-        self._last_frame, self._last_tick = frame, tick
+        self._last_frame, self._last_tick, self._last_exposure_ns = frame, tick, exposure_ns
         jumped, self._jumped = self._jumped, False
         return FrameDelay(tick, int(delay), jumped)

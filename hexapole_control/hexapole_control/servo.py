@@ -17,6 +17,15 @@ Disturbance rejection (beyond the paper, controllers.py): in the 3-D modes
 the law may carry a disturbance observer (observer_time_constant_s > 0), which
 reads the measured position and subtracts its estimate of a constant force
 from the law's; mode 'lateral' always runs the plain law.
+
+The applied currents (beyond the paper): with the delay-aware law
+(delay_model 'measured') and law_history 'applied', `report_applied` takes
+each current the coil output reports it applied (zero in its safe state, a
+held command), turns it into the force it gives at the newest measured
+position (the six-pole model, InverseForceModel.force_of_currents_n) and puts
+it into the law's history (applied_force_history.py), so that the predictor
+runs over what was really applied. law_history 'commanded' ignores the
+reports: the law assumes its commands were applied.
 """
 
 from __future__ import annotations
@@ -33,6 +42,8 @@ OFF = "off"
 LATERAL = "lateral"
 MODES = (OFF, PROPORTIONAL, MINIMUM_VARIANCE, LATERAL)
 LATERAL_LAWS = (PROPORTIONAL, MINIMUM_VARIANCE)
+APPLIED, COMMANDED = "applied", "commanded"
+LAW_HISTORIES = (APPLIED, COMMANDED)
 DEFAULT_PULL_DOWN_FORCE_N = 0.5e-12
 """Lateral mode: a seventh of the capacity along -z_m at the centre (3.7 pN), 11 times the buoyant weight (0.045 pN)."""
 
@@ -53,11 +64,13 @@ class VisualServo:
     def __init__(self, mode: str, gain_n_per_m, inverse_model: InverseForceModel, delay_steps: int = 2,
                  lateral_law: str = MINIMUM_VARIANCE, pull_down_force_n: float = DEFAULT_PULL_DOWN_FORCE_N,
                  observer_time_constant_s: float = 0.0, drag_n_s_per_m: float = 0.0, sample_time_s: float = 0.0,
-                 delay_model: str = FIXED_DELAY, max_delay_steps: int = 10) -> None:
+                 delay_model: str = FIXED_DELAY, max_delay_steps: int = 10, law_history: str = APPLIED) -> None:
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}: use one of {MODES}")
         if mode == LATERAL and lateral_law not in LATERAL_LAWS:
             raise ValueError(f"unknown lateral law {lateral_law!r}: use one of {LATERAL_LAWS}")
+        if law_history not in LAW_HISTORIES:
+            raise ValueError(f"unknown law history {law_history!r}: use one of {LAW_HISTORIES}")
         if not (np.isfinite(pull_down_force_n) and pull_down_force_n >= 0):
             raise ValueError(f"pull_down_force_n must be finite and >= 0, got {pull_down_force_n!r}")
         self.mode = mode
@@ -67,6 +80,8 @@ class VisualServo:
         law = lateral_law if mode == LATERAL else mode
         observer = observer_time_constant_s if mode in (PROPORTIONAL, MINIMUM_VARIANCE) else 0.0
         self.delay_model = delay_model
+        self.law_history = law_history
+        self._last_measured_m: np.ndarray | None = None
         self.controller = None if mode == OFF else make_controller(law, gain_n_per_m, delay_steps, observer, drag_n_s_per_m, sample_time_s,
                                                                    delay_model, max_delay_steps)
 
@@ -75,7 +90,26 @@ class VisualServo:
         mode, law, delay and observer; a new gain or inverse model does not change what was applied). Returns whether it did."""
         if previous.mode != self.mode or previous.controller is None or self.controller is None:
             return False
+        self._last_measured_m = previous._last_measured_m
         return carry_history(previous.controller, self.controller)
+
+    @property
+    def reads_applied(self) -> bool:
+        """Whether the law's history takes the output's reports (the delay-aware law with law_history 'applied')."""
+        return self.law_history == APPLIED and hasattr(self.controller, "report_applied")
+
+    def report_applied(self, tick: int, currents_a: np.ndarray, frame: int | None) -> str | None:
+        """The coil output applied `currents_a` (6,) A from `tick` on, answering `frame` (None: none); the tick and the frame
+        in the law's ticks (measured_delay.py). Into the law's history when it reads them (returns what the report was,
+        applied_force_history.AS_COMMANDED / HELD / OTHER), else ignored (None)."""
+        if not self.reads_applied:
+            return None
+        position = np.zeros(3) if self._last_measured_m is None else self._last_measured_m
+
+        def force_of(currents: np.ndarray) -> np.ndarray:
+            force = self.inverse_model.force_of_currents_n(currents, position)
+            return force[..., :2] if self.mode == LATERAL else force
+        return self.controller.report_applied(tick, currents_a, frame, force_of)
 
     @property
     def needs_z(self) -> bool:
@@ -93,6 +127,7 @@ class VisualServo:
         tick, delay_steps: the tick the command acts on and the frame's delay in ticks (measured_delay.py);
         used by the delay-aware law (delay_model 'measured'), ignored by the others (they assume delay_steps)."""
         measured_m = np.asarray(measured_m, dtype=float)
+        self._last_measured_m = measured_m
         if tick is not None and hasattr(self.controller, "at"):
             self.controller.at(tick, delay_steps)
         error = np.asarray(setpoint_m, dtype=float) - measured_m
@@ -108,9 +143,16 @@ class VisualServo:
             pull = np.full(lateral.shape[:-1] + (1,), -self.pull_down_force_n)
             desired = np.concatenate([lateral, pull], axis=-1)
             allocation = self.inverse_model.allocate(desired, measured_m)
-            self.controller.commit(allocation.applied_force_n[..., :2])
+            self._commit(allocation.applied_force_n[..., :2], allocation.currents_a)
             return ServoCommand(error, desired, allocation)
         desired = self.controller.desired_force(error, measured_m)
         allocation = self.inverse_model.allocate(desired, measured_m)
-        self.controller.commit(allocation.applied_force_n)
+        self._commit(allocation.applied_force_n, allocation.currents_a)
         return ServoCommand(error, desired, allocation, getattr(self.controller, "disturbance_estimate_n", 0.0))
+
+    def _commit(self, applied_force_n: np.ndarray, currents_a: np.ndarray) -> None:
+        """The law's history gets the force; one that reads the output's reports also the currents, to know its commands in them."""
+        if self.reads_applied:
+            self.controller.commit(applied_force_n, currents_a)
+        else:
+            self.controller.commit(applied_force_n)

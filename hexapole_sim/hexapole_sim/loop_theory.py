@@ -54,25 +54,31 @@ def expected_loop(p_sim: dict, p_ctrl: dict, law: str | None = None, gain_n_per_
     return LoopExpectation(model, np.sqrt(np.diag(cov_m)), np.sqrt(np.diag(cov_x)))
 
 
-def expected_random_delay_loop(p_sim: dict, p_ctrl: dict, delay_probabilities: dict, delay_model: str | None = None) -> LoopExpectation:
+def expected_random_delay_loop(p_sim: dict, p_ctrl: dict, delay_probabilities: dict, delay_model: str | None = None,
+                               law_history: str | None = None) -> LoopExpectation:
     """The same for delays (ticks from exposure to action) drawn i.i.d. per tick, {d: p}: the minimum-variance law,
-    the paper's ('fixed') or the delay-aware ('measured', the default: the controller's delay_model)."""
+    the paper's ('fixed') or the delay-aware ('measured', the default: the controller's delay_model). With the coil
+    output's faults the keys are (d, mode) (closed_loop_theory.output_fault_probabilities), and law_history (default
+    the controller's) says whether the law's history holds what was applied or what it commanded."""
     delay_model = delay_model or p_ctrl["delay_model"]
+    law_history = law_history or p_ctrl["law_history"]
     kappa = controller_parameters.make_inverse_model(p_ctrl).anti_spring_n_per_m()
     model = loop_model(p_sim, p_ctrl, anti_spring_n_per_m=kappa)
     cov_m, cov_x = measurement_frame_random_delay_statistics(model, kappa, p_sim["measurement_noise_m"], ROTATION_ACTUATION_TO_MEASUREMENT,
-                                                             delay_probabilities, delay_model)
-    return RandomDelayExpectation(model, np.sqrt(np.diag(cov_m)), np.sqrt(np.diag(cov_x)), dict(delay_probabilities), delay_model)
+                                                             delay_probabilities, delay_model, law_history)
+    return RandomDelayExpectation(model, np.sqrt(np.diag(cov_m)), np.sqrt(np.diag(cov_x)), dict(delay_probabilities), delay_model, law_history)
 
 
 @dataclass(frozen=True)
 class RandomDelayExpectation(LoopExpectation):
     delay_probabilities: dict = None
     delay_model: str = "measured"
+    law_history: str = "applied"
 
     def std_standard_error_m(self, n_samples: int) -> float:
         """Standard error (m) of one axis's sample std over n_samples consecutive frames (axis-mean model, Gaussian approximation)."""
-        return random_delay_statistics(self.model, self.delay_probabilities, self.delay_model).std_standard_error(n_samples)
+        return random_delay_statistics(self.model, self.delay_probabilities, self.delay_model,
+                                       law_history=self.law_history).std_standard_error(n_samples)
 
 
 def defaults() -> tuple[dict, dict]:

@@ -61,7 +61,8 @@ from .simulator_parameters import (
 )
 from hexapole_common.node_runner import run_node
 
-STAGE_RANGE_M = 10e-6  # the piezo stage moves +-10 um (20 um range)
+STAGE_RANGE_M = 10e-6
+CONTROLLER_NODE_NAME = "hexapole_controller"  # the piezo stage moves +-10 um (20 um range)
 
 
 class SimulatorNode(Node):
@@ -78,6 +79,10 @@ class SimulatorNode(Node):
         self.late_frames = make_late_frames(p)  # lock-step only: older frames at chosen ticks (late_frames.py)
         if self.late_frames.active and p["time_mode"] != LOCKSTEP:
             raise ValueError("late_frame_pattern and late_frame_probabilities are for lock-step (real time has its own late frames)")
+        lost_from, lost_count = int(p["lost_frames_start_tick"]), int(p["lost_frames_count"])
+        if lost_count and (p["time_mode"] != LOCKSTEP or p["measurement_backend"] != POSITION_BACKEND):
+            raise ValueError("lost_frames_count is for lock-step with the position backend")
+        self._lost_ticks = range(lost_from, lost_from + lost_count)  # frames published LOST (fault injection)
         self._frame = self.plant.measurement
         self.camera = make_camera_backend(p) if p["measurement_backend"] == CAMERA_BACKEND else None
         self.roi_follower = make_roi_follower(p) if self.camera is not None and p["camera_roi_follows_bead"] else None
@@ -216,7 +221,7 @@ class SimulatorNode(Node):
         msg.header.stamp, msg.header.frame_id = frame_stamp, self.params["frame_id"]
         fill_xyz(msg.position, m.position_m[0])
         fill_xyz(msg.position_std_m, self.params["measurement_noise_m"])
-        msg.status = BeadPosition.STATUS_TRACKING
+        msg.status = BeadPosition.STATUS_LOST if self.plant.tick in self._lost_ticks else BeadPosition.STATUS_TRACKING
         msg.frame_index = max(m.frame_index, 0)
         self.truth_pub.publish(truth)
         self.position_pub.publish(msg)
@@ -236,13 +241,17 @@ class SimulatorNode(Node):
                                and self.image_pub.get_subscription_count() >= self.params["min_image_subscribers"])
             if (self.count_subscribers(TOPIC_BEAD_POSITION) >= wanted and self.count_publishers(TOPIC_COMMAND) >= 1
                     and self.count_subscribers(TOPIC_COMMAND) >= 1 and self.count_publishers(TOPIC_APPLIED) >= 1
-                    and self.count_subscribers(TOPIC_APPLIED) >= self.params["min_applied_subscribers"]
+                    and self._applied_readers() >= self.params["min_applied_subscribers"]
                     and measurement and self.clock_pub.get_subscription_count() >= 1
                     and len(self._sessions_seen) >= self.params["lockstep_sessions"]):
                 time.sleep(0.5)  # the others see each other (and /clock) as we see them, give or take discovery
                 return True
             time.sleep(0.05)
         return False
+
+    def _applied_readers(self) -> int:
+        """Subscribers of the applied currents besides the controller (which reads them for its law's history)."""
+        return sum(info.node_name != CONTROLLER_NODE_NAME for info in self.get_subscriptions_info_by_topic(TOPIC_APPLIED))
 
     def _lockstep_loop(self) -> None:
         if not self._wait_for_graph():

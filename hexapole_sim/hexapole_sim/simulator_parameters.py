@@ -61,8 +61,13 @@ DEFAULTS = {
     "camera_renderer": "table",
     "late_frame_pattern": (0,),
     "late_frame_probabilities": (0.0, 0.0),
+    "lost_frames_start_tick": 0,
+    "lost_frames_count": 0,
 }
 DESCRIPTIONS = {
+    "lost_frames_start_tick": "lock-step, position backend: the first tick whose frame is published LOST (with lost_frames_count)",
+    "lost_frames_count": "lock-step, position backend: this many frames from lost_frames_start_tick on are published LOST "
+                         "(a tracker that lost the bead: no command, the coil output holds, then its safe state); 0: none",
     "late_frame_pattern": "lock-step: extra delay (0, 1 or 2 ticks) of the frame handed over at each tick, repeated as a cycle, "
                           "e.g. [0, 0, 0, 0, 1]: every fifth frame one tick late (late_frames.py); [0]: none",
     "late_frame_probabilities": "lock-step, when late_frame_pattern is all 0: probabilities (p1, p2) that a tick's frame is one or two "
@@ -96,7 +101,8 @@ DESCRIPTIONS = {
     "hold_timeout_s": "lock-step: wall time one tick may wait for a session's hold to move on (the session carries out its "
                       "actions meanwhile); then the hold is dropped, logged and counted as a missed action, s",
     "min_position_subscribers": "lock-step starts once this many subscribers see the bead position (controller, output node, plus any recorder)",
-    "min_applied_subscribers": "lock-step also waits for this many subscribers of the applied currents (this node, plus any recorder)",
+    "min_applied_subscribers": "lock-step also waits for this many subscribers of the applied currents (this node, plus any recorder; "
+                               "the controller's own is not counted)",
     "frame_id": "frame of the published positions",
     "measurement_backend": "'position' (exposure average plus Gaussian noise as BeadPosition) or 'camera' (sensor_msgs/Image for the tracker)",
     "min_image_subscribers": "camera backend, lock-step: also wait for this many image subscribers (the tracker, plus any recorder)",
@@ -118,6 +124,7 @@ RANGES = {
     "reference_current_a": (1e-3, 100.0), "saturation_knee_a": (0.0, 1000.0), "saturation_slope": (0.0, 1.0),
     "answer_timeout_s": (0.0, 3600.0), "input_timeout_s": (0.0, 3600.0), "max_ticks": (0, 2**63 - 1),
     "graph_wait_s": (0.0, 86400.0), "camera_pixel_size_m": (1e-9, 1e-3),
+    "lost_frames_start_tick": (0, 2**63 - 1), "lost_frames_count": (0, 2**63 - 1),
 }
 READ_ONLY = set(DEFAULTS)
 
