@@ -29,6 +29,8 @@ from hexapole_common.ros_conventions import (
     CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_TRUE_POSITION, msg_to_time, point_to_array, stamp_key,
 )
 from hexapole_control import controller_parameters
+from hexapole_control.controllers import DELAY_MODELS
+from hexapole_control.servo import LAW_HISTORIES
 from hexapole_control.bead import BeadProperties
 from hexapole_control.closed_loop_theory import random_delay_statistics
 from hexapole_sim import simulator_parameters
@@ -176,24 +178,31 @@ def node_usage(graph) -> dict:
     return usage
 
 
+def law_variant(entry: str) -> tuple[str, str]:
+    """'fixed', 'measured' or 'measured:commanded' -> (delay_model, law_history) of the controller (default history 'applied')."""
+    delay_model, _, law_history = entry.partition(":")
+    return delay_model, law_history or controller_parameters.DEFAULTS["law_history"]
+
+
 def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: float = 0.005, z_model: str | None = None,
                    delay_model: str = "fixed", realtime=None, executor: str | None = None) -> str:
-
-
+    label = delay_model.replace(":", "-")
+    delay_model, law_history = law_variant(delay_model)
     # the loop at another rate: the same timing scaled (exposure = t_s, optimal MV gain, watchdog looks every t_s)
     params = write_with_overrides(graph_params_file(), {
         "/**": {"sample_time_s": sample_time_s},
         SIMULATOR: {"exposure_time_s": sample_time_s},
-        CONTROLLER: {"minimum_variance_gain_n_per_m": BeadProperties().drag_n_s_per_m / (3 * sample_time_s), "delay_model": delay_model},
+        CONTROLLER: {"minimum_variance_gain_n_per_m": BeadProperties().drag_n_s_per_m / (3 * sample_time_s), "delay_model": delay_model,
+                     "law_history": law_history},
         COIL_OUTPUT: {"watchdog_period_s": sample_time_s},
-    }, work / f"realtime-{sample_time_s * 1e3:g}ms-{delay_model}.yaml")
+    }, work / f"realtime-{sample_time_s * 1e3:g}ms-{label}.yaml")
     sim = node_parameters(params, SIMULATOR, simulator_parameters.DEFAULTS)
     ts, delay = sim["sample_time_s"], int(sim["measurement_delay_steps"])
     probe = TopicCollector("benchmark_realtime_probe")
     positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
     applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
     truth = probe.collect(PointStamped, TOPIC_TRUE_POSITION, CONTROL_QOS)
-    graph = Graph(params, work / f"realtime-{'camera-' if z_model else ''}logs-{sample_time_s * 1e3:g}ms-{delay_model}", time_mode="realtime",
+    graph = Graph(params, work / f"realtime-{'camera-' if z_model else ''}logs-{sample_time_s * 1e3:g}ms-{label}", time_mode="realtime",
                   realtime=realtime, executor=executor, **camera_graph(z_model))
     graph.start()
     try:
@@ -265,7 +274,8 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
     node_rows = [[name, f"{usage_start[name][0] / 2**20:.1f}", f"{usage_end[name][0] / 2**20:.1f}",
                   f"{(usage_end[name][1] - usage_start[name][1]) / (wall_end - wall_start):.1%}"] for name in usage_start]
     return "\n".join([
-        f"#### 3. Real-time graph ({1 / ts:g} Hz wall-clock timer; delay_model {delay_model}; "
+        f"#### 3. Real-time graph ({1 / ts:g} Hz wall-clock timer; delay_model {delay_model}"
+        f"{', law_history ' + law_history if delay_model == 'measured' else ''}; "
         f"{'real-time options ' + realtime.to_env() + '; ' if realtime is not None and realtime.any else ''}"
         f"{'executor ' + executor + '; ' if executor else ''}"
         f"load average at end {' / '.join(f'{x:.2f}' for x in os.getloadavg())}; "
@@ -417,13 +427,18 @@ def main(argv=None) -> int:
     parser.add_argument("--load", type=int, default=0, metavar="N",
                         help="run N CPU-bound busy processes (normal priority) beside the graph for every measurement (default 0)")
     parser.add_argument("--delay-models", default="fixed", help="real time and soak: the controller's delay_model(s), comma-separated, "
-                        "each its own run in this invocation, e.g. fixed,measured for before / after (default fixed)")
+                        "each its own run in this invocation, e.g. fixed,measured for before / after (default fixed); "
+                        "measured:commanded is the delay-aware law without the output's applied currents (law_history commanded)")
     parser.add_argument("--rate", type=float, action="append", metavar="HZ",
                         help="real time: the loop rate(s), Hz (may be repeated; default 200; --soak: 200 for 10 min then 1000 for 2 min)")
     parser.add_argument("--log-dir", type=Path, help="keep the graph's node logs here (default: a temporary directory, removed)")
     add_realtime_arguments(parser)
     args = parser.parse_args(argv)
     delay_models = args.delay_models.split(",")
+    for entry in delay_models:
+        delay_model, law_history = law_variant(entry)
+        if delay_model not in DELAY_MODELS or law_history not in LAW_HISTORIES:
+            parser.error(f"--delay-models: {entry!r} is not fixed, measured or measured:commanded")
     realtime = realtime_options(args)
     steps = args.steps or (300 if args.quick else 2000)
     seconds = args.realtime_seconds or (5.0 if args.quick else 60.0)

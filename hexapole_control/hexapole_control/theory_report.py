@@ -8,7 +8,8 @@ from scipy.optimize import minimize_scalar
 from .actuator_geometry import ROTATION_ACTUATION_TO_MEASUREMENT
 from .bead import BeadProperties
 from .closed_loop_theory import (
-    LoopModel, loop_statistics, mean_square_spectral_radius, measurement_frame_random_delay_statistics, measurement_frame_statistics,
+    HOLD, ZERO, LoopModel, loop_statistics, mean_square_spectral_radius, measurement_frame_random_delay_statistics, measurement_frame_statistics,
+    output_fault_probabilities,
 )
 from .inverse_force_model import InverseForceModel
 from .stability import MINIMUM_VARIANCE, PROPORTIONAL, stability_bound_n_per_m
@@ -72,7 +73,36 @@ def delay_report(bead: BeadProperties = BeadProperties(), inverse: InverseForceM
     return "\n".join(lines)
 
 
+FAULT_CASES = (("none", {}), ("zero w.p. 0.05", {ZERO: 0.05}), ("zero w.p. 0.2", {ZERO: 0.2}), ("zero w.p. 0.5", {ZERO: 0.5}),
+               ("held w.p. 0.05", {HOLD: 0.05}), ("held w.p. 0.1", {HOLD: 0.1}), ("held w.p. 0.2", {HOLD: 0.2}), ("held w.p. 0.3", {HOLD: 0.3}))
+
+
+def output_fault_report(bead: BeadProperties = BeadProperties(), inverse: InverseForceModel = InverseForceModel()) -> str:
+    """The delay-aware law at gamma / (3 t_s), d = 2, when the coil output replaces commands i.i.d. by zero current or by
+    the currents of the tick before: its history holding what was applied (law_history 'applied') or its commands."""
+    g, d = bead.drag_n_s_per_m, bead.diffusion_m2_per_s
+    model = LoopModel(MINIMUM_VARIANCE, g / (3 * 0.005), g, d)
+    axis_mean = LoopModel(**{**model.__dict__, "anti_spring_n_per_m": float(np.mean(inverse.anti_spring_n_per_m()))})
+    lines = ["| output replaces a command by | law history | mean-square spectral radius | measured std x_m, y_m, z_m (nm) | true std x_m, y_m, z_m (nm) |",
+             "| --- | --- | --- | --- | --- |"]
+    for name, faults in FAULT_CASES:
+        p = output_fault_probabilities(faults, 2)
+        for history in ("applied", "commanded"):
+            radius = mean_square_spectral_radius(axis_mean, p, law_history=history)
+            try:
+                cov, cov_true = measurement_frame_random_delay_statistics(model, inverse.anti_spring_n_per_m(), NOISE_M, ROTATION_ACTUATION_TO_MEASUREMENT,
+                                                                          p, law_history=history)
+                measured = ", ".join(f"{v * 1e9:.1f}" for v in np.sqrt(np.diag(cov)))
+                true = ", ".join(f"{v * 1e9:.1f}" for v in np.sqrt(np.diag(cov_true)))
+            except ValueError:
+                measured = true = "unstable (no stationary std)"
+            lines.append(f"| {name} | {history} | {radius:.3f} | {measured} | {true} |")
+    return "\n".join(lines)
+
+
 if __name__ == "__main__":
     print(report())
     print()
     print(delay_report())
+    print()
+    print(output_fault_report())
