@@ -66,7 +66,7 @@ class AppliedForceHistory:
         self.max_delay_steps = int(max_delay_steps)
         self._reported: dict[int, HistoryEntry] = {}
         self._commanded: dict[int, HistoryEntry] = {}
-        self._sent: dict[int, tuple[int, HistoryEntry]] = {}  # frame -> (tick, entry) of our commands, to recognise late reports
+        self._sent: dict[int, list[tuple[int, HistoryEntry]]] = {}  # frame -> [(tick, entry)] of our commands not yet reported
         self.reports = {AS_COMMANDED: 0, HELD: 0, OTHER: 0}
 
     @property
@@ -79,8 +79,8 @@ class AppliedForceHistory:
         A newer command for the same tick replaces the older one."""
         entry = HistoryEntry(np.array(force_n, dtype=float), None if currents_a is None else np.array(currents_a, dtype=float), frame)
         self._commanded[int(tick)] = entry
-        if frame is not None:
-            self._sent[int(frame)] = (int(tick), entry)
+        if frame is not None:  # a frame handed over twice (a late frame) is answered twice: keep both commands
+            self._sent.setdefault(int(frame), []).append((int(tick), entry))
         self._forget_old()
 
     def report(self, tick: int, currents_a: np.ndarray, frame: int | None, force_of: Callable[[np.ndarray], np.ndarray]) -> str:
@@ -88,9 +88,11 @@ class AppliedForceHistory:
         a ramp step); returns what it was (AS_COMMANDED, HELD, OTHER), counted in `reports`."""
         currents = np.array(currents_a, dtype=float)
         tick = int(tick)
-        sent = self._sent.get(frame) if frame is not None else None
-        if sent is not None and sent[1].currents_a is not None and np.array_equal(sent[1].currents_a, currents):
-            kind, entry, tick = AS_COMMANDED, sent[1], max(tick, sent[0])
+        sent = self._sent.get(frame, []) if frame is not None else []
+        mine = next((item for item in sent if item[1].currents_a is not None and np.array_equal(item[1].currents_a, currents)), None)
+        if mine is not None:
+            sent.remove(mine)
+            kind, entry, tick = AS_COMMANDED, mine[1], max(tick, mine[0])
         else:
             same = next((e for e in (*self._commanded.values(), *self._reported.values())
                          if e.currents_a is not None and np.array_equal(e.currents_a, currents)), None)
@@ -123,8 +125,10 @@ class AppliedForceHistory:
         for t in older[:-1]:  # keep the newest older start: it is the force held at keep_from
             self._reported.pop(t, None)
             self._commanded.pop(t, None)
-        for frame in [f for f, (t, _) in self._sent.items() if t < keep_from]:
-            del self._sent[frame]
+        for frame in list(self._sent):
+            self._sent[frame] = [(t, e) for t, e in self._sent[frame] if t >= keep_from]
+            if not self._sent[frame]:
+                del self._sent[frame]
 
     def reset(self) -> None:
         self._reported.clear()
@@ -133,6 +137,7 @@ class AppliedForceHistory:
 
     def copy(self) -> "AppliedForceHistory":
         other = AppliedForceHistory(self.max_delay_steps)
-        other._reported, other._commanded, other._sent = dict(self._reported), dict(self._commanded), dict(self._sent)
+        other._reported, other._commanded = dict(self._reported), dict(self._commanded)
+        other._sent = {frame: list(items) for frame, items in self._sent.items()}
         other.reports = dict(self.reports)
         return other

@@ -13,6 +13,7 @@ from hexapole_sim.output_faults import OutputFaults
 from hexapole_bringup.graph import COIL_OUTPUT, CONTROLLER, SIMULATOR
 
 TICKS, LOST_FROM, LOST_COUNT = 400, 200, 8  # fewer than max_delay_steps (10) ticks without a frame: not a clock jump
+ANSWER_TIMEOUT_S = 2.0  # lock-step waits this long for each answer: at load 10-40 on 2 cores a node now and then stalls beyond the default 0.2 s
 HELD_FRAMES = 3  # tracking_lost_timeout_s 0.0125 s: lost frames at 0, 5 and 10 ms are held, the one at 15 ms is the safe state
 
 
@@ -22,7 +23,8 @@ def test_the_controller_counts_the_safe_state_the_output_applied(params_file, lo
     zero current. The graph's currents equal, tick for tick, the offline loop whose law reads the applied currents, and
     differ from the one whose law assumes its last command held on (at the first command after the episode)."""
     path = params_file({SIMULATOR: {"seed": 23, "max_ticks": TICKS, "min_position_subscribers": 3,
-                                    "lost_frames_start_tick": LOST_FROM, "lost_frames_count": LOST_COUNT},
+                                    "lost_frames_start_tick": LOST_FROM, "lost_frames_count": LOST_COUNT,
+                                    "answer_timeout_s": ANSWER_TIMEOUT_S},
                         CONTROLLER: {"delay_model": "measured"}, COIL_OUTPUT: {"tracking_lost_timeout_s": 0.0125}})
     measured, currents = lockstep_answers(path, TICKS)
 

@@ -16,11 +16,13 @@ from hexapole_sim.loop_theory import expected_random_delay_loop
 
 TICKS, WARMUP = 2400, 200
 LATE = (0.08, 0.02)  # one tick late with 0.08, two with 0.02: delays 2, 3, 4 with 0.9, 0.08, 0.02
+ANSWER_TIMEOUT_S = 2.0  # lock-step waits this long for each answer: at load 10-40 on 2 cores a node now and then stalls beyond the default 0.2 s
 
 
 @pytest.mark.slow
 def test_late_frames_graph_equals_offline_loop_and_its_theory(probe, params_file, tmp_path):
-    path = params_file({SIMULATOR: {"seed": 21, "max_ticks": TICKS, "min_position_subscribers": 3, "late_frame_probabilities": list(LATE)},
+    path = params_file({SIMULATOR: {"seed": 21, "max_ticks": TICKS, "min_position_subscribers": 3, "late_frame_probabilities": list(LATE),
+                                    "answer_timeout_s": ANSWER_TIMEOUT_S},
                         CONTROLLER: {"delay_model": "measured"}})
     applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
     with Graph(path, tmp_path / "logs"):
