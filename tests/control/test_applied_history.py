@@ -173,3 +173,14 @@ def test_after_a_lost_bead_the_law_counts_the_zero_current_the_output_applied():
     assert np.allclose(applied.applied_force_n[first, 0], gain * -applied.measured_m[first, 0], rtol=1e-12, atol=0)
     last_command = commanded.applied_force_n[start - 1, 0]
     assert np.allclose(commanded.applied_force_n[first, 0], gain * -commanded.measured_m[first, 0] - 2 * last_command, rtol=1e-9, atol=0)
+
+
+def test_a_frame_answered_twice_has_both_commands_recognised():
+    """A late frame is handed over at two ticks and answered twice; the first command's report may come after the second
+    command: it is still ours (as commanded, at its own tick), and does not overrule the second."""
+    history = AppliedForceHistory(max_delay_steps=4)
+    history.command(10, np.array([1.0]), CURRENTS, frame=8)
+    history.command(11, np.array([2.0]), CURRENTS * 0.5, frame=8)
+    assert history.report(10, CURRENTS, 8, never) == AS_COMMANDED
+    assert [float(history.held_force_n(t)[0]) for t in (10, 11)] == [1.0, 2.0]
+    assert history.report(11, CURRENTS * 0.5, 8, never) == AS_COMMANDED
