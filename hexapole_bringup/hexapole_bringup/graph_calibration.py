@@ -232,7 +232,7 @@ def run_calibration(io: CalibrationIO, tracker: Tracker, stage_m, frames: int, s
         laterals: list = []
         stack = io.frames_at((0.0, 0.0, dz), settle_s, frames, tracker.config.encoding, timeout_s, window)
         steps_done.append(calibration_step(tracker, stack, need, keep=laterals))
-        kept.append([(lr.x_m, lr.y_m, lr.fit.profile.astype(np.float32), lr.fit.counts.astype(np.float32)) for lr in laterals])
+        kept.append([(lr.x_m, lr.y_m, lr.fit.profile.astype(np.float32), lr.fit.counts.astype(np.float32), lr.fit.angular) for lr in laterals])
         windows.append(tuple(window))
     io.command((0.0, 0.0, 0.0))
     model = z_model_from_steps(tracker, stage_m, steps_done)  # with the acceptance thresholds measured on these frames
@@ -246,10 +246,10 @@ def run_calibration(io: CalibrationIO, tracker: Tracker, stage_m, frames: int, s
 
 def _statistics(model: ZModel, tracker: Tracker, stage_m, kept, frames: int) -> CalibrationStatistics:
     """Lateral and z spread of the calibration frames (the z from the new model; see module doc)."""
-    xy = np.array([(x, y) for step in kept for x, y, _, _ in step])
+    xy = np.array([(x, y) for step in kept for x, y, _, _, _ in step])
     deviations, means = [], []
     for dz, step in zip(stage_m, kept):
-        z = np.array([model.match(p.astype(float), n.astype(float), tracker.config.extra_variance_e2).z_m for _, _, p, n in step])
+        z = np.array([model.match(p.astype(float), n.astype(float), tracker.config.extra_variance_e2, angular=g).z_m for _, _, p, n, g in step])
         z = z[np.isfinite(z)]
         if z.size >= 2:
             deviations.append(z - z.mean())

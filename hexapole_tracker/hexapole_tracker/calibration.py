@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.ndimage import uniform_filter1d
 
+from .centroid import CLIP_SIGMA
 from .tracker import LateralResult, Tracker
 from .z_model import ZModel
 
@@ -43,6 +44,11 @@ THRESHOLD_FACTOR = 2.0
 MIN_MAX_Z_CHI2 = 3.0
 """The z threshold is at least this: a frame whose radius vector misfits by three times the variance the calibration
 measured for it (shot noise plus the spread of its frames) is refused, however few frames the calibration had."""
+ANGULAR_POOL_BINS = 2
+"""The angular amplitudes of a bin are fitted to the pixels of it and of this many bins on either side (1.25 px with 0.25 px
+bins): a few frames' pixels of one inner bin sample too few directions."""
+ANGULAR_RIDGE = 1e-3
+"""Ridge of that fit, relative to the trace of its normal matrix: amplitudes the pixels cannot tell apart stay near 0."""
 STATISTICS_FRAMES_PER_STEP = 24
 """Radius vectors per step kept to measure the z misfit against the finished model (memory: 2 x 4 bytes per bin each)."""
 
@@ -54,18 +60,27 @@ class CalibrationStep:
     vector: np.ndarray  # count-weighted mean radius vector, e-
     counts: np.ndarray  # summed bin counts
     lateral_chi2: np.ndarray  # lateral misfit per pixel of every frame used
-    samples: list = field(default_factory=list)  # (profile, counts) float32 of up to STATISTICS_FRAMES_PER_STEP frames
+    samples: list = field(default_factory=list)  # (profile, counts, angular) float32 of up to STATISTICS_FRAMES_PER_STEP frames
     dropped: int = 0  # outliers of the step
+    # The angular structure of the inner bins (RadialProfiler.angular_moments), summed over the frames used:
+    angular_scatter: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 0)))  # (bins, J, J)
+    angular_cross: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (bins, J)
+    angular_sums: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (J, bins): the frames' angular sampling times their counts
 
 
 def calibration_step(tracker: Tracker, frames: Iterable[np.ndarray], min_frames: int = 10,
                      keep: list | None = None) -> CalibrationStep:
     """One step's radius vector from its frames (outliers dropped); their LateralResults appended to keep."""
-    laterals, reasons = [], set()
+    laterals, reasons, moments = [], set(), []
+    orders, bins = tracker.angular
+    extra = tracker.config.extra_variance_e2
     for frame in frames:
         lateral = tracker.lateral(frame)
         if isinstance(lateral, LateralResult):
             laterals.append(lateral)
+            if bins:
+                moments.append(tracker.profiler.angular_moments(tracker.photoelectrons(frame)[0], lateral.fit.centre_rc, CLIP_SIGMA,
+                                                                extra, orders, bins))
         else:
             reasons.add(lateral.reason)
     chi2 = np.array([lr.fit.chi2 for lr in laterals])
@@ -74,6 +89,7 @@ def calibration_step(tracker: Tracker, frames: Iterable[np.ndarray], min_frames:
         if not inlier.all():
             reasons.add(f"lateral misfit above {OUTLIER_FACTOR:g} x the step's median")
         laterals = [lr for lr, good in zip(laterals, inlier) if good]
+        moments = [m for m, good in zip(moments, inlier) if good]
         dropped = int(np.count_nonzero(~inlier))
     else:
         dropped = 0
@@ -87,10 +103,15 @@ def calibration_step(tracker: Tracker, frames: Iterable[np.ndarray], min_frames:
         sums += lr.fit.profile * lr.fit.counts
         counts += lr.fit.counts
     stride = max(1, len(laterals) // STATISTICS_FRAMES_PER_STEP)
-    samples = [(lr.fit.profile.astype(np.float32), lr.fit.counts.astype(np.float32))
+    samples = [(lr.fit.profile.astype(np.float32), lr.fit.counts.astype(np.float32), lr.fit.angular.astype(np.float32))
                for lr in laterals[::stride][:STATISTICS_FRAMES_PER_STEP]]
-    return CalibrationStep(np.divide(sums, counts, out=np.zeros(n_bins), where=counts > 0), counts,
+    step = CalibrationStep(np.divide(sums, counts, out=np.zeros(n_bins), where=counts > 0), counts,
                            np.array([lr.fit.chi2 for lr in laterals]), samples, dropped)
+    if moments:
+        step.angular_scatter = sum(m[0] for m in moments)
+        step.angular_cross = sum(m[1] for m in moments)
+        step.angular_sums = sum(lr.fit.angular * lr.fit.counts[:bins] for lr in laterals)
+    return step
 
 
 def average_radius_vector(tracker: Tracker, frames: Iterable[np.ndarray], min_frames: int = 10,
@@ -107,19 +128,44 @@ def build_z_model(tracker: Tracker, z_m: Sequence[float], frame_stacks: Iterable
 
 
 def z_model_from_steps(tracker: Tracker, z_m: Sequence[float], steps: Sequence[CalibrationStep]) -> ZModel:
-    """The z model of the steps, with the acceptance thresholds measured on their frames."""
-    model = z_model_from_vectors(tracker, z_m, [s.vector for s in steps], [s.counts for s in steps])
+    """The z model of the steps, with their angular structure and the acceptance thresholds measured on their frames."""
+    vectors = np.array([s.vector for s in steps])
+    orders, bins = tracker.angular
+    amplitudes = None
+    if bins and all(s.angular_scatter.shape[0] == bins for s in steps):
+        amplitudes = np.array([angular_amplitudes(s) for s in steps])
+        for vector, a, s in zip(vectors, amplitudes, steps):  # the radius vector of a uniform sampling of the directions
+            mean_sampling = np.divide(s.angular_sums, s.counts[:bins], out=np.zeros_like(s.angular_sums), where=s.counts[:bins] > 0)
+            vector[:bins] -= np.einsum("jb,jb->b", a, mean_sampling)
+    model = z_model_from_vectors(tracker, z_m, vectors, [s.counts for s in steps], orders if amplitudes is not None else (), amplitudes)
     return acceptance_thresholds(model, tracker, steps)
 
 
-def z_model_from_vectors(tracker: Tracker, z_m: Sequence[float], vectors: Sequence[np.ndarray], counts: Sequence[np.ndarray]) -> ZModel:
-    """The z model from one averaged radius vector and its counts per stage position z_m (increasing), thresholds not yet measured."""
+def angular_amplitudes(step: CalibrationStep) -> np.ndarray:
+    """(J, bins) amplitudes (e-) of the angular harmonics of one step's inner bins: per bin, the least-squares fit of its pixels'
+    values by the bin's mean plus sum_j H_j f_j (f the pixel's angular features, RadialProfiler.angular_moments), pooled over
+    ANGULAR_POOL_BINS bins on either side and all the step's frames, with a small ridge (ANGULAR_RIDGE)."""
+    scatter, cross = step.angular_scatter, step.angular_cross
+    bins, n = cross.shape
+    pooled_scatter, pooled_cross = np.zeros_like(scatter), np.zeros_like(cross)
+    for b in range(bins):
+        lo, hi = max(b - ANGULAR_POOL_BINS, 0), min(b + ANGULAR_POOL_BINS + 1, bins)
+        pooled_scatter[b], pooled_cross[b] = scatter[lo:hi].sum(axis=0), cross[lo:hi].sum(axis=0)
+    ridge = ANGULAR_RIDGE * np.maximum(np.trace(pooled_scatter, axis1=1, axis2=2), 1.0)
+    amplitudes = np.linalg.solve(pooled_scatter + ridge[:, None, None] * np.eye(n), pooled_cross[:, :, None])[:, :, 0]
+    return amplitudes.T
+
+
+def z_model_from_vectors(tracker: Tracker, z_m: Sequence[float], vectors: Sequence[np.ndarray], counts: Sequence[np.ndarray],
+                         angular_orders: tuple = (), angular_e=None) -> ZModel:
+    """The z model from one averaged radius vector and its counts per stage position z_m (increasing), thresholds not yet measured;
+    angular_orders and angular_e: its angular structure (ZModel)."""
     counts = np.array(counts)
     if len(vectors) != len(z_m):
         raise ValueError(f"calibration: {len(vectors)} frame stacks for {len(z_m)} z positions")
     valid = np.all(counts >= 1.0, axis=0)
     c = tracker.config
-    return ZModel(z_m, np.array(vectors), valid, c.bin_width_px, c.pixel_size_m, c.roi_px)
+    return ZModel(z_m, np.array(vectors), valid, c.bin_width_px, c.pixel_size_m, c.roi_px, angular_orders=angular_orders, angular_e=angular_e)
 
 
 def _neighbourhood_max(values: np.ndarray) -> np.ndarray:
@@ -140,8 +186,8 @@ def bin_variances(model: ZModel, tracker: Tracker, steps: Sequence[CalibrationSt
     extra = tracker.config.extra_variance_e2
     out = np.zeros_like(model.profiles_e)
     for k, step in enumerate(steps):
-        profiles = np.array([p for p, _ in step.samples], dtype=float)
-        counts = np.array([n for _, n in step.samples], dtype=float)
+        profiles = np.array([p for p, _, _ in step.samples], dtype=float)
+        counts = np.array([n for _, n, _ in step.samples], dtype=float)
         shot = (np.maximum(profiles, 0.0) + extra) / np.maximum(counts, 0.5)
         if len(step.samples) >= 3:
             excess = profiles.var(axis=0, ddof=1) - shot.mean(axis=0)
@@ -160,7 +206,7 @@ def acceptance_thresholds(model: ZModel, tracker: Tracker, steps: Sequence[Calib
     extra = tracker.config.extra_variance_e2
     z_chi2 = []
     for step in steps:
-        values = [model.match(p.astype(float), n.astype(float), extra).chi2 for p, n in step.samples]
+        values = [model.match(p.astype(float), n.astype(float), extra, angular=g.astype(float)).chi2 for p, n, g in step.samples]
         values = np.array([v for v in values if np.isfinite(v)])
         if values.size == 0:
             raise ValueError("calibration: no calibration frame of a step matches the model")

@@ -19,13 +19,17 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 from . import radial_kernels
 from .radial_profile import RadialProfiler
+
+
+CLIP_SIGMA = 6.0
+"""The radius vector leaves out pixels beyond this many shot-noise stds of their bin's mean (refine_symmetric's clip_sigma)."""
 
 
 def naive_centroid(image: np.ndarray) -> tuple[float, float]:
@@ -59,6 +63,7 @@ class SymmetricFit:
     iterations: int
     converged: bool
     sigma_rc: tuple = (float("nan"), float("nan"))  # (row, col) std of the centre from the last step's normal equations, px
+    angular: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # angular sampling of the inner bins (RadialProfiler.radius_vector)
 
 
 @functools.lru_cache(maxsize=8)
@@ -122,7 +127,9 @@ def refine_symmetric(
     window_px: float | None = None,
     cycle_tolerance_px: float = 0.02,
     robust_k: float | None = 4.0,
-    clip_sigma: float | None = 6.0,
+    clip_sigma: float | None = CLIP_SIGMA,
+    angular_orders: tuple = (),
+    angular_bins: int = 0,
 ) -> SymmetricFit:
     """Gauss-Newton refinement of the centre; image_e is the flattened frame in photoelectrons.
 
@@ -162,6 +169,8 @@ def refine_symmetric(
 
     clip_sigma: the radius vector leaves out pixels beyond clip_sigma shot-noise
     stds of their bin's mean (RadialProfiler.radius_vector); None: all pixels.
+    angular_orders, angular_bins: the angular sampling of the radius vector's
+    first angular_bins bins returned with it (RadialProfiler.radius_vector).
 
     The model derivative with respect to the centre is -q (pixel - centre),
     q = slope / r, so the normal equations need sums of w q^2 dy^2, w q^2 dy dx,
@@ -212,7 +221,9 @@ def refine_symmetric(
         centre_r, centre_c = centre_r - 0.5 * step_row, centre_c - 0.5 * step_col  # still hopping by a hundredth of a pixel at the end: the midpoint
         converged = True
     if math.isfinite(centre_r) and math.isfinite(centre_c):
-        profile, counts = profiler.radius_vector(image_2d, (centre_r, centre_c), clip_sigma, extra_variance_e2)
+        profile, counts, angular = profiler.radius_vector(image_2d, (centre_r, centre_c), clip_sigma, extra_variance_e2,
+                                                          angular_orders, angular_bins)
     else:
         profile, counts = np.zeros(profiler.n_bins), np.zeros(profiler.n_bins)
-    return SymmetricFit((centre_r, centre_c), profile, counts, chi2, iterations, converged, sigma_rc)
+        angular = np.zeros((2 * len(angular_orders), angular_bins))
+    return SymmetricFit((centre_r, centre_c), profile, counts, chi2, iterations, converged, sigma_rc, angular)

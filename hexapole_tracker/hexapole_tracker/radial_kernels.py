@@ -1,5 +1,6 @@
 """Compiled per-pixel loops of the tracker (numba): the radial profile by linear splat, one symmetric
-Gauss-Newton step, and the nearest-bin radius vector with its sigma clipping.
+Gauss-Newton step, and the nearest-bin radius vector with its sigma clipping and the angular sampling of its
+inner bins.
 
 Why compiled (docs/tracking.md "Latency"): each of these walks the pixels of the ROI once or twice,
 doing a dozen arithmetic operations per pixel. As numpy expressions every operation is a pass over
@@ -112,17 +113,84 @@ def symmetric_step(image, r0, r1, c0, c1, centre_r, centre_c, h, n_bins, extra_v
 
 
 @njit(cache=CACHE, nogil=True)
-def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_variance_e2):
-    """(values, counts) per bin over the whole image about (centre_r, centre_c) px, each pixel in the bin round(r / h).
+def _angular_sums(image, index, centre_r, centre_c, h, orders, n_inner, values, limit, angular, ff, vf, moments):
+    """Adds the pixels of the first n_inner bins (those within limit of their bin's value: every pixel when limit[i] is
+    inf) to the angular sums of their bins: cos n t and sin n t for every n of orders (ascending), t = atan2(dy, dx) the
+    pixel's direction from the centre (and the moments when asked). The powers of (dx + i dy) / r give them, of
+    (dx + i dy)^2 / r^2 (no square root) when every order is even; a pixel on the centre adds 0. Only the disc of
+    pixels about the centre that holds those bins is visited: a loop of its own, so that the pass over the whole image
+    stays a plain one."""
+    rows, cols = image.shape
+    reach = (n_inner + 0.5) * h
+    r0, r1 = max(int(centre_r - reach), 0), min(int(centre_r + reach) + 2, rows)
+    n_features = 2 * orders.size
+    feature = np.zeros(n_features)
+    even = True
+    for j in range(orders.size):
+        if orders[j] % 2:
+            even = False
+    step = 2 if even else 1
+    for row in range(r0, r1):
+        dy = row - centre_r
+        half = reach * reach - dy * dy
+        if half < 0.0:
+            continue
+        half = math.sqrt(half)
+        for col in range(max(int(centre_c - half), 0), min(int(centre_c + half) + 2, cols)):
+            i = index[row, col]
+            if i >= n_inner:
+                continue
+            v = float(image[row, col])
+            if not abs(v - values[i]) <= limit[i]:
+                continue
+            dx = col - centre_c
+            r2 = dx * dx + dy * dy
+            if r2 <= 0.0:
+                continue
+            if even:
+                inv = 1.0 / r2
+                c, s = (dx * dx - dy * dy) * inv, 2.0 * dx * dy * inv
+            else:
+                inv = 1.0 / math.sqrt(r2)
+                c, s = dx * inv, dy * inv
+            pc, ps = 1.0, 0.0
+            n = 0
+            for j in range(orders.size):
+                while n < orders[j]:
+                    pc, ps = pc * c - ps * s, pc * s + ps * c
+                    n += step
+                angular[2 * j, i] += pc
+                angular[2 * j + 1, i] += ps
+                feature[2 * j] = pc
+                feature[2 * j + 1] = ps
+            if moments:
+                for j in range(n_features):
+                    vf[i, j] += v * feature[j]
+                    for k in range(n_features):
+                        ff[i, j, k] += feature[j] * feature[k]
+
+
+@njit(cache=CACHE, nogil=True)
+def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_variance_e2, orders, n_inner, moments):
+    """(values, counts, angular, ff, vf) over the whole image about (centre_r, centre_c) px, each pixel in the bin round(r / h).
 
     clip_sigma > 0: one pass of sigma clipping, pixels beyond clip_sigma * sqrt(max(value, 0) +
-    extra_variance_e2) of their bin's mean left out and the bins recomputed (RadialProfiler.radius_vector)."""
+    extra_variance_e2) of their bin's mean left out and the bins recomputed (RadialProfiler.radius_vector).
+    angular (2 len(orders), n_inner): the sums over each of the first n_inner bins' pixels (those kept) of
+    cos n t, sin n t for every n of orders (t: the pixel's direction from the centre); divided by the counts
+    by the caller. moments: also ff (n_inner, J, J), the sums of the products of those features, and vf
+    (n_inner, J), the sums of the pixel values times them (the calibration's regression); else both empty."""
     rows, cols = image.shape
     index = np.empty((rows, cols), dtype=np.int32)
     sums = np.zeros(n_bins)
     counts = np.zeros(n_bins)
     lowest = np.full(n_bins, np.inf)  # per bin: the extreme pixel values, so that a frame with nothing to clip needs no second pass
     highest = np.full(n_bins, -np.inf)
+    n_features = 2 * orders.size
+    angular = np.zeros((n_features, n_inner))
+    m = n_inner if moments else 0
+    ff = np.zeros((m, n_features, n_features))
+    vf = np.zeros((m, n_features))
     inv_h = 1.0 / h
     top = n_bins - 1
     for row in range(rows):
@@ -141,19 +209,20 @@ def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_varian
     for b in range(n_bins):
         if counts[b] > 0:
             values[b] = sums[b] / counts[b]
+    limit = np.full(n_bins, np.inf)
+    if n_inner > 0:
+        _angular_sums(image, index, centre_r, centre_c, h, orders, n_inner, values, limit, angular, ff, vf, moments)
     if not clip_sigma > 0:
-        return values, counts
-    limit = np.empty(n_bins)
+        return values, counts, angular, ff, vf
     any_beyond = False
     for b in range(n_bins):
         limit[b] = clip_sigma * math.sqrt(max(values[b], 0.0) + extra_variance_e2)
         if counts[b] > 0 and (highest[b] - values[b] > limit[b] or values[b] - lowest[b] > limit[b]):
             any_beyond = True
     if not any_beyond:
-        return values, counts
+        return values, counts, angular, ff, vf
     kept_sums = np.zeros(n_bins)
     kept_counts = np.zeros(n_bins)
-    left_out = 0
     for row in range(rows):
         for col in range(cols):
             i = index[row, col]
@@ -161,15 +230,16 @@ def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_varian
             if abs(v - values[i]) <= limit[i]:
                 kept_sums[i] += v
                 kept_counts[i] += 1.0
-            else:
-                left_out += 1
-    if left_out == 0:
-        return values, counts
+    if n_inner > 0:
+        angular[:] = 0.0
+        ff[:] = 0.0
+        vf[:] = 0.0
+        _angular_sums(image, index, centre_r, centre_c, h, orders, n_inner, values, limit, angular, ff, vf, moments)
     kept = np.zeros(n_bins)
     for b in range(n_bins):
         if kept_counts[b] > 0:
             kept[b] = kept_sums[b] / kept_counts[b]
-    return kept, kept_counts
+    return kept, kept_counts, angular, ff, vf
 
 
 @njit(cache=CACHE, nogil=True)

@@ -13,6 +13,8 @@ Cost (docs/tracking.md "Latency"): the per-pixel loops are compiled
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from . import radial_kernels
@@ -46,8 +48,9 @@ class RadialProfiler:
                                             self.bin_width_px, self.n_bins)
 
     def radius_vector(self, image: np.ndarray, centre_rc: tuple, clip_sigma: float | None = None,
-                      extra_variance_e2: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-        """(values, counts) per bin over the whole ROI about centre_rc, each pixel in the bin nearest to its radius.
+                      extra_variance_e2: float = 0.0, angular_orders: tuple = (),
+                      angular_bins: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(values, counts, angular) per bin over the whole ROI about centre_rc, each pixel in the bin nearest to its radius.
 
         The radius vector of the z match (paper Fig. 4). Nearest-bin instead of
         the linear splat of profile(): half the cost over the whole ROI; with
@@ -58,7 +61,50 @@ class RadialProfiler:
         clip_sigma: one pass of sigma clipping: pixels beyond clip_sigma shot-noise stds of their
         bin's mean (a hot pixel, dust, the image of another bead in part of the annulus) are left
         out and the bins recomputed; None: all pixels.
+
+        angular (2 len(angular_orders), angular_bins): the angular sampling of the first angular_bins
+        bins, the means over each bin's (kept) pixels of cos n t and sin n t for every n of
+        angular_orders, t the pixel's direction from the centre (atan2 of its row and column offsets):
+        0 for a uniform sampling of the directions, far from 0 in the inner bins, whose few pixels
+        sample the directions unevenly and differently at every sub-pixel position of the bead. The
+        z model corrects its prediction with it (ZModel.match, docs/tracking.md "Angular structure").
         """
         image = np.asarray(image).reshape(self.roi_px)
-        return radial_kernels.radius_vector(image, float(centre_rc[0]), float(centre_rc[1]), self.bin_width_px, self.n_bins,
-                                            0.0 if clip_sigma is None else float(clip_sigma), float(extra_variance_e2))
+        values, counts, angular, _, _ = radial_kernels.radius_vector(
+            image, float(centre_rc[0]), float(centre_rc[1]), self.bin_width_px, self.n_bins,
+            0.0 if clip_sigma is None else float(clip_sigma), float(extra_variance_e2), _orders(tuple(angular_orders)),
+            int(angular_bins), False)
+        return values, counts, _per_pixel(angular, counts)
+
+    def angular_moments(self, image: np.ndarray, centre_rc: tuple, clip_sigma: float | None, extra_variance_e2: float,
+                        angular_orders: tuple, angular_bins: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(scatter, cross, angular) of the first angular_bins bins over their kept pixels (the same pixels as radius_vector):
+        scatter (bins, J, J) the sums over each bin's pixels of (f - fbar)(f - fbar)^T, cross (bins, J) those of
+        (v - vbar)(f - fbar), f the J = 2 len(angular_orders) angular features of a pixel (radius_vector's), v its value,
+        bars the bin's means; angular the means fbar. The normal equations of the least-squares fit, within each bin, of
+        the pixels' values by their bin's mean plus a sum of angular harmonics (the calibration's, calibration.py)."""
+        image = np.asarray(image).reshape(self.roi_px)
+        values, counts, angular, ff, vf = radial_kernels.radius_vector(
+            image, float(centre_rc[0]), float(centre_rc[1]), self.bin_width_px, self.n_bins,
+            0.0 if clip_sigma is None else float(clip_sigma), float(extra_variance_e2), _orders(tuple(angular_orders)),
+            int(angular_bins), True)
+        n = counts[:angular_bins]
+        mean_f = _per_pixel(angular, counts)
+        scatter = ff - n[:, None, None] * mean_f.T[:, :, None] * mean_f.T[:, None, :]
+        cross = vf - (n * values[:angular_bins])[:, None] * mean_f.T
+        return scatter, cross, mean_f
+
+
+@functools.lru_cache(maxsize=16)
+def _orders(angular_orders: tuple) -> np.ndarray:
+    """The orders as the kernel's ascending int64 array (cached: no allocation per frame)."""
+    orders = np.asarray(sorted(int(n) for n in angular_orders), dtype=np.int64)
+    if np.any(orders < 1):
+        raise ValueError(f"angular orders must be positive integers, got {angular_orders!r}")
+    return orders
+
+
+def _per_pixel(angular: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """The angular sums divided by their bins' pixel counts (0 where a bin is empty)."""
+    n = counts[: angular.shape[1]]
+    return np.divide(angular, n, out=np.zeros_like(angular), where=n > 0)

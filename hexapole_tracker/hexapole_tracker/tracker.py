@@ -55,6 +55,11 @@ class TrackerConfig:
     max_z_chi2: float | None = None  # radius-vector misfit per bin against the z model
     threshold_scale: float = 1.0  # multiplies the z model's thresholds
     weight_by_calibrated_spread: bool = False  # z fit: down-weight bins the calibration found spread (ZModel.match, docs/tracking.md)
+    # Angular structure (docs/tracking.md "Angular structure"): a calibration measures the amplitudes of these angular
+    # orders of the bead's image within this radius, and the z match predicts each frame's inner bins for its own sampling
+    # of the directions. Used when calibrating; a tracker with a z model uses the model's. (): none.
+    angular_orders: tuple = (2, 4, 8)
+    angular_radius_px: float = 10.0
     max_iterations: int = 8  # lateral Gauss-Newton steps at most
     first_step_half_width_px: float = 24.0  # the first lateral step uses the 49 x 49 pixels about the coarse estimate
     lateral_half_width_px: float = 32.0  # the next ones the 65 x 65 pixels about the centre (inner rings; docs/tracking.md)
@@ -74,6 +79,12 @@ class TrackerConfig:
             value = getattr(self, name)
             if value is not None and not (np.isfinite(value) and value > 0):
                 raise ValueError(f"TrackerConfig.{name} must be None (the z model's) or finite and positive, got {value!r}")
+        orders = tuple(self.angular_orders)
+        if any(int(n) != n or n < 1 for n in orders) or len(set(orders)) != len(orders):
+            raise ValueError(f"TrackerConfig.angular_orders must be distinct positive integers, got {self.angular_orders!r}")
+        object.__setattr__(self, "angular_orders", tuple(sorted(int(n) for n in orders)))
+        if not (np.isfinite(self.angular_radius_px) and self.angular_radius_px >= 0):
+            raise ValueError(f"TrackerConfig.angular_radius_px must be finite and non-negative, got {self.angular_radius_px!r}")
         if int(self.max_iterations) < 1:
             raise ValueError(f"TrackerConfig.max_iterations must be at least 1, got {self.max_iterations!r}")
         if int(self.min_bead_bins) < 1:
@@ -157,6 +168,10 @@ class Tracker:
             if problems:
                 raise ValueError("z model does not match the tracker: " + "; ".join(problems))
         self.z_model = z_model
+        if z_model is None:  # calibrating: the config's angular orders within its radius (bins up to radius / bin width)
+            self.angular = (config.angular_orders, int(config.angular_radius_px / config.bin_width_px) + 1 if config.angular_orders else 0)
+        else:  # the model's (none for a model without angular structure)
+            self.angular = (z_model.angular_orders, z_model.angular_bins)
         if config.max_lateral_chi2 is not None:
             self._max_lateral_chi2_any = float(config.max_lateral_chi2)
         elif z_model is not None:
@@ -166,6 +181,11 @@ class Tracker:
         # A pixel at or above this is saturated; an integer of the frame's dtype, so that the comparison needs no cast.
         self._saturated_adu = config.dtype(min(math.ceil(config.saturation_adu), 2**config.bit_depth - 1))
 
+    def photoelectrons(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+        """(image, binned, saturated) of a frame of the right encoding and size: radial_kernels.photoelectrons with this camera."""
+        c = self.config
+        return radial_kernels.photoelectrons(frame, c.gain_e_per_adu, c.offset_adu * c.gain_e_per_adu, self._saturated_adu)
+
     def lateral(self, frame) -> LateralResult | TrackResult:
         """Checks and the lateral centre; a TrackResult (LOST) when the frame is unusable."""
         c = self.config
@@ -173,8 +193,7 @@ class Tracker:
             return lost(f"wrong encoding: expected {c.encoding} ({np.dtype(c.dtype).name})")
         if frame.shape != (int(c.roi_px[0]), int(c.roi_px[1])):
             return lost(f"wrong size {getattr(frame, 'shape', None)}, expected {tuple(c.roi_px)}")
-        image, binned, saturated = radial_kernels.photoelectrons(frame, c.gain_e_per_adu, c.offset_adu * c.gain_e_per_adu,
-                                                                 self._saturated_adu)
+        image, binned, saturated = self.photoelectrons(frame)
         if saturated > c.max_saturated_fraction * frame.size:
             return lost("saturated pixels")
         rows, cols = frame.shape
@@ -189,7 +208,8 @@ class Tracker:
         if start is None:
             return lost("no bead")
         fit = refine_symmetric(image.ravel(), self.profiler, start, c.extra_variance_e2, c.max_iterations,
-                               first_window_px=c.first_step_half_width_px, window_px=c.lateral_half_width_px)
+                               first_window_px=c.first_step_half_width_px, window_px=c.lateral_half_width_px,
+                               angular_orders=self.angular[0], angular_bins=self.angular[1])
         row, col = fit.centre_rc
         m = c.edge_margin_px
         values = dict(lateral_chi2=fit.chi2, centre_rc=fit.centre_rc)
@@ -218,7 +238,8 @@ class Tracker:
         if self.z_model is None:
             raise RuntimeError("Tracker.track needs a z model (Tracker.lateral works without)")
         fit = lateral.fit
-        match = self.z_model.match(fit.profile, fit.counts, self.config.extra_variance_e2, self.config.weight_by_calibrated_spread)
+        match = self.z_model.match(fit.profile, fit.counts, self.config.extra_variance_e2, self.config.weight_by_calibrated_spread,
+                                   fit.angular)
         p = self.config.pixel_size_m
         values = dict(lateral_chi2=fit.chi2, z_chi2=match.chi2, brightness=match.scale, centre_rc=fit.centre_rc,
                       sigma_x_m=fit.sigma_rc[1] * p, sigma_y_m=fit.sigma_rc[0] * p)

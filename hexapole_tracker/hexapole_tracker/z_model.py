@@ -88,12 +88,18 @@ class ZModel:
         max_z_chi2=None,
         residual_statistics: dict | None = None,
         bin_variance_e2=None,
+        angular_orders: tuple = (),
+        angular_e=None,
     ) -> None:
         """max_lateral_chi2, max_z_chi2: acceptance thresholds per knot (arrays like z_m) or one number for
         all; None: the fixed limits of format 1. residual_statistics: RESIDUAL_STATISTICS arrays measured by the
         calibration. bin_variance_e2 (knots, bins): variance of a frame's radius vector per bin beyond its shot
         noise (the spread between calibration frames: sub-pixel phase, non-radial structure; and the model's own
-        noise), added to the shot noise in the misfit (chi2) of the z match, not in its weights; None: none."""
+        noise), added to the shot noise in the misfit (chi2) of the z match, not in its weights; None: none.
+        angular_orders, angular_e (knots, 2 len(angular_orders), inner bins): the angular structure of the bead's
+        image in the first inner bins, the amplitudes (e-) of cos n t and sin n t per order n (calibration.py,
+        docs/tracking.md "Angular structure"); profiles_e are then the radius vectors of a uniform sampling of the
+        directions, and a frame's match adds the amplitudes times its own sampling of them. None: no angular structure."""
         z = np.asarray(z_m, dtype=float)
         profiles = np.asarray(profiles_e, dtype=float)
         valid = np.asarray(valid, dtype=bool)
@@ -128,6 +134,29 @@ class ZModel:
                 raise ValueError(f"z model: bin_variance_e2 must be finite, >= 0 and of shape {profiles.shape}, got {bv.shape}")
             self.bin_variance_e2 = bv
             self._bin_variance = np.ascontiguousarray(bv[:, valid])
+        self.angular_orders = tuple(int(n) for n in angular_orders)
+        if angular_e is None or not self.angular_orders:
+            self.angular_orders, self.angular_e = (), None
+            inner = np.zeros(0, dtype=np.intp)
+            angular_knots = np.zeros((z.size, 0, 0))
+        else:
+            ae = np.asarray(angular_e, dtype=float)
+            if (ae.ndim != 3 or ae.shape[0] != z.size or ae.shape[1] != 2 * len(self.angular_orders)
+                    or not 0 < ae.shape[2] <= valid.size or not np.all(np.isfinite(ae))):
+                raise ValueError(f"z model: angular_e must be finite, of shape ({z.size}, {2 * len(self.angular_orders)}, inner bins), "
+                                 f"got {ae.shape}")
+            if sorted(set(self.angular_orders)) != list(self.angular_orders) or self.angular_orders[0] < 1:
+                raise ValueError(f"z model: angular_orders must be increasing positive integers, got {angular_orders!r}")
+            self.angular_e = ae
+            inner = np.flatnonzero(valid[: ae.shape[2]])  # the valid inner bins: the first inner.size of the valid bins
+            angular_knots = ae[:, :, inner]
+        self.angular_bins = 0 if self.angular_e is None else int(self.angular_e.shape[2])
+        self._inner = inner
+        # Cubic per segment of the angular amplitudes, (K - 1, 4, J, inner valid bins); empty without angular structure.
+        self._angular_coefficients = np.ascontiguousarray(
+            CubicSpline(z, angular_knots, axis=0, bc_type="not-a-knot").c.transpose(1, 0, 2, 3) if inner.size
+            else np.zeros((z.size - 1, 4, angular_knots.shape[1], 0)))
+        self._no_angular = np.zeros((self._angular_coefficients.shape[2], 0))
         self._spacing = float(np.diff(z).min())
         self._knot_list = z.tolist()
         self._bins = np.flatnonzero(valid)
@@ -161,16 +190,24 @@ class ZModel:
     def range_m(self) -> tuple[float, float]:
         return float(self.z_m[0]), float(self.z_m[-1])
 
-    def evaluate(self, z: float) -> tuple[np.ndarray, np.ndarray]:
-        """S(z) and dS/dz on the valid bins (those of np.flatnonzero(valid))."""
-        k = min(max(bisect.bisect_right(self._knot_list, z) - 1, 0), len(self._knot_list) - 2)  # segment
-        t = z - self._knot_list[k]
-        powers = np.array([[t**3, t * t, t, 1.0], [3 * t * t, 2 * t, 1.0, 0.0]])  # value, d/dz
-        s, ds = powers @ self._coefficients[k]
-        return s, ds
+    def evaluate(self, z: float, angular: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """S(z) and dS/dz on the valid bins (those of np.flatnonzero(valid)); with a frame's angular sampling
+        (RadialProfiler.radius_vector, angular_orders and angular_bins of this model) the prediction for that frame."""
+        return _model_at(self._coefficients, self._angular_coefficients, self._frame_angular(angular), self.z_m, float(z))
 
-    def match(self, profile_e: np.ndarray, counts: np.ndarray, extra_variance_e2: float, weight_spread: bool = False) -> ZMatch:
+    def _frame_angular(self, angular: np.ndarray | None) -> np.ndarray:
+        """A frame's angular sampling on this model's valid inner bins, (J, inner valid bins); empty when either has none."""
+        if angular is None or self.angular_e is None or angular.shape != self.angular_e.shape[1:]:
+            return self._no_angular
+        return np.ascontiguousarray(angular[:, self._inner])
+
+    def match(self, profile_e: np.ndarray, counts: np.ndarray, extra_variance_e2: float, weight_spread: bool = False,
+              angular: np.ndarray | None = None) -> ZMatch:
         """Weighted least-squares z of one radius vector (same bins as the model).
+
+        angular: the frame's angular sampling of the inner bins (SymmetricFit.angular); with a model that has
+        angular structure the refinement matches the prediction for that sampling (the grid search over the knots,
+        which only picks the start, the uniform sampling's).
 
         weight_spread: bins whose calibrated spread (bin_variance_e2) exceeds SPREAD_WEIGHT_RATIO times the frame's
         shot noise are weighted by 1 / (shot + spread) instead of 1 / shot (docs/tracking.md, "Foreign images")."""
@@ -198,9 +235,10 @@ class ZModel:
             if left + right > 0:
                 z += 0.5 * (left - right) / (left + right) * (0.5 * (self._knot_list[k + 1] - self._knot_list[k - 1]))
         lo, hi = self.range_m
-        z, scale, sigma_z = _newton_z(p, w, self._coefficients, self.z_m, z, scale, lo, hi, self._spacing,
-                                      self.newton_iterations, self.tolerance_m)
-        residual = p - scale * self.evaluate(z)[0]
+        g = self._frame_angular(angular)
+        z, scale, sigma_z = _newton_z(p, w, self._coefficients, self._angular_coefficients, g, self.z_m, z, scale, lo, hi,
+                                      self._spacing, self.newton_iterations, self.tolerance_m)
+        residual = p - scale * _model_at(self._coefficients, self._angular_coefficients, g, self.z_m, z)[0]
         if self._bin_variance is not None:  # misfit against the shot noise plus the spread the calibration measured at this z
             w = np.where(use, 1.0 / (shot + self._bin_variance[self.knot_index(z)]), 0.0)
         chi2 = float(residual * w @ residual / max(n - 2, 1))
@@ -224,6 +262,7 @@ class ZModel:
             max_lateral_chi2=self.max_lateral_chi2,
             max_z_chi2=self.max_z_chi2,
             **({} if self.bin_variance_e2 is None else {"bin_variance_e2": self.bin_variance_e2}),
+            **({} if self.angular_e is None else {"angular_orders": np.array(self.angular_orders), "angular_e": self.angular_e}),
             **{f"residual_{key}": values for key, values in self.residual_statistics.items()},
         )
 
@@ -234,7 +273,7 @@ class ZModel:
         return ZModel(self.z_m, self.profiles_e, self.valid, self.bin_width_px, self.pixel_size_m, self.roi_px,
                       self.newton_iterations, self.tolerance_m, pick(max_lateral_chi2, self.max_lateral_chi2),
                       pick(max_z_chi2, self.max_z_chi2), pick(residual_statistics, self.residual_statistics),
-                      pick(bin_variance_e2, self.bin_variance_e2))
+                      pick(bin_variance_e2, self.bin_variance_e2), self.angular_orders, self.angular_e)
 
     @classmethod
     def load(cls, path) -> "ZModel":
@@ -264,7 +303,8 @@ class ZModel:
             raise ValueError(f"z model {path}: format version {version} without its thresholds {missing}")
         thresholds = dict(max_lateral_chi2=fields["max_lateral_chi2"], max_z_chi2=fields["max_z_chi2"],
                           residual_statistics={key[len("residual_"):]: fields[key] for key in fields if key.startswith("residual_")},
-                          bin_variance_e2=fields.get("bin_variance_e2"))
+                          bin_variance_e2=fields.get("bin_variance_e2"),
+                          angular_orders=tuple(int(n) for n in fields.get("angular_orders", ())), angular_e=fields.get("angular_e"))
         try:
             return cls(fields["z_m"], fields["profiles_e"], fields["valid"], float(fields["bin_width_px"]),
                        float(fields["pixel_size_m"]), (int(roi[0]), int(roi[1])), **thresholds)
@@ -279,9 +319,31 @@ def read_metadata(path) -> dict:
 
 
 @njit(cache=True, nogil=True)
-def _newton_z(p, w, coefficients, knots_z, z, scale, lo, hi, spacing, iterations, tolerance_m):
+def _model_at(coefficients, angular_coefficients, g, knots_z, z):
+    """(S(z), dS/dz) on the valid bins, the first g.shape[1] with the angular term of the frame's sampling g (_newton_z's model)."""
+    k = min(max(np.searchsorted(knots_z, z, side="right") - 1, 0), knots_z.size - 2)
+    t = z - knots_z[k]
+    c = coefficients[k]
+    h = angular_coefficients[k]
+    n = c.shape[1]
+    s = np.empty(n)
+    ds = np.empty(n)
+    for b in range(n):
+        s[b] = ((c[0, b] * t + c[1, b]) * t + c[2, b]) * t + c[3, b]
+        ds[b] = (3.0 * c[0, b] * t + 2.0 * c[1, b]) * t + c[2, b]
+        if b < g.shape[1]:
+            for j in range(g.shape[0]):
+                s[b] += g[j, b] * (((h[0, j, b] * t + h[1, j, b]) * t + h[2, j, b]) * t + h[3, j, b])
+                ds[b] += g[j, b] * ((3.0 * h[0, j, b] * t + 2.0 * h[1, j, b]) * t + h[2, j, b])
+    return s, ds
+
+
+@njit(cache=True, nogil=True)
+def _newton_z(p, w, coefficients, angular_coefficients, g, knots_z, z, scale, lo, hi, spacing, iterations, tolerance_m):
     """Gauss-Newton on (A, z) of min sum_b w_b (p_b - A S_b(z))^2 from (scale, z) (ZModel.match; compiled: a few
     passes over the bins instead of a dozen numpy calls per step). coefficients (K - 1, 4, V): the spline per segment.
+    The first g.shape[1] bins' S_b(z) gain sum_j g[j, b] H_jb(z), H the angular amplitudes' spline (angular_coefficients,
+    (K - 1, 4, J, g.shape[1])): the prediction for the frame's angular sampling g.
     Steps in z are limited to +-spacing, z to [lo, hi]; stops after a z step below tolerance_m. Returns (z, A, sigma_z)."""
     sigma_z = np.nan
     segments = knots_z.size - 1
@@ -289,10 +351,15 @@ def _newton_z(p, w, coefficients, knots_z, z, scale, lo, hi, spacing, iterations
         k = min(max(np.searchsorted(knots_z, z, side="right") - 1, 0), segments - 1)
         t = z - knots_z[k]
         c = coefficients[k]
+        h = angular_coefficients[k]
         a11 = a12 = a22 = b1 = b2 = 0.0
         for b in range(p.size):
             s = ((c[0, b] * t + c[1, b]) * t + c[2, b]) * t + c[3, b]
             ds = (3.0 * c[0, b] * t + 2.0 * c[1, b]) * t + c[2, b]
+            if b < g.shape[1]:
+                for j in range(g.shape[0]):
+                    s += g[j, b] * (((h[0, j, b] * t + h[1, j, b]) * t + h[2, j, b]) * t + h[3, j, b])
+                    ds += g[j, b] * ((3.0 * h[0, j, b] * t + 2.0 * h[1, j, b]) * t + h[2, j, b])
             r = p[b] - scale * s
             j2 = scale * ds
             ws, wj2 = w[b] * s, w[b] * j2
