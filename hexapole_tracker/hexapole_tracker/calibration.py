@@ -34,6 +34,7 @@ import numpy as np
 from scipy.ndimage import uniform_filter1d
 
 from .centroid import CLIP_SIGMA
+from .non_radial_mask import MASK_FRAME_FRACTION
 from .tracker import LateralResult, Tracker
 from .z_model import ZModel
 
@@ -66,6 +67,7 @@ class CalibrationStep:
     angular_scatter: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 0)))  # (bins, J, J)
     angular_cross: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (bins, J)
     angular_sums: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (J, bins): the frames' angular sampling times their counts
+    masked_frames: int = 0  # frames used that had pixels masked as not the bead (non_radial_mask)
 
 
 def calibration_step(tracker: Tracker, frames: Iterable[np.ndarray], min_frames: int = 10,
@@ -79,8 +81,10 @@ def calibration_step(tracker: Tracker, frames: Iterable[np.ndarray], min_frames:
         if isinstance(lateral, LateralResult):
             laterals.append(lateral)
             if bins:
-                moments.append(tracker.profiler.angular_moments(tracker.photoelectrons(frame)[0], lateral.fit.centre_rc, CLIP_SIGMA,
-                                                                extra, orders, bins))
+                image = tracker.photoelectrons(frame)[0]
+                if lateral.mask is not None:
+                    image[lateral.mask] = np.nan  # the pixels the fit left out (non_radial_mask)
+                moments.append(tracker.profiler.angular_moments(image, lateral.fit.centre_rc, CLIP_SIGMA, extra, orders, bins))
         else:
             reasons.add(lateral.reason)
     chi2 = np.array([lr.fit.chi2 for lr in laterals])
@@ -106,7 +110,8 @@ def calibration_step(tracker: Tracker, frames: Iterable[np.ndarray], min_frames:
     samples = [(lr.fit.profile.astype(np.float32), lr.fit.counts.astype(np.float32), lr.fit.angular.astype(np.float32))
                for lr in laterals[::stride][:STATISTICS_FRAMES_PER_STEP]]
     step = CalibrationStep(np.divide(sums, counts, out=np.zeros(n_bins), where=counts > 0), counts,
-                           np.array([lr.fit.chi2 for lr in laterals]), samples, dropped)
+                           np.array([lr.fit.chi2 for lr in laterals]), samples, dropped,
+                           masked_frames=sum(lr.masked_px > 0 for lr in laterals))
     if moments:
         step.angular_scatter = sum(m[0] for m in moments)
         step.angular_cross = sum(m[1] for m in moments)
@@ -136,8 +141,11 @@ def z_model_from_steps(tracker: Tracker, z_m: Sequence[float], steps: Sequence[C
         amplitudes = np.array([angular_amplitudes(s) for s in steps])
         for vector, a, s in zip(vectors, amplitudes, steps):  # the radius vector of a uniform sampling of the directions
             mean_sampling = np.divide(s.angular_sums, s.counts[:bins], out=np.zeros_like(s.angular_sums), where=s.counts[:bins] > 0)
-            vector[:bins] -= np.einsum("jb,jb->b", a, mean_sampling)
-    model = z_model_from_vectors(tracker, z_m, vectors, [s.counts for s in steps], orders if amplitudes is not None else (), amplitudes)
+            # (at most half of a bin's value: a dark bin next to the centre stays positive)
+            vector[:bins] = np.maximum(vector[:bins] - np.einsum("jb,jb->b", a, mean_sampling), 0.5 * vector[:bins])
+    masked = sum(s.masked_frames for s in steps) / max(sum(s.lateral_chi2.size for s in steps), 1)
+    model = z_model_from_vectors(tracker, z_m, vectors, [s.counts for s in steps], orders if amplitudes is not None else (), amplitudes,
+                                 tracker.mask_sigma if masked >= MASK_FRAME_FRACTION else 0.0)
     return acceptance_thresholds(model, tracker, steps)
 
 
@@ -157,15 +165,16 @@ def angular_amplitudes(step: CalibrationStep) -> np.ndarray:
 
 
 def z_model_from_vectors(tracker: Tracker, z_m: Sequence[float], vectors: Sequence[np.ndarray], counts: Sequence[np.ndarray],
-                         angular_orders: tuple = (), angular_e=None) -> ZModel:
+                         angular_orders: tuple = (), angular_e=None, mask_sigma: float = 0.0) -> ZModel:
     """The z model from one averaged radius vector and its counts per stage position z_m (increasing), thresholds not yet measured;
-    angular_orders and angular_e: its angular structure (ZModel)."""
+    angular_orders and angular_e: its angular structure, mask_sigma its masking (ZModel)."""
     counts = np.array(counts)
     if len(vectors) != len(z_m):
         raise ValueError(f"calibration: {len(vectors)} frame stacks for {len(z_m)} z positions")
     valid = np.all(counts >= 1.0, axis=0)
     c = tracker.config
-    return ZModel(z_m, np.array(vectors), valid, c.bin_width_px, c.pixel_size_m, c.roi_px, angular_orders=angular_orders, angular_e=angular_e)
+    return ZModel(z_m, np.array(vectors), valid, c.bin_width_px, c.pixel_size_m, c.roi_px, angular_orders=angular_orders, angular_e=angular_e,
+                  mask_sigma=mask_sigma)
 
 
 def _neighbourhood_max(values: np.ndarray) -> np.ndarray:

@@ -42,9 +42,11 @@ def _splat(image, r0, r1, c0, c1, centre_r, centre_c, h, n_bins, scaled):
         for col in range(c0, c1):
             s = min(max(line[col - c0], lo), hi)
             line[col - c0] = s
+            v = float(image[row, col])
+            if v != v:  # a masked pixel (NaN) counts for nothing
+                continue
             i = int(s)
             f = s - i
-            v = float(image[row, col])
             fv = f * v
             sums[i] += v - fv
             sums[i + 1] += fv
@@ -74,12 +76,13 @@ def symmetric_step(image, r0, r1, c0, c1, centre_r, centre_c, h, n_bins, extra_v
     onto each pixel with its slope; weights 1 / (max(model, 0) + extra_variance_e2), Huber-limited at
     robust_k noise stds when robust_k > 0. Returns (a11, a12, a22, b1, b2, misfit, pixels): the
     normal equations of the centre (row, col) (A (d_row, d_col) = -b) and the sum of weighted
-    squared residuals."""
+    squared residuals, and the number of pixels used (a NaN pixel is masked: left out of everything)."""
     scaled = np.empty((r1 - r0, c1 - c0))
     values, _ = _splat(image, r0, r1, c0, c1, centre_r, centre_c, h, n_bins, scaled)
     k2 = robust_k * robust_k
     q_factor = 1.0 / (h * h)  # slope / r = (step / h) / (s h)
     a11 = a12 = a22 = b1 = b2 = misfit = 0.0
+    masked = 0
     for row in range(r0, r1):
         dy = row - centre_r
         line = scaled[row - r0]
@@ -90,8 +93,12 @@ def symmetric_step(image, r0, r1, c0, c1, centre_r, centre_c, h, n_bins, extra_v
             i = int(s)
             step = values[i + 1] - values[i]
             model = values[i] + (s - i) * step
+            v = float(image[row, col])
+            if v != v:  # a masked pixel
+                masked += 1
+                continue
             weight = 1.0 / (max(model, 0.0) + extra_variance_e2)
-            residual = float(image[row, col]) - model
+            residual = v - model
             z2 = residual * residual * weight
             if robust_k > 0.0 and z2 > k2:
                 weight *= robust_k / math.sqrt(z2)
@@ -109,7 +116,7 @@ def symmetric_step(image, r0, r1, c0, c1, centre_r, centre_c, h, n_bins, extra_v
         a22 += s_wxx
         b1 += s_r * dy
         b2 += s_rx
-    return a11, a12, a22, b1, b2, misfit, (r1 - r0) * (c1 - c0)
+    return a11, a12, a22, b1, b2, misfit, (r1 - r0) * (c1 - c0) - masked
 
 
 @njit(cache=CACHE, nogil=True)
@@ -174,7 +181,7 @@ def _angular_sums(image, index, centre_r, centre_c, h, orders, n_inner, values, 
 def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_variance_e2, orders, n_inner, moments):
     """(values, counts, angular, ff, vf) over the whole image about (centre_r, centre_c) px, each pixel in the bin round(r / h).
 
-    clip_sigma > 0: one pass of sigma clipping, pixels beyond clip_sigma * sqrt(max(value, 0) +
+    NaN pixels are masked: in no bin. clip_sigma > 0: one pass of sigma clipping, pixels beyond clip_sigma * sqrt(max(value, 0) +
     extra_variance_e2) of their bin's mean left out and the bins recomputed (RadialProfiler.radius_vector).
     angular (2 len(orders), n_inner): the sums over each of the first n_inner bins' pixels (those kept) of
     cos n t, sin n t for every n of orders (t: the pixel's direction from the centre); divided by the counts
@@ -201,6 +208,8 @@ def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_varian
             i = min(int(math.sqrt(dy2 + dx * dx) + 0.5), top)
             index[row, col] = i
             v = float(image[row, col])
+            if v != v:  # a masked pixel (NaN): in no bin, and left out by the clipping pass's comparison too
+                continue
             sums[i] += v
             counts[i] += 1.0
             lowest[i] = min(lowest[i], v)
@@ -240,6 +249,29 @@ def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_varian
         if kept_counts[b] > 0:
             kept[b] = kept_sums[b] / kept_counts[b]
     return kept, kept_counts, angular, ff, vf
+
+
+@njit(cache=CACHE, nogil=True)
+def normalised_residual(image, centre_r, centre_c, h, values, counts, extra_variance_e2):
+    """(image - model) / sqrt(max(model, 0) + extra_variance_e2) per pixel (float32), the model the radius vector
+    (values, counts) about (centre_r, centre_c) px interpolated linearly between its bin centres (an empty bin
+    takes its neighbour's value): the image's departure from one radially symmetric bead in shot-noise stds."""
+    rows, cols = image.shape
+    out = np.empty((rows, cols), dtype=np.float32)
+    top = values.size - 2
+    inv_h = 1.0 / h
+    for row in range(rows):
+        dy = (row - centre_r) * inv_h
+        for col in range(cols):
+            dx = (col - centre_c) * inv_h
+            s = min(math.sqrt(dy * dy + dx * dx), top)
+            i = int(s)
+            f = s - i
+            low = values[i] if counts[i] > 0 else values[i + 1]
+            high = values[i + 1] if counts[i + 1] > 0 else low
+            model = low + f * (high - low)
+            out[row, col] = (float(image[row, col]) - model) / math.sqrt(max(model, 0.0) + extra_variance_e2)
+    return out
 
 
 @njit(cache=CACHE, nogil=True)

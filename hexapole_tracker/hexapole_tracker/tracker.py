@@ -21,6 +21,7 @@ import numpy as np
 from .centroid import SymmetricFit, coarse_centre, refine_symmetric
 from hexapole_common.sensor_geometry import SensorGeometry
 from . import radial_kernels
+from .non_radial_mask import DEFAULT_MASK_SIGMA, MAX_MASKED_FRACTION, non_radial_mask
 from .radial_profile import RadialProfiler
 from .z_model import ZModel
 
@@ -60,6 +61,11 @@ class TrackerConfig:
     # of the directions. Used when calibrating; a tracker with a z model uses the model's. (): none.
     angular_orders: tuple = (2, 4, 8)
     angular_radius_px: float = 10.0
+    # Masking what is not the bead (docs/tracking.md; non_radial_mask.py): pixels where the departure from the symmetric
+    # bead, averaged over mask_box_px x mask_box_px, exceeds mask_sigma stds of that average are left out and the frame
+    # refitted. None: the z model's (its calibration's choice: 6 where most calibration frames needed it, else 0); 0: never.
+    mask_sigma: float | None = None
+    mask_box_px: int = 5
     max_iterations: int = 8  # lateral Gauss-Newton steps at most
     first_step_half_width_px: float = 24.0  # the first lateral step uses the 49 x 49 pixels about the coarse estimate
     lateral_half_width_px: float = 32.0  # the next ones the 65 x 65 pixels about the centre (inner rings; docs/tracking.md)
@@ -85,6 +91,10 @@ class TrackerConfig:
         object.__setattr__(self, "angular_orders", tuple(sorted(int(n) for n in orders)))
         if not (np.isfinite(self.angular_radius_px) and self.angular_radius_px >= 0):
             raise ValueError(f"TrackerConfig.angular_radius_px must be finite and non-negative, got {self.angular_radius_px!r}")
+        if self.mask_sigma is not None and not (np.isfinite(self.mask_sigma) and self.mask_sigma >= 0):
+            raise ValueError(f"TrackerConfig.mask_sigma must be None (the z model's), 0 (off) or positive, got {self.mask_sigma!r}")
+        if int(self.mask_box_px) != self.mask_box_px or not 1 <= self.mask_box_px <= 31:
+            raise ValueError(f"TrackerConfig.mask_box_px must be an integer in [1, 31], got {self.mask_box_px!r}")
         if int(self.max_iterations) < 1:
             raise ValueError(f"TrackerConfig.max_iterations must be at least 1, got {self.max_iterations!r}")
         if int(self.min_bead_bins) < 1:
@@ -126,6 +136,7 @@ class TrackResult:
     sigma_x_m: float = float("nan")  # 1-sigma uncertainty of this frame's x, y, z from the fits' normal equations, m
     sigma_y_m: float = float("nan")
     sigma_z_m: float = float("nan")
+    masked_px: int = 0  # pixels left out as not the bead (non_radial_mask)
 
 
 @dataclass(frozen=True)
@@ -133,6 +144,8 @@ class LateralResult:
     fit: SymmetricFit
     x_m: float
     y_m: float
+    masked_px: int = 0  # pixels left out as not the bead (non_radial_mask)
+    mask: np.ndarray | None = None  # those pixels (rows, cols), None: none
 
 
 def lost(reason: str, **values) -> TrackResult:
@@ -172,6 +185,10 @@ class Tracker:
             self.angular = (config.angular_orders, int(config.angular_radius_px / config.bin_width_px) + 1 if config.angular_orders else 0)
         else:  # the model's (none for a model without angular structure)
             self.angular = (z_model.angular_orders, z_model.angular_bins)
+        if config.mask_sigma is not None:
+            self.mask_sigma = float(config.mask_sigma)
+        else:  # calibrating: the default threshold; tracking: the calibration's choice
+            self.mask_sigma = DEFAULT_MASK_SIGMA if z_model is None else z_model.mask_sigma
         if config.max_lateral_chi2 is not None:
             self._max_lateral_chi2_any = float(config.max_lateral_chi2)
         elif z_model is not None:
@@ -215,13 +232,28 @@ class Tracker:
         values = dict(lateral_chi2=fit.chi2, centre_rc=fit.centre_rc)
         if not fit.converged or not (math.isfinite(row) and math.isfinite(col)):
             return lost("lateral fit did not converge", **values)
+        masked_px, mask = 0, None
+        if self.mask_sigma > 0:
+            mask = non_radial_mask(image, fit, c.bin_width_px, c.extra_variance_e2, self.mask_sigma, int(c.mask_box_px))
+            if mask is not None:
+                masked_px = int(np.count_nonzero(mask))
+                values["masked_px"] = masked_px
+                if masked_px > MAX_MASKED_FRACTION * mask.size:
+                    return lost(f"not one symmetric bead ({masked_px} of {mask.size} pixels masked)", **values)
+                image[mask] = np.nan  # left out of the refit and the radius vector (radial_kernels)
+                fit = refine_symmetric(image.ravel(), self.profiler, fit.centre_rc, c.extra_variance_e2, c.max_iterations,
+                                       window_px=c.lateral_half_width_px, angular_orders=self.angular[0], angular_bins=self.angular[1])
+                row, col = fit.centre_rc
+                values.update(lateral_chi2=fit.chi2, centre_rc=fit.centre_rc)
+                if not fit.converged or not (math.isfinite(row) and math.isfinite(col)):
+                    return lost("lateral fit did not converge (masked)", **values)
         if not (m <= row <= rows - 1 - m and m <= col <= cols - 1 - m):
             return lost("bead at the edge of the ROI", **values)
         if not fit.chi2 <= self._max_lateral_chi2_any:
             return lost(f"not one symmetric bead (lateral chi2 {fit.chi2:.2f} > {self._max_lateral_chi2_any:.2f})", **values)
         x = (col - (cols - 1) / 2) * c.pixel_size_m
         y = (row - (rows - 1) / 2) * c.pixel_size_m
-        return LateralResult(fit, x, y)
+        return LateralResult(fit, x, y, masked_px, mask)
 
     def thresholds_at(self, z_m: float) -> tuple[float, float]:
         """(max lateral chi2, max z chi2) applied to a frame at z_m: the config's fixed values, else the z model's times threshold_scale."""
@@ -242,7 +274,7 @@ class Tracker:
                                    fit.angular)
         p = self.config.pixel_size_m
         values = dict(lateral_chi2=fit.chi2, z_chi2=match.chi2, brightness=match.scale, centre_rc=fit.centre_rc,
-                      sigma_x_m=fit.sigma_rc[1] * p, sigma_y_m=fit.sigma_rc[0] * p)
+                      sigma_x_m=fit.sigma_rc[1] * p, sigma_y_m=fit.sigma_rc[0] * p, masked_px=lateral.masked_px)
         if not match.in_range:
             return TrackResult(TrackStatus.OUT_OF_RANGE, lateral.x_m, lateral.y_m, reason="outside the calibrated z range", **values)
         max_lateral, max_z = self.thresholds_at(match.z_m)

@@ -87,6 +87,8 @@ DEFAULTS = {
     "max_z_chi2": 0.0,
     "threshold_scale": 1.0,
     "weight_by_calibrated_spread": False,
+    "mask_sigma": -1.0,
+    "mask_box_px": TrackerConfig().mask_box_px,
     **{name: getattr(TrackerConfig(), name) for name in FRAME_CHECKS},  # TrackerConfig's defaults, defined there
 }
 DESCRIPTIONS = {
@@ -108,6 +110,10 @@ DESCRIPTIONS = {
     "threshold_scale": "multiplies the z model's thresholds (1: as calibrated)",
     "weight_by_calibrated_spread": "z fit: down-weight the bins the calibration found spread (images with non-radial structure; "
                                    "costs precision on a radially symmetric bead)",
+    "mask_sigma": "leave out the pixels where the frame's departure from one symmetric bead, averaged over mask_box_px x mask_box_px, "
+                  "exceeds this many stds of that average (dust, hot pixels, a second bead), and refit; negative: the z model's "
+                  "(its calibration's choice), 0: never; docs/tracking.md 'Masking what is not the bead'",
+    "mask_box_px": "side of that average, pixels",
     "min_background_e": "LOST ('too dark') when the median of the frame's 4 x 4 blocks is below this, photoelectrons",
     "max_saturated_fraction": "LOST ('saturated pixels') when more than this fraction of the pixels is at the full well (0: any)",
     "detection_sigma": "a 4 x 4 block is part of a bead when it differs from the background by this many noise stds",
@@ -141,7 +147,9 @@ def acceptance_thresholds(params: dict) -> dict:
     fixed = {name: float(params[name]) if float(params[name]) > 0 else None for name in ("max_lateral_chi2", "max_z_chi2")}
     checks = {name: type(DEFAULTS[name])(params[name]) for name in FRAME_CHECKS}
     return {**fixed, "threshold_scale": float(params["threshold_scale"]),
-            "weight_by_calibrated_spread": bool(params["weight_by_calibrated_spread"]), **checks}
+            "weight_by_calibrated_spread": bool(params["weight_by_calibrated_spread"]),
+            "mask_sigma": float(params["mask_sigma"]) if float(params["mask_sigma"]) >= 0 else None,
+            "mask_box_px": int(params["mask_box_px"]), **checks}
 
 
 def image_to_array(msg: Image, expected_encoding: str) -> np.ndarray | None:

@@ -90,6 +90,7 @@ class ZModel:
         bin_variance_e2=None,
         angular_orders: tuple = (),
         angular_e=None,
+        mask_sigma: float = 0.0,
     ) -> None:
         """max_lateral_chi2, max_z_chi2: acceptance thresholds per knot (arrays like z_m) or one number for
         all; None: the fixed limits of format 1. residual_statistics: RESIDUAL_STATISTICS arrays measured by the
@@ -99,7 +100,8 @@ class ZModel:
         angular_orders, angular_e (knots, 2 len(angular_orders), inner bins): the angular structure of the bead's
         image in the first inner bins, the amplitudes (e-) of cos n t and sin n t per order n (calibration.py,
         docs/tracking.md "Angular structure"); profiles_e are then the radius vectors of a uniform sampling of the
-        directions, and a frame's match adds the amplitudes times its own sampling of them. None: no angular structure."""
+        directions, and a frame's match adds the amplitudes times its own sampling of them. None: no angular structure.
+        mask_sigma: the threshold of non_radial_mask the calibration chose (0: its frames did not need it)."""
         z = np.asarray(z_m, dtype=float)
         profiles = np.asarray(profiles_e, dtype=float)
         valid = np.asarray(valid, dtype=bool)
@@ -134,6 +136,9 @@ class ZModel:
                 raise ValueError(f"z model: bin_variance_e2 must be finite, >= 0 and of shape {profiles.shape}, got {bv.shape}")
             self.bin_variance_e2 = bv
             self._bin_variance = np.ascontiguousarray(bv[:, valid])
+        if not (np.isfinite(mask_sigma) and mask_sigma >= 0):
+            raise ValueError(f"z model: mask_sigma must be finite and >= 0, got {mask_sigma!r}")
+        self.mask_sigma = float(mask_sigma)
         self.angular_orders = tuple(int(n) for n in angular_orders)
         if angular_e is None or not self.angular_orders:
             self.angular_orders, self.angular_e = (), None
@@ -263,6 +268,7 @@ class ZModel:
             max_z_chi2=self.max_z_chi2,
             **({} if self.bin_variance_e2 is None else {"bin_variance_e2": self.bin_variance_e2}),
             **({} if self.angular_e is None else {"angular_orders": np.array(self.angular_orders), "angular_e": self.angular_e}),
+            mask_sigma=self.mask_sigma,
             **{f"residual_{key}": values for key, values in self.residual_statistics.items()},
         )
 
@@ -273,7 +279,7 @@ class ZModel:
         return ZModel(self.z_m, self.profiles_e, self.valid, self.bin_width_px, self.pixel_size_m, self.roi_px,
                       self.newton_iterations, self.tolerance_m, pick(max_lateral_chi2, self.max_lateral_chi2),
                       pick(max_z_chi2, self.max_z_chi2), pick(residual_statistics, self.residual_statistics),
-                      pick(bin_variance_e2, self.bin_variance_e2), self.angular_orders, self.angular_e)
+                      pick(bin_variance_e2, self.bin_variance_e2), self.angular_orders, self.angular_e, self.mask_sigma)
 
     @classmethod
     def load(cls, path) -> "ZModel":
@@ -304,7 +310,8 @@ class ZModel:
         thresholds = dict(max_lateral_chi2=fields["max_lateral_chi2"], max_z_chi2=fields["max_z_chi2"],
                           residual_statistics={key[len("residual_"):]: fields[key] for key in fields if key.startswith("residual_")},
                           bin_variance_e2=fields.get("bin_variance_e2"),
-                          angular_orders=tuple(int(n) for n in fields.get("angular_orders", ())), angular_e=fields.get("angular_e"))
+                          angular_orders=tuple(int(n) for n in fields.get("angular_orders", ())), angular_e=fields.get("angular_e"),
+                          mask_sigma=float(fields.get("mask_sigma", 0.0)))
         try:
             return cls(fields["z_m"], fields["profiles_e"], fields["valid"], float(fields["bin_width_px"]),
                        float(fields["pixel_size_m"]), (int(roi[0]), int(roi[1])), **thresholds)

@@ -9,9 +9,12 @@ at least 99 % of the frames TRACKING (with N_TRACK = 100: at most 1 frame not TR
 5 nm lateral and 10 nm axial over the TRACKING frames; no frame beyond the range TRACKING.
 The sample size: 100 frames estimate an RMS to 1/sqrt(2 x 100) = 7 % (standard error), so a measured 7 nm is
 below 10 nm by more than 4 standard errors; the 99 % bound is checked on the sample itself.
-The same scenarios with weight_by_calibrated_spread (the z fit down-weights the bins the calibration found
-spread) run as well where that option is what closes the gap. Known gaps with the default settings are marked
-xfail(strict=True), with the numbers measured: they fail today, and the mark fails as soon as they pass.
+The default settings include the z model's angular structure (the 4-fold and 8-fold rings, astigmatism: the inner bins'
+prediction for each frame's sampling of the directions) and the masking of what is not the bead (dust, hot pixels, the
+second bead), docs/tracking.md. The angularly structured scenarios also run with weight_by_calibrated_spread (the z fit
+down-weights the bins the calibration found spread), the option that closed the 4-fold ring's gap before the angular
+structure did. A known gap with the default settings would be marked xfail(strict=True) with its numbers in KNOWN_GAPS
+(today none): it fails, and the mark fails as soon as it passes.
 """
 
 import dataclasses
@@ -29,15 +32,7 @@ CALIBRATION_Z_M = np.round(np.arange(-9.4, 9.4001, 0.2), 4) * 1e-6
 POSITIONS_PER_STEP, FRAMES_PER_POSITION = 4, 2
 N_TRACK, N_BEYOND = 100, 12
 
-KNOWN_GAPS = {
-    ("ring_modulation_4", False): "97/100 TRACKING, z RMS 19.7 nm (> 10): the few pixels near r = 0 do not average the "
-                                  "angular structure out (weight_by_calibrated_spread: 100/100, 5.2 nm, but it costs a plain "
-                                  "bead's z precision, up to 1.4-1.5 x CRB at z = +4.5 um)",
-    ("dust_and_hot_pixels", False): "z RMS 11.2 nm (> 10): dust under the bead's inner rings moves the radius vector with "
-                                    "the lateral position",
-    ("second_bead", False): "a second bead 8.5 um away whose rings overlap the tracked bead's at large |z|: 83/100 TRACKING, "
-                            "false z matches (z RMS 51 nm)",
-}
+KNOWN_GAPS: dict = {}  # (name, spread-weighted) -> reason, with the numbers measured (none today)
 SPREAD_WEIGHTED = ("astigmatism", "ring_modulation_4", "ring_modulation_8")
 
 

@@ -63,6 +63,10 @@ def test_threshold_parameters_default_to_the_model_s_values(model_file, z_model)
     assert load_tracker(dict(DEFAULTS, z_model_file=str(model_file), threshold_scale=1.5)).thresholds_at(z) == (
         1.5 * stored[0], 1.5 * stored[1])
     assert load_tracker(dict(DEFAULTS, z_model_file=str(model_file), weight_by_calibrated_spread=True)).config.weight_by_calibrated_spread
+    assert load_tracker(dict(DEFAULTS, z_model_file=str(model_file))).mask_sigma == z_model.mask_sigma  # the calibration's choice
+    assert load_tracker(dict(DEFAULTS, z_model_file=str(model_file), mask_sigma=4.0, mask_box_px=7)).mask_sigma == 4.0
+    with pytest.raises(ValueError, match="mask_box_px"):
+        load_tracker(dict(DEFAULTS, z_model_file=str(model_file), mask_box_px=0))
 
 
 def test_frame_check_thresholds_are_node_parameters(model_file, camera):
