@@ -23,6 +23,11 @@ against the model's instead of the model's own frames, lateral positions
 outside the calibration's wander), while a frame that does not fit (two
 beads, no bead, a z beyond the calibrated range matched to a false minimum)
 misfits by far more (docs/tracking.md, "Acceptance thresholds").
+
+It also measures the angular structure of the bead's inner rings per step
+(angular_amplitudes; docs/tracking.md "Angular structure") and whether its
+frames need masking (at least non_radial_mask.MASK_FRAME_FRACTION of them
+had pixels masked: the z model then keeps the threshold, else 0).
 """
 
 from __future__ import annotations
@@ -68,54 +73,72 @@ class CalibrationStep:
     angular_cross: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (bins, J)
     angular_sums: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (J, bins): the frames' angular sampling times their counts
     masked_frames: int = 0  # frames used that had pixels masked as not the bead (non_radial_mask)
+    unmasked: "CalibrationStep | None" = None  # the same frames without masking (None: none was masked)
 
 
 def calibration_step(tracker: Tracker, frames: Iterable[np.ndarray], min_frames: int = 10,
                      keep: list | None = None) -> CalibrationStep:
-    """One step's radius vector from its frames (outliers dropped); their LateralResults appended to keep."""
-    laterals, reasons, moments = [], set(), []
-    orders, bins = tracker.angular
-    extra = tracker.config.extra_variance_e2
+    """One step's radius vector from its frames (outliers dropped); their LateralResults appended to keep.
+
+    With the tracker's masking on (a calibration's default, non_radial_mask), the step also keeps, as its `unmasked`
+    step, what the frames give without it (each masked frame's first fit: LateralResult.unmasked), so that a calibration
+    that decides against masking (z_model_from_steps) builds its model from exactly what its tracker will see."""
+    laterals, reasons, masked, unmasked = [], set(), [], []
+    bins = tracker.angular[1]
     for frame in frames:
         lateral = tracker.lateral(frame)
-        if isinstance(lateral, LateralResult):
-            laterals.append(lateral)
-            if bins:
-                image = tracker.photoelectrons(frame)[0]
-                if lateral.mask is not None:
-                    image[lateral.mask] = np.nan  # the pixels the fit left out (non_radial_mask)
-                moments.append(tracker.profiler.angular_moments(image, lateral.fit.centre_rc, CLIP_SIGMA, extra, orders, bins))
-        else:
+        if not isinstance(lateral, LateralResult):
             reasons.add(lateral.reason)
-    chi2 = np.array([lr.fit.chi2 for lr in laterals])
-    if chi2.size:
-        inlier = chi2 <= OUTLIER_FACTOR * np.median(chi2)
-        if not inlier.all():
-            reasons.add(f"lateral misfit above {OUTLIER_FACTOR:g} x the step's median")
-        laterals = [lr for lr, good in zip(laterals, inlier) if good]
-        moments = [m for m, good in zip(moments, inlier) if good]
-        dropped = int(np.count_nonzero(~inlier))
-    else:
-        dropped = 0
+            continue
+        laterals.append(lateral)
+        image = tracker.photoelectrons(frame)[0] if bins else None
+        plain = (lateral.unmasked or lateral.fit, _moments(tracker, image, lateral.unmasked or lateral.fit))
+        if lateral.mask is not None and image is not None:
+            image[lateral.mask] = np.nan  # the pixels the fit left out
+        masked.append((lateral.fit, _moments(tracker, image, lateral.fit) if lateral.mask is not None else plain[1]))
+        unmasked.append(plain)
+    chi2 = np.array([fit.chi2 for fit, _ in masked])
+    inlier = chi2 <= OUTLIER_FACTOR * np.median(chi2) if chi2.size else np.zeros(0, dtype=bool)
+    if not inlier.all():
+        reasons.add(f"lateral misfit above {OUTLIER_FACTOR:g} x the step's median")
+    laterals = [lr for lr, good in zip(laterals, inlier) if good]
     if len(laterals) < min_frames:
         raise ValueError(f"calibration: only {len(laterals)} usable frames (need {min_frames}); {sorted(reasons)}")
     if keep is not None:
         keep.extend(laterals)
+    dropped = int(np.count_nonzero(~inlier))
+    step = _step(tracker, [m for m, good in zip(masked, inlier) if good], dropped)
+    step.masked_frames = sum(lr.masked_px > 0 for lr in laterals)
+    if step.masked_frames:
+        step.unmasked = _step(tracker, [u for u, good in zip(unmasked, inlier) if good], dropped)
+    return step
+
+
+def _moments(tracker: Tracker, image: np.ndarray | None, fit):
+    """The angular moments of a frame's inner bins about a fit's centre (None without angular orders)."""
+    orders, bins = tracker.angular
+    if image is None or not bins:
+        return None
+    return tracker.profiler.angular_moments(image, fit.centre_rc, CLIP_SIGMA, tracker.config.extra_variance_e2, orders, bins)
+
+
+def _step(tracker: Tracker, frames: list, dropped: int) -> CalibrationStep:
+    """The CalibrationStep of (SymmetricFit, angular moments) pairs."""
     n_bins = tracker.profiler.n_bins
+    bins = tracker.angular[1]
     sums, counts = np.zeros(n_bins), np.zeros(n_bins)
-    for lr in laterals:
-        sums += lr.fit.profile * lr.fit.counts
-        counts += lr.fit.counts
-    stride = max(1, len(laterals) // STATISTICS_FRAMES_PER_STEP)
-    samples = [(lr.fit.profile.astype(np.float32), lr.fit.counts.astype(np.float32), lr.fit.angular.astype(np.float32))
-               for lr in laterals[::stride][:STATISTICS_FRAMES_PER_STEP]]
+    for fit, _ in frames:
+        sums += fit.profile * fit.counts
+        counts += fit.counts
+    stride = max(1, len(frames) // STATISTICS_FRAMES_PER_STEP)
+    samples = [(fit.profile.astype(np.float32), fit.counts.astype(np.float32), fit.angular.astype(np.float32))
+               for fit, _ in frames[::stride][:STATISTICS_FRAMES_PER_STEP]]
     step = CalibrationStep(np.divide(sums, counts, out=np.zeros(n_bins), where=counts > 0), counts,
-                           np.array([lr.fit.chi2 for lr in laterals]), samples, dropped,
-                           masked_frames=sum(lr.masked_px > 0 for lr in laterals))
-    if moments:
-        step.angular_scatter = sum(m[0] for m in moments)
-        step.angular_cross = sum(m[1] for m in moments)
-        step.angular_sums = sum(lr.fit.angular * lr.fit.counts[:bins] for lr in laterals)
+                           np.array([fit.chi2 for fit, _ in frames]), samples, dropped)
+    if bins and frames:
+        step.angular_scatter = sum(m[0] for _, m in frames)
+        step.angular_cross = sum(m[1] for _, m in frames)
+        step.angular_sums = sum(fit.angular * fit.counts[:bins] for fit, _ in frames)
     return step
 
 
@@ -133,7 +156,13 @@ def build_z_model(tracker: Tracker, z_m: Sequence[float], frame_stacks: Iterable
 
 
 def z_model_from_steps(tracker: Tracker, z_m: Sequence[float], steps: Sequence[CalibrationStep]) -> ZModel:
-    """The z model of the steps, with their angular structure and the acceptance thresholds measured on their frames."""
+    """The z model of the steps, with their angular structure and the acceptance thresholds measured on their frames; masking
+    (the threshold stored in the model) when at least MASK_FRAME_FRACTION of the frames had pixels masked, else the steps'
+    unmasked variants."""
+    masked = sum(s.masked_frames for s in steps) / max(sum(s.lateral_chi2.size for s in steps), 1)
+    mask_sigma = tracker.mask_sigma if masked >= MASK_FRAME_FRACTION else 0.0
+    if not mask_sigma:
+        steps = [s.unmasked or s for s in steps]
     vectors = np.array([s.vector for s in steps])
     orders, bins = tracker.angular
     amplitudes = None
@@ -143,9 +172,8 @@ def z_model_from_steps(tracker: Tracker, z_m: Sequence[float], steps: Sequence[C
             mean_sampling = np.divide(s.angular_sums, s.counts[:bins], out=np.zeros_like(s.angular_sums), where=s.counts[:bins] > 0)
             # (at most half of a bin's value: a dark bin next to the centre stays positive)
             vector[:bins] = np.maximum(vector[:bins] - np.einsum("jb,jb->b", a, mean_sampling), 0.5 * vector[:bins])
-    masked = sum(s.masked_frames for s in steps) / max(sum(s.lateral_chi2.size for s in steps), 1)
     model = z_model_from_vectors(tracker, z_m, vectors, [s.counts for s in steps], orders if amplitudes is not None else (), amplitudes,
-                                 tracker.mask_sigma if masked >= MASK_FRAME_FRACTION else 0.0)
+                                 mask_sigma)
     return acceptance_thresholds(model, tracker, steps)
 
 

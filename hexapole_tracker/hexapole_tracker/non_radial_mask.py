@@ -3,11 +3,17 @@
 
 The symmetric fit's radius vector, interpolated linearly between its bin centres, is the image of one radially
 symmetric bead about its centre. The image's departure from it in shot-noise stds (white noise of std 1 for a
-clean frame), averaged over box x box pixels (std 1 / box), shows structure far below one pixel's noise: a speck
+clean frame), averaged over box x box pixels (S, std 1 / box), shows structure far below one pixel's noise: a speck
 of dust darkening the background by 2 % (1.7 stds of one pixel at 7000 e-) is 8 stds of the average over 5 x 5.
-Where that average is beyond sigma / box, the pixels of the box (a dilation by it) are masked: left out of the
-lateral refit and the radius vector (Tracker.lateral). A frame without such structure costs one pass over the
-ROI and one box filter (OpenCV), and is left as it is.
+
+Not all of it is foreign: astigmatism and angular modulation of the rings are the bead's own structure, fixed to it
+and point-symmetric about its centre (cos 2t, cos 4t, cos 8t are even under t -> t + pi), which the z model's
+angular structure describes; masking it would only cost pixels (and bias the lateral fit by the noise of the mask).
+Dust, hot pixels and another bead have no twin at the mirror point 2 c - p. So a pixel is masked where both S and
+the antisymmetric part A = (S(p) - S(2 c - p)) / sqrt(2) (the mirror by OpenCV's warpAffine, bilinear; std 1 / box
+again) exceed sigma / box: structure that is there and not at the mirror point (whose own S, the clean side of the
+pair, stays below), dilated by the box. Masked pixels are left out of the lateral refit and the radius vector (Tracker.lateral).
+About 60 us per frame at 128 px, so a tracker masks only where its calibration found it needed (ZModel.mask_sigma).
 """
 
 from __future__ import annotations
@@ -42,7 +48,12 @@ def non_radial_mask(image_e: np.ndarray, fit: SymmetricFit, bin_width_px: float,
     residual = radial_kernels.normalised_residual(image_e, float(fit.centre_rc[0]), float(fit.centre_rc[1]), float(bin_width_px),
                                                   fit.profile, fit.counts, float(extra_variance_e2))
     smoothed = cv2.blur(residual, (box_px, box_px), borderType=cv2.BORDER_REFLECT)
-    flagged = cv2.compare(cv2.absdiff(smoothed, 0.0), sigma / box_px, cv2.CMP_GT)
-    if not cv2.countNonZero(flagged):
+    rows, cols = smoothed.shape
+    row, col = float(fit.centre_rc[0]), float(fit.centre_rc[1])
+    reflection = np.array([[-1.0, 0.0, 2.0 * col], [0.0, -1.0, 2.0 * row]])  # p -> 2 c - p (its own inverse)
+    mirror = cv2.warpAffine(smoothed, reflection, (cols, rows), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+    limit = sigma / box_px
+    flagged = (np.abs(smoothed) > limit) & (np.abs(smoothed - mirror) > limit)
+    if not flagged.any():
         return None
-    return cv2.dilate(flagged, _box(box_px)) > 0
+    return cv2.dilate(flagged.view(np.uint8), _box(box_px)) > 0

@@ -146,6 +146,7 @@ class LateralResult:
     y_m: float
     masked_px: int = 0  # pixels left out as not the bead (non_radial_mask)
     mask: np.ndarray | None = None  # those pixels (rows, cols), None: none
+    unmasked: SymmetricFit | None = None  # with a mask: the fit before it (what the frame gives without masking)
 
 
 def lost(reason: str, **values) -> TrackResult:
@@ -232,7 +233,7 @@ class Tracker:
         values = dict(lateral_chi2=fit.chi2, centre_rc=fit.centre_rc)
         if not fit.converged or not (math.isfinite(row) and math.isfinite(col)):
             return lost("lateral fit did not converge", **values)
-        masked_px, mask = 0, None
+        masked_px, mask, unmasked = 0, None, None
         if self.mask_sigma > 0:
             mask = non_radial_mask(image, fit, c.bin_width_px, c.extra_variance_e2, self.mask_sigma, int(c.mask_box_px))
             if mask is not None:
@@ -241,6 +242,7 @@ class Tracker:
                 if masked_px > MAX_MASKED_FRACTION * mask.size:
                     return lost(f"not one symmetric bead ({masked_px} of {mask.size} pixels masked)", **values)
                 image[mask] = np.nan  # left out of the refit and the radius vector (radial_kernels)
+                unmasked = fit
                 fit = refine_symmetric(image.ravel(), self.profiler, fit.centre_rc, c.extra_variance_e2, c.max_iterations,
                                        window_px=c.lateral_half_width_px, angular_orders=self.angular[0], angular_bins=self.angular[1])
                 row, col = fit.centre_rc
@@ -253,7 +255,7 @@ class Tracker:
             return lost(f"not one symmetric bead (lateral chi2 {fit.chi2:.2f} > {self._max_lateral_chi2_any:.2f})", **values)
         x = (col - (cols - 1) / 2) * c.pixel_size_m
         y = (row - (rows - 1) / 2) * c.pixel_size_m
-        return LateralResult(fit, x, y, masked_px, mask)
+        return LateralResult(fit, x, y, masked_px, mask, unmasked)
 
     def thresholds_at(self, z_m: float) -> tuple[float, float]:
         """(max lateral chi2, max z chi2) applied to a frame at z_m: the config's fixed values, else the z model's times threshold_scale."""

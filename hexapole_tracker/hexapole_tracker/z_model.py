@@ -31,7 +31,12 @@ frames' radius vectors per bin beyond their shot noise (`bin_variance_e2`):
 the misfit chi2 of a match is taken against the shot noise plus that spread
 at the matched z, so bins that move with the bead's sub-pixel phase or hold
 non-radial structure do not make a good frame look bad; the fit's weights stay
-the shot noise's (precision unchanged). Version
+the shot noise's (precision unchanged). Optional fields of version 2: the
+angular structure of the inner bins (`angular_orders`, `angular_e`: the
+profiles are then those of a uniform sampling of the directions and a
+frame's match adds the amplitudes times its own sampling of them,
+calibration.angular_amplitudes) and the masking threshold the calibration
+chose (`mask_sigma`, non_radial_mask); a file without them has none. Version
 1 files (no thresholds, and radius vectors by linear splat) are refused with
 the reason; recalibrate.
 """
