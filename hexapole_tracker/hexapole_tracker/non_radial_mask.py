@@ -13,7 +13,7 @@ Dust, hot pixels and another bead have no twin at the mirror point 2 c - p. So a
 the antisymmetric part A = (S(p) - S(2 c - p)) / sqrt(2) (the mirror by OpenCV's warpAffine, bilinear; std 1 / box
 again) exceed sigma / box: structure that is there and not at the mirror point (whose own S, the clean side of the
 pair, stays below), dilated by the box. Masked pixels are left out of the lateral refit and the radius vector (Tracker.lateral).
-About 60 us per frame at 128 px, so a tracker masks only where its calibration found it needed (ZModel.mask_sigma).
+Detection and refit cost about a frame's time again, so a tracker masks only where its calibration found it needed (ZModel.mask_sigma).
 """
 
 from __future__ import annotations

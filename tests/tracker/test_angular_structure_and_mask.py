@@ -126,3 +126,22 @@ def test_a_speck_of_dust_is_masked_and_nothing_else(camera, tracker):
             distance = np.hypot(rr[mask] - speck_rc[0], cc[mask] - speck_rc[1])
             assert distance.max() <= 3 * width_px + 5
             assert masked_tracker.track(frame).status is TrackStatus.TRACKING
+
+
+def test_the_bead_s_own_point_symmetric_structure_is_not_masked(camera, tracker):
+    """A 2-fold angular modulation of the bead's rings (astigmatism-like, point-symmetric about the bead: the z model's
+    angular structure describes it) is left alone; the same amplitude as a 1-fold one (no twin at the mirror point) is
+    masked."""
+    rng = np.random.default_rng(6)
+    centre_m = np.array([30e-9, -20e-9, 2e-6])
+    mu = camera.expected_image_e(centre_m)
+    rows, cols = mu.shape
+    rr, cc = np.mgrid[:rows, :cols]
+    p = camera.config.pixel_size_m
+    dy, dx = rr - (rows - 1) / 2 - centre_m[1] / p, cc - (cols - 1) / 2 - centre_m[0] / p
+    t, ring = np.arctan2(dy, dx), np.exp(-np.hypot(dy, dx) ** 2 / (2 * 15.0**2))
+    masked_tracker = Tracker(TrackerConfig(mask_sigma=6.0), tracker.z_model)
+    two_fold = masked_tracker.lateral(camera.sample_frame(mu * (1 + 0.03 * np.cos(2 * t) * ring), rng))
+    one_fold = masked_tracker.lateral(camera.sample_frame(mu * (1 + 0.03 * np.cos(t) * ring), rng))
+    assert two_fold.masked_px == 0
+    assert one_fold.masked_px > 0
