@@ -23,6 +23,11 @@ against the model's instead of the model's own frames, lateral positions
 outside the calibration's wander), while a frame that does not fit (two
 beads, no bead, a z beyond the calibrated range matched to a false minimum)
 misfits by far more (docs/tracking.md, "Acceptance thresholds").
+
+It also measures the angular structure of the bead's inner rings per step
+(angular_amplitudes; docs/tracking.md "Angular structure") and whether its
+frames need masking (at least non_radial_mask.MASK_FRAME_FRACTION of them
+had pixels masked: the z model then keeps the threshold, else 0).
 """
 
 from __future__ import annotations
@@ -33,6 +38,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.ndimage import uniform_filter1d
 
+from .centroid import CLIP_SIGMA
+from .non_radial_mask import MASK_FRAME_FRACTION
 from .tracker import LateralResult, Tracker
 from .z_model import ZModel
 
@@ -43,6 +50,11 @@ THRESHOLD_FACTOR = 2.0
 MIN_MAX_Z_CHI2 = 3.0
 """The z threshold is at least this: a frame whose radius vector misfits by three times the variance the calibration
 measured for it (shot noise plus the spread of its frames) is refused, however few frames the calibration had."""
+ANGULAR_POOL_BINS = 2
+"""The angular amplitudes of a bin are fitted to the pixels of it and of this many bins on either side (1.25 px with 0.25 px
+bins): a few frames' pixels of one inner bin sample too few directions."""
+ANGULAR_RIDGE = 1e-3
+"""Ridge of that fit, relative to the trace of its normal matrix: amplitudes the pixels cannot tell apart stay near 0."""
 STATISTICS_FRAMES_PER_STEP = 24
 """Radius vectors per step kept to measure the z misfit against the finished model (memory: 2 x 4 bytes per bin each)."""
 
@@ -54,43 +66,80 @@ class CalibrationStep:
     vector: np.ndarray  # count-weighted mean radius vector, e-
     counts: np.ndarray  # summed bin counts
     lateral_chi2: np.ndarray  # lateral misfit per pixel of every frame used
-    samples: list = field(default_factory=list)  # (profile, counts) float32 of up to STATISTICS_FRAMES_PER_STEP frames
+    samples: list = field(default_factory=list)  # (profile, counts, angular) float32 of up to STATISTICS_FRAMES_PER_STEP frames
     dropped: int = 0  # outliers of the step
+    # The angular structure of the inner bins (RadialProfiler.angular_moments), summed over the frames used:
+    angular_scatter: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 0)))  # (bins, J, J)
+    angular_cross: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (bins, J)
+    angular_sums: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (J, bins): the frames' angular sampling times their counts
+    masked_frames: int = 0  # frames used that had pixels masked as not the bead (non_radial_mask)
+    unmasked: "CalibrationStep | None" = None  # the same frames without masking (None: none was masked)
 
 
 def calibration_step(tracker: Tracker, frames: Iterable[np.ndarray], min_frames: int = 10,
                      keep: list | None = None) -> CalibrationStep:
-    """One step's radius vector from its frames (outliers dropped); their LateralResults appended to keep."""
-    laterals, reasons = [], set()
+    """One step's radius vector from its frames (outliers dropped); their LateralResults appended to keep.
+
+    With the tracker's masking on (a calibration's default, non_radial_mask), the step also keeps, as its `unmasked`
+    step, what the frames give without it (each masked frame's first fit: LateralResult.unmasked), so that a calibration
+    that decides against masking (z_model_from_steps) builds its model from exactly what its tracker will see."""
+    laterals, reasons, masked, unmasked = [], set(), [], []
+    bins = tracker.angular[1]
     for frame in frames:
         lateral = tracker.lateral(frame)
-        if isinstance(lateral, LateralResult):
-            laterals.append(lateral)
-        else:
+        if not isinstance(lateral, LateralResult):
             reasons.add(lateral.reason)
-    chi2 = np.array([lr.fit.chi2 for lr in laterals])
-    if chi2.size:
-        inlier = chi2 <= OUTLIER_FACTOR * np.median(chi2)
-        if not inlier.all():
-            reasons.add(f"lateral misfit above {OUTLIER_FACTOR:g} x the step's median")
-        laterals = [lr for lr, good in zip(laterals, inlier) if good]
-        dropped = int(np.count_nonzero(~inlier))
-    else:
-        dropped = 0
+            continue
+        laterals.append(lateral)
+        image = tracker.photoelectrons(frame)[0] if bins else None
+        plain = (lateral.unmasked or lateral.fit, _moments(tracker, image, lateral.unmasked or lateral.fit))
+        if lateral.mask is not None and image is not None:
+            image[lateral.mask] = np.nan  # the pixels the fit left out
+        masked.append((lateral.fit, _moments(tracker, image, lateral.fit) if lateral.mask is not None else plain[1]))
+        unmasked.append(plain)
+    chi2 = np.array([fit.chi2 for fit, _ in masked])
+    inlier = chi2 <= OUTLIER_FACTOR * np.median(chi2) if chi2.size else np.zeros(0, dtype=bool)
+    if not inlier.all():
+        reasons.add(f"lateral misfit above {OUTLIER_FACTOR:g} x the step's median")
+    laterals = [lr for lr, good in zip(laterals, inlier) if good]
     if len(laterals) < min_frames:
         raise ValueError(f"calibration: only {len(laterals)} usable frames (need {min_frames}); {sorted(reasons)}")
     if keep is not None:
         keep.extend(laterals)
+    dropped = int(np.count_nonzero(~inlier))
+    step = _step(tracker, [m for m, good in zip(masked, inlier) if good], dropped)
+    step.masked_frames = sum(lr.masked_px > 0 for lr in laterals)
+    if step.masked_frames:
+        step.unmasked = _step(tracker, [u for u, good in zip(unmasked, inlier) if good], dropped)
+    return step
+
+
+def _moments(tracker: Tracker, image: np.ndarray | None, fit):
+    """The angular moments of a frame's inner bins about a fit's centre (None without angular orders)."""
+    orders, bins = tracker.angular
+    if image is None or not bins:
+        return None
+    return tracker.profiler.angular_moments(image, fit.centre_rc, CLIP_SIGMA, tracker.config.extra_variance_e2, orders, bins)
+
+
+def _step(tracker: Tracker, frames: list, dropped: int) -> CalibrationStep:
+    """The CalibrationStep of (SymmetricFit, angular moments) pairs."""
     n_bins = tracker.profiler.n_bins
+    bins = tracker.angular[1]
     sums, counts = np.zeros(n_bins), np.zeros(n_bins)
-    for lr in laterals:
-        sums += lr.fit.profile * lr.fit.counts
-        counts += lr.fit.counts
-    stride = max(1, len(laterals) // STATISTICS_FRAMES_PER_STEP)
-    samples = [(lr.fit.profile.astype(np.float32), lr.fit.counts.astype(np.float32))
-               for lr in laterals[::stride][:STATISTICS_FRAMES_PER_STEP]]
-    return CalibrationStep(np.divide(sums, counts, out=np.zeros(n_bins), where=counts > 0), counts,
-                           np.array([lr.fit.chi2 for lr in laterals]), samples, dropped)
+    for fit, _ in frames:
+        sums += fit.profile * fit.counts
+        counts += fit.counts
+    stride = max(1, len(frames) // STATISTICS_FRAMES_PER_STEP)
+    samples = [(fit.profile.astype(np.float32), fit.counts.astype(np.float32), fit.angular.astype(np.float32))
+               for fit, _ in frames[::stride][:STATISTICS_FRAMES_PER_STEP]]
+    step = CalibrationStep(np.divide(sums, counts, out=np.zeros(n_bins), where=counts > 0), counts,
+                           np.array([fit.chi2 for fit, _ in frames]), samples, dropped)
+    if bins and frames:
+        step.angular_scatter = sum(m[0] for _, m in frames)
+        step.angular_cross = sum(m[1] for _, m in frames)
+        step.angular_sums = sum(fit.angular * fit.counts[:bins] for fit, _ in frames)
+    return step
 
 
 def average_radius_vector(tracker: Tracker, frames: Iterable[np.ndarray], min_frames: int = 10,
@@ -107,19 +156,53 @@ def build_z_model(tracker: Tracker, z_m: Sequence[float], frame_stacks: Iterable
 
 
 def z_model_from_steps(tracker: Tracker, z_m: Sequence[float], steps: Sequence[CalibrationStep]) -> ZModel:
-    """The z model of the steps, with the acceptance thresholds measured on their frames."""
-    model = z_model_from_vectors(tracker, z_m, [s.vector for s in steps], [s.counts for s in steps])
+    """The z model of the steps, with their angular structure and the acceptance thresholds measured on their frames; masking
+    (the threshold stored in the model) when at least MASK_FRAME_FRACTION of the frames had pixels masked, else the steps'
+    unmasked variants."""
+    masked = sum(s.masked_frames for s in steps) / max(sum(s.lateral_chi2.size for s in steps), 1)
+    mask_sigma = tracker.mask_sigma if masked >= MASK_FRAME_FRACTION else 0.0
+    if not mask_sigma:
+        steps = [s.unmasked or s for s in steps]
+    vectors = np.array([s.vector for s in steps])
+    orders, bins = tracker.angular
+    amplitudes = None
+    if bins and all(s.angular_scatter.shape[0] == bins for s in steps):
+        amplitudes = np.array([angular_amplitudes(s) for s in steps])
+        for vector, a, s in zip(vectors, amplitudes, steps):  # the radius vector of a uniform sampling of the directions
+            mean_sampling = np.divide(s.angular_sums, s.counts[:bins], out=np.zeros_like(s.angular_sums), where=s.counts[:bins] > 0)
+            # (at most half of a bin's value: a dark bin next to the centre stays positive)
+            vector[:bins] = np.maximum(vector[:bins] - np.einsum("jb,jb->b", a, mean_sampling), 0.5 * vector[:bins])
+    model = z_model_from_vectors(tracker, z_m, vectors, [s.counts for s in steps], orders if amplitudes is not None else (), amplitudes,
+                                 mask_sigma)
     return acceptance_thresholds(model, tracker, steps)
 
 
-def z_model_from_vectors(tracker: Tracker, z_m: Sequence[float], vectors: Sequence[np.ndarray], counts: Sequence[np.ndarray]) -> ZModel:
-    """The z model from one averaged radius vector and its counts per stage position z_m (increasing), thresholds not yet measured."""
+def angular_amplitudes(step: CalibrationStep) -> np.ndarray:
+    """(J, bins) amplitudes (e-) of the angular harmonics of one step's inner bins: per bin, the least-squares fit of its pixels'
+    values by the bin's mean plus sum_j H_j f_j (f the pixel's angular features, RadialProfiler.angular_moments), pooled over
+    ANGULAR_POOL_BINS bins on either side and all the step's frames, with a small ridge (ANGULAR_RIDGE)."""
+    scatter, cross = step.angular_scatter, step.angular_cross
+    bins, n = cross.shape
+    pooled_scatter, pooled_cross = np.zeros_like(scatter), np.zeros_like(cross)
+    for b in range(bins):
+        lo, hi = max(b - ANGULAR_POOL_BINS, 0), min(b + ANGULAR_POOL_BINS + 1, bins)
+        pooled_scatter[b], pooled_cross[b] = scatter[lo:hi].sum(axis=0), cross[lo:hi].sum(axis=0)
+    ridge = ANGULAR_RIDGE * np.maximum(np.trace(pooled_scatter, axis1=1, axis2=2), 1.0)
+    amplitudes = np.linalg.solve(pooled_scatter + ridge[:, None, None] * np.eye(n), pooled_cross[:, :, None])[:, :, 0]
+    return amplitudes.T
+
+
+def z_model_from_vectors(tracker: Tracker, z_m: Sequence[float], vectors: Sequence[np.ndarray], counts: Sequence[np.ndarray],
+                         angular_orders: tuple = (), angular_e=None, mask_sigma: float = 0.0) -> ZModel:
+    """The z model from one averaged radius vector and its counts per stage position z_m (increasing), thresholds not yet measured;
+    angular_orders and angular_e: its angular structure, mask_sigma its masking (ZModel)."""
     counts = np.array(counts)
     if len(vectors) != len(z_m):
         raise ValueError(f"calibration: {len(vectors)} frame stacks for {len(z_m)} z positions")
     valid = np.all(counts >= 1.0, axis=0)
     c = tracker.config
-    return ZModel(z_m, np.array(vectors), valid, c.bin_width_px, c.pixel_size_m, c.roi_px)
+    return ZModel(z_m, np.array(vectors), valid, c.bin_width_px, c.pixel_size_m, c.roi_px, angular_orders=angular_orders, angular_e=angular_e,
+                  mask_sigma=mask_sigma)
 
 
 def _neighbourhood_max(values: np.ndarray) -> np.ndarray:
@@ -140,8 +223,8 @@ def bin_variances(model: ZModel, tracker: Tracker, steps: Sequence[CalibrationSt
     extra = tracker.config.extra_variance_e2
     out = np.zeros_like(model.profiles_e)
     for k, step in enumerate(steps):
-        profiles = np.array([p for p, _ in step.samples], dtype=float)
-        counts = np.array([n for _, n in step.samples], dtype=float)
+        profiles = np.array([p for p, _, _ in step.samples], dtype=float)
+        counts = np.array([n for _, n, _ in step.samples], dtype=float)
         shot = (np.maximum(profiles, 0.0) + extra) / np.maximum(counts, 0.5)
         if len(step.samples) >= 3:
             excess = profiles.var(axis=0, ddof=1) - shot.mean(axis=0)
@@ -160,7 +243,7 @@ def acceptance_thresholds(model: ZModel, tracker: Tracker, steps: Sequence[Calib
     extra = tracker.config.extra_variance_e2
     z_chi2 = []
     for step in steps:
-        values = [model.match(p.astype(float), n.astype(float), extra).chi2 for p, n in step.samples]
+        values = [model.match(p.astype(float), n.astype(float), extra, angular=g.astype(float)).chi2 for p, n, g in step.samples]
         values = np.array([v for v in values if np.isfinite(v)])
         if values.size == 0:
             raise ValueError("calibration: no calibration frame of a step matches the model")
