@@ -48,7 +48,7 @@ AS_COMMANDED, HELD, OTHER = "as commanded", "held", "other"
 """What a report said, from `AppliedForceHistory.report`: our command unchanged; the currents of an earlier entry; anything else."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # entries are told apart by identity: their arrays have no single truth value
 class HistoryEntry:
     """The force (N) held from a tick on, the coil currents (A) that give it (None: not known), and the frame it answers."""
 
@@ -89,10 +89,10 @@ class AppliedForceHistory:
         currents = np.array(currents_a, dtype=float)
         tick = int(tick)
         sent = self._sent.get(frame, []) if frame is not None else []
-        mine = next((item for item in sent if item[1].currents_a is not None and np.array_equal(item[1].currents_a, currents)), None)
-        if mine is not None:
-            sent.remove(mine)
-            kind, entry, tick = AS_COMMANDED, mine[1], max(tick, mine[0])
+        index = next((i for i, (_, e) in enumerate(sent) if e.currents_a is not None and np.array_equal(e.currents_a, currents)), None)
+        if index is not None:
+            mine_tick, entry = sent.pop(index)
+            kind, tick = AS_COMMANDED, max(tick, mine_tick)
         else:
             same = next((e for e in (*self._commanded.values(), *self._reported.values())
                          if e.currents_a is not None and np.array_equal(e.currents_a, currents)), None)

@@ -184,3 +184,9 @@ def test_a_frame_answered_twice_has_both_commands_recognised():
     assert history.report(10, CURRENTS, 8, never) == AS_COMMANDED
     assert [float(history.held_force_n(t)[0]) for t in (10, 11)] == [1.0, 2.0]
     assert history.report(11, CURRENTS * 0.5, 8, never) == AS_COMMANDED
+    # in real time two answers to one frame can fall on the same tick (the newer replaces the older)
+    history.command(12, np.array([3.0]), CURRENTS * 0.25, frame=9)
+    history.command(12, np.array([4.0]), CURRENTS * 0.75, frame=9)
+    assert history.report(12, CURRENTS * 0.75, 9, never) == AS_COMMANDED
+    assert history.report(12, CURRENTS * 0.25, 9, never) == AS_COMMANDED  # the older one's report, late: the output applied it last
+    assert float(history.held_force_n(12)[0]) == 3.0
