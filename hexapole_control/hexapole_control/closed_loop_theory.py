@@ -235,7 +235,7 @@ def _matrix_sqrt(q: np.ndarray) -> np.ndarray:
 # --- random delays: the jump-linear loop -----------------------------------------------------------------------------
 #
 # With a delay d_k that changes from tick to tick (late frames), the loop is a jump-linear system: with the state
-#     s(k) = [x(k), a(k-1) .. a(k-D), F(k-1) .. F(k-H), force(k-1), g_C(k-1)]
+#     s(k) = [x(k), a(k-1) .. a(k-D), F(k-1) .. F(k-H), force(k-1), g_C(k-1), x(k-1)]
 # (a(j) the frame j *with its measurement noise*: the noise belongs to the frame, so a frame delivered twice keeps
 # its noise; for a constant delay this is the model above), each tick is s(k+1) = A_d s(k) + B_d w(k) for the
 # delay d = d_k of that tick, w(k) the six channels (h_A, g_A, h_B, h_C, g_C, nu) with covariance Q, and
@@ -246,7 +246,8 @@ def _matrix_sqrt(q: np.ndarray) -> np.ndarray:
 # mean-square stable iff the spectral radius of sum_d p_d A_d (x) A_d is below 1; its fixed point gives the stationary
 # std, and with the mean dynamics A = sum_d p_d A_d (future delays are independent of the past) the autocovariance:
 #     E[s(k+tau) s(k)^T] = A^tau P,   E[m(k+tau) m(k)] = C A^(tau-1) sum_d p_d A_d P C_d^T  (tau >= 1),
-# C_d the row reading a(k-d), C = sum_d p_d C_d.
+# C_d the row reading a(k-d), C = sum_d p_d C_d. The same holds with the coil output's mode per tick drawn i.i.d. as
+# well (modes (d, output): our command, zero current, the currents of the tick before held; jump_linear_loop's doc).
 
 
 @dataclass(frozen=True)

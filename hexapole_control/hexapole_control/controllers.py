@@ -51,6 +51,9 @@ previous one, as the amplifiers do). A late frame is then a prediction over
 a longer horizon (a slightly larger error), never a wrong one: at the optimal
 gain and a point sample, x(k + 1) = eps(k - d_k) + ... + eps(k), stable for
 any delay sequence. For a constant d_k = d it is the paper's law exactly.
+The forces held are what the coil output reports it applied where it says
+(zero in its safe state, a held command, a late one), our commands where it
+has not reported yet (applied_force_history.py, `report_applied`).
 """
 
 from __future__ import annotations
