@@ -51,25 +51,33 @@ def report(bead: BeadProperties = BeadProperties(), inverse: InverseForceModel =
 
 DELAY_CASES = (("d = 2", {2: 1.0}), ("d = 3", {3: 1.0}), ("d = 4", {4: 1.0}), ("mix 2 / 3 / 4 w.p. 0.9 / 0.08 / 0.02", {2: 0.9, 3: 0.08, 4: 0.02}),
                ("mix 2 / 3 w.p. 0.5 / 0.5", {2: 0.5, 3: 0.5}))
+COLUMNS = "| mean-square spectral radius | measured std x_m, y_m, z_m (nm) | true std x_m, y_m, z_m (nm) |"
+
+
+def _jump_linear_cells(bead: BeadProperties, inverse: InverseForceModel, modes: dict, law: str, history: str = "applied") -> str:
+    """The radius and the stds of the minimum-variance law at gamma / (3 t_s) for these i.i.d. modes (delays, or
+    (delay, output mode) pairs), the simulator's full model: the last three cells of a table row."""
+    g, d = bead.drag_n_s_per_m, bead.diffusion_m2_per_s
+    model = LoopModel(MINIMUM_VARIANCE, g / (3 * 0.005), g, d)
+    axis_mean = LoopModel(**{**model.__dict__, "anti_spring_n_per_m": float(np.mean(inverse.anti_spring_n_per_m()))})
+    radius = mean_square_spectral_radius(axis_mean, modes, law, law_history=history)
+    try:
+        cov, cov_true = measurement_frame_random_delay_statistics(model, inverse.anti_spring_n_per_m(), NOISE_M, ROTATION_ACTUATION_TO_MEASUREMENT,
+                                                                  modes, law, law_history=history)
+        measured = ", ".join(f"{v * 1e9:.1f}" for v in np.sqrt(np.diag(cov)))
+        true = ", ".join(f"{v * 1e9:.1f}" for v in np.sqrt(np.diag(cov_true)))
+    except ValueError:
+        measured = true = "unstable (no stationary std)"
+    return f"{radius:.3f} | {measured} | {true} |"
 
 
 def delay_report(bead: BeadProperties = BeadProperties(), inverse: InverseForceModel = InverseForceModel()) -> str:
     """The minimum-variance law at gamma / (3 t_s) under constant and random (i.i.d.) delays: the paper's (fixed d = 2)
     and the delay-aware (measured); jump-linear theory of closed_loop_theory, the simulator's full model."""
-    g, d = bead.drag_n_s_per_m, bead.diffusion_m2_per_s
-    model = LoopModel(MINIMUM_VARIANCE, g / (3 * 0.005), g, d)
-    lines = ["| delays (ticks from exposure to action) | law | mean-square spectral radius | measured std x_m, y_m, z_m (nm) | true std x_m, y_m, z_m (nm) |",
-             "| --- | --- | --- | --- | --- |"]
+    lines = ["| delays (ticks from exposure to action) | law " + COLUMNS, "| --- | --- | --- | --- | --- |"]
     for name, mix in DELAY_CASES:
         for law, label in (("fixed", "paper (fixed d = 2)"), ("measured", "delay-aware")):
-            radius = mean_square_spectral_radius(LoopModel(**{**model.__dict__, "anti_spring_n_per_m": float(np.mean(inverse.anti_spring_n_per_m()))}), mix, law)
-            try:
-                cov, cov_true = measurement_frame_random_delay_statistics(model, inverse.anti_spring_n_per_m(), NOISE_M, ROTATION_ACTUATION_TO_MEASUREMENT, mix, law)
-                measured = ", ".join(f"{v * 1e9:.1f}" for v in np.sqrt(np.diag(cov)))
-                true = ", ".join(f"{v * 1e9:.1f}" for v in np.sqrt(np.diag(cov_true)))
-            except ValueError:
-                measured = true = "unstable (no stationary std)"
-            lines.append(f"| {name} | {label} | {radius:.3f} | {measured} | {true} |")
+            lines.append(f"| {name} | {label} | {_jump_linear_cells(bead, inverse, mix, law)}")
     return "\n".join(lines)
 
 
@@ -80,23 +88,10 @@ FAULT_CASES = (("none", {}), ("zero w.p. 0.05", {ZERO: 0.05}), ("zero w.p. 0.2",
 def output_fault_report(bead: BeadProperties = BeadProperties(), inverse: InverseForceModel = InverseForceModel()) -> str:
     """The delay-aware law at gamma / (3 t_s), d = 2, when the coil output replaces commands i.i.d. by zero current or by
     the currents of the tick before: its history holding what was applied (law_history 'applied') or its commands."""
-    g, d = bead.drag_n_s_per_m, bead.diffusion_m2_per_s
-    model = LoopModel(MINIMUM_VARIANCE, g / (3 * 0.005), g, d)
-    axis_mean = LoopModel(**{**model.__dict__, "anti_spring_n_per_m": float(np.mean(inverse.anti_spring_n_per_m()))})
-    lines = ["| output replaces a command by | law history | mean-square spectral radius | measured std x_m, y_m, z_m (nm) | true std x_m, y_m, z_m (nm) |",
-             "| --- | --- | --- | --- | --- |"]
+    lines = ["| output replaces a command by | law history " + COLUMNS, "| --- | --- | --- | --- | --- |"]
     for name, faults in FAULT_CASES:
-        p = output_fault_probabilities(faults, 2)
         for history in ("applied", "commanded"):
-            radius = mean_square_spectral_radius(axis_mean, p, law_history=history)
-            try:
-                cov, cov_true = measurement_frame_random_delay_statistics(model, inverse.anti_spring_n_per_m(), NOISE_M, ROTATION_ACTUATION_TO_MEASUREMENT,
-                                                                          p, law_history=history)
-                measured = ", ".join(f"{v * 1e9:.1f}" for v in np.sqrt(np.diag(cov)))
-                true = ", ".join(f"{v * 1e9:.1f}" for v in np.sqrt(np.diag(cov_true)))
-            except ValueError:
-                measured = true = "unstable (no stationary std)"
-            lines.append(f"| {name} | {history} | {radius:.3f} | {measured} | {true} |")
+            lines.append(f"| {name} | {history} | {_jump_linear_cells(bead, inverse, output_fault_probabilities(faults, 2), 'measured', history)}")
     return "\n".join(lines)
 
 
