@@ -107,13 +107,13 @@ def camera_graph(z_model: str | None) -> dict:
     return {"overrides": {TRACKER: {"z_model_file": str(Path(z_model).resolve())}}, "with_tracker": True}
 
 
-def bench_lockstep(frames: int, work: Path, z_model: str | None = None, renderer: str = "table") -> str:
+def bench_lockstep(frames: int, work: Path, z_model: str | None = None, renderer: str = "table", executor: str | None = None) -> str:
     overrides = {"max_ticks": frames, "min_position_subscribers": 3, **({"camera_renderer": renderer} if z_model else {})}
     params = write_params(work / "lockstep.yaml", overrides)
-    log_dir = work / (f"lockstep-camera-{renderer}-logs" if z_model else "lockstep-logs")
+    log_dir = work / (f"lockstep-camera-{renderer}-{executor or 'default'}-logs" if z_model else f"lockstep-{executor or 'default'}-logs")
     probe = TopicCollector("benchmark_lockstep_probe")
     positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
-    graph = Graph(params, log_dir, time_mode="lockstep", **camera_graph(z_model))
+    graph = Graph(params, log_dir, time_mode="lockstep", executor=executor, **camera_graph(z_model))
     started = time.time()
     graph.start()
     sim_log = graph.nodes[SIMULATOR].log_path
@@ -149,7 +149,8 @@ def bench_lockstep(frames: int, work: Path, z_model: str | None = None, renderer
     what = (f"through images, {renderer} renderer: simulator camera, tracker, controller, coil output" if z_model
             else "3 node processes")
     return "\n".join([
-        f"#### 2. Lock-step graph ({what} + probe; config/graph.yaml, max_ticks = {frames})",
+        f"#### 2. Lock-step graph ({what} + probe; executor {executor or 'default (events)'}; config/graph.yaml, max_ticks = {frames}; "
+        f"load average at end {' / '.join(f'{x:.2f}' for x in os.getloadavg())})",
         "",
         table(["frames received", "start to first frame (s)", "first to last frame (s)", "frames/s", "x real time (200 frames/s)",
                "missed deadlines (simulator log)"], [row]),
@@ -193,7 +194,7 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
     positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
     applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
     truth = probe.collect(PointStamped, TOPIC_TRUE_POSITION, CONTROL_QOS)
-    graph = Graph(params, work / f"realtime-{'camera-' if z_model else ''}logs-{sample_time_s * 1e3:g}ms-{delay_model}", time_mode="realtime",
+    graph = Graph(params, work / f"realtime-{'camera-' if z_model else ''}logs-{sample_time_s * 1e3:g}ms-{delay_model}-{executor or 'default'}", time_mode="realtime",
                   realtime=realtime, executor=executor, **camera_graph(z_model))
     graph.start()
     try:
@@ -421,7 +422,7 @@ def main(argv=None) -> int:
     parser.add_argument("--rate", type=float, action="append", metavar="HZ",
                         help="real time: the loop rate(s), Hz (may be repeated; default 200; --soak: 200 for 10 min then 1000 for 2 min)")
     parser.add_argument("--log-dir", type=Path, help="keep the graph's node logs here (default: a temporary directory, removed)")
-    add_realtime_arguments(parser)
+    add_realtime_arguments(parser, several_executors=True)
     args = parser.parse_args(argv)
     delay_models = args.delay_models.split(",")
     realtime = realtime_options(args)
@@ -447,21 +448,24 @@ def main(argv=None) -> int:
             try:
                 if "executors" in which:
                     print("\n" + bench_executors(300 if args.quick else 3000), flush=True)
-                options = dict(realtime=realtime, executor=args.executor)
+                executors = args.executor or [None]  # None: the nodes' default
                 if "soak" in which:  # issue 6: 10 min at 200 Hz, then 2 min at 1 kHz (--realtime-seconds: both that long)
                     for sample_time_s, soak_s in ((0.005, 600.0), (0.001, 120.0)):
                         for delay_model in delay_models:  # before / after, interleaved in one invocation
-                            length = 5.0 if args.quick else (args.realtime_seconds or soak_s)
-                            print("\n" + bench_realtime(length, args.warmup_seconds, work, sample_time_s, delay_model=delay_model, **options),
-                                  flush=True)
+                            for executor in executors:
+                                length = 5.0 if args.quick else (args.realtime_seconds or soak_s)
+                                print("\n" + bench_realtime(length, args.warmup_seconds, work, sample_time_s, delay_model=delay_model,
+                                                            realtime=realtime, executor=executor), flush=True)
                 if "lockstep" in which:
                     for renderer in (args.renderers.split(",") if args.camera else ("table",)):  # through images: before and after issue 10
-                        print("\n" + bench_lockstep(steps, work, args.camera, renderer), flush=True)
+                        for executor in executors:
+                            print("\n" + bench_lockstep(steps, work, args.camera, renderer, executor), flush=True)
                 if "realtime" in which:
                     for rate in args.rate or [200.0]:
                         for delay_model in delay_models:
-                            print("\n" + bench_realtime(seconds, args.warmup_seconds, work, 1.0 / rate, z_model=args.camera,
-                                                        delay_model=delay_model, **options), flush=True)
+                            for executor in executors:
+                                print("\n" + bench_realtime(seconds, args.warmup_seconds, work, 1.0 / rate, z_model=args.camera,
+                                                            delay_model=delay_model, realtime=realtime, executor=executor), flush=True)
             finally:
                 rclpy.try_shutdown()
     return 0

@@ -22,6 +22,7 @@ from pathlib import Path
 import yaml
 from ament_index_python.packages import get_package_share_directory
 import argparse
+from hexapole_common.node_runner import EXECUTORS
 from hexapole_common.realtime_scheduling import RealtimeOptions
 from hexapole_common.sensor_geometry import SensorGeometry, sensor_from_parameters
 from hexapole_tracker.tracker_geometry import measurable_limits
@@ -100,7 +101,7 @@ class Graph:
     'camera') and the tracker node turns them into bead positions; the z model
     comes from the tracker's z_model_file parameter (params file or overrides).
     realtime: hexapole_common.realtime_scheduling.RealtimeOptions for every node (a node the system refuses
-    them exits with the reason, exit code 3); executor: 'single' or 'events' (node_runner.make_executor).
+    them exits with the reason, exit code 3); executor: 'events' or 'single' (node_runner.make_executor; None: its default, events).
     """
 
     def __init__(self, params_file: str | Path, log_dir: str | Path, time_mode: str = "lockstep",
@@ -197,15 +198,30 @@ class Graph:
         self.stop()
 
 
-def add_realtime_arguments(parser) -> None:
-    """The launcher's real-time options (scripts/run-graph, scripts/benchmark-loop)."""
+def add_realtime_arguments(parser, several_executors: bool = False) -> None:
+    """The launcher's real-time options (scripts/run-graph, scripts/benchmark-loop); several_executors: --executor takes a
+    comma-separated list (the benchmark runs each)."""
     parser.add_argument("--fifo-priority", type=int, default=0, help="run every node SCHED_FIFO at this priority, 1..99 (default 0: normal)")
     parser.add_argument("--lock-memory", action="store_true", help="mlockall in every node (no page faults in a tick)")
     parser.add_argument("--cpus", type=lambda text: tuple(int(c) for c in text.split(",")), default=(),
                         help="pin every node to these CPUs, e.g. 1 or 0,1 (default: any)")
     parser.add_argument("--freeze-gc", action="store_true", help="gc.freeze after start-up, collection only between ticks")
-    parser.add_argument("--executor", choices=("single", "events"), default=None,
-                        help="rclpy executor of the nodes: SingleThreadedExecutor (default) or EventsExecutor")
+    if several_executors:
+        parser.add_argument("--executor", type=executor_list, default=None, metavar="events|single[,...]",
+                            help="rclpy executor(s) of the nodes, comma-separated, each its own run in this invocation "
+                                 "(e.g. single,events: before and after; default: the nodes' default, events)")
+    else:
+        parser.add_argument("--executor", choices=tuple(EXECUTORS), default=None,
+                            help="rclpy executor of the nodes: events (EventsExecutor, the default) or single (SingleThreadedExecutor)")
+
+
+def executor_list(text: str) -> list[str]:
+    """A comma-separated list of executor names (node_runner.EXECUTORS), for argparse."""
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    unknown = [name for name in names if name not in EXECUTORS]
+    if not names or unknown:
+        raise argparse.ArgumentTypeError(f"{text!r}: use one or more of {', '.join(EXECUTORS)}, comma-separated")
+    return names
 
 
 def realtime_options(args):

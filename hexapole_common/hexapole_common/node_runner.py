@@ -10,8 +10,16 @@ raised while spinning is a bug and propagates with its traceback.
 Real time (realtime_scheduling.py): with HEXAPOLE_REALTIME set (by the
 launcher) the options are applied once the node is built, and a refusal ends
 the node with its message (exit code 3). HEXAPOLE_EXECUTOR picks the executor:
-'single' (SingleThreadedExecutor, default) or 'events' (rclpy's experimental
-EventsExecutor).
+'events' (rclpy's EventsExecutor, default) or 'single' (SingleThreadedExecutor).
+
+Why events by default: the SingleThreadedExecutor rebuilds its wait set in
+Python on every spin_once, about 0.2-0.4 ms of CPU per callback, which was
+most of a loop node's time per frame; the EventsExecutor dispatches from C++
+(docs/benchmarks.md, "Where a frame's time goes"). It gives the same lock-step
+run message for message (tests/integration/test_lockstep_graph.py runs both)
+and serves the parameter services, timers on the ROS and the steady clock,
+and exceptions raised in callbacks (they propagate out of spin_once, as with
+the SingleThreadedExecutor).
 """
 
 from __future__ import annotations
@@ -31,16 +39,16 @@ from .realtime_scheduling import ENV_VARIABLE, RealtimeOptions, SchedulingRefuse
 
 SPIN_TIMEOUT_S = 0.1  # how soon a signal is noticed
 EXECUTOR_VARIABLE = "HEXAPOLE_EXECUTOR"
+EXECUTORS = {"events": EventsExecutor, "single": SingleThreadedExecutor}
+DEFAULT_EXECUTOR = "events"
 
 
 def make_executor():
-    """The executor HEXAPOLE_EXECUTOR names: 'single' (default) or 'events'."""
-    kind = os.environ.get(EXECUTOR_VARIABLE, "single")
-    if kind == "events":
-        return EventsExecutor()
-    if kind != "single":
-        raise ValueError(f"{EXECUTOR_VARIABLE}={kind!r}: use 'single' or 'events'")
-    return SingleThreadedExecutor()
+    """The executor HEXAPOLE_EXECUTOR names: 'events' (default) or 'single'."""
+    kind = os.environ.get(EXECUTOR_VARIABLE) or DEFAULT_EXECUTOR
+    if kind not in EXECUTORS:
+        raise ValueError(f"{EXECUTOR_VARIABLE}={kind!r}: use one of {', '.join(EXECUTORS)}")
+    return EXECUTORS[kind]()
 
 
 def run_node(node_class, args=None) -> None:
@@ -53,7 +61,7 @@ def run_node(node_class, args=None) -> None:
         stopping.set()
 
     previous_handlers = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    node = None
+    node = executor = None
     try:
         try:
             node = node_class()
@@ -80,6 +88,8 @@ def run_node(node_class, args=None) -> None:
             stop = getattr(node, "stop", None)
             if stop:
                 stop(reason[0]) if inspect.signature(stop).parameters else stop()
+            if executor is not None:
+                executor.shutdown()  # the EventsExecutor lets go of the node's entities before they are destroyed
             node.destroy_node()
         rclpy.try_shutdown()
         for sig, handler in previous_handlers.items():

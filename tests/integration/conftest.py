@@ -52,17 +52,18 @@ def z_model_file(tmp_path_factory):
 
 @pytest.fixture
 def lockstep_answers(probe, tmp_path):
-    """Run a lock-step graph from a params file for `ticks` frames; return the measured positions (ticks, 3)
-    and the applied currents (ticks, 6) that answered them, frame by frame (KeyError: an answer missed)."""
+    """Run a lock-step graph from a params file for `ticks` frames (the nodes' executor: node_runner's default or
+    'single' / 'events'); return the measured positions (ticks, 3) and the applied currents (ticks, 6) that answered
+    them, frame by frame (KeyError: an answer missed)."""
     import numpy as np
     from hexapole_msgs.msg import BeadPosition, CoilCurrents
 
     from hexapole_common.ros_conventions import CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, point_to_array, stamp_key
     from hexapole_bringup.graph import Graph
 
-    def run(path: Path, ticks: int):
+    def run(path: Path, ticks: int, executor: str | None = None):
         applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
-        with Graph(path, tmp_path / "logs"):
+        with Graph(path, tmp_path / "logs", executor=executor):
             # The simulator starts once its readers see the positions. Subscribing to them only after our subscription
             # to the applied currents has matched the output node means we cannot miss an answer to discovery.
             probe.wait_for(lambda: probe.matched_publishers(TOPIC_APPLIED) >= 1, 60, "the output node's applied currents")

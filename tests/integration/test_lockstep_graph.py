@@ -4,6 +4,7 @@ from __future__ import annotations
 
 
 import numpy as np
+import pytest
 from geometry_msgs.msg import PointStamped
 from hexapole_msgs.msg import BeadPosition, CoilCurrents, ControllerStatus
 
@@ -20,10 +21,13 @@ from hexapole_bringup.graph import CONTROLLER, SIMULATOR, Graph
 TS = 0.005
 
 
-def test_lockstep_graph_equals_offline_loop(params_file, lockstep_answers):
+@pytest.mark.parametrize("executor", ["events", "single"])
+def test_lockstep_graph_equals_offline_loop(params_file, lockstep_answers, executor):
+    """Message for message, with either executor (node_runner.EXECUTORS): the executor changes when a callback runs,
+    never what the loop computes."""
     ticks = 400
     path = params_file({SIMULATOR: {"seed": 1234, "max_ticks": ticks, "min_position_subscribers": 3}})
-    graph_measured, graph_currents = lockstep_answers(path, ticks)
+    graph_measured, graph_currents = lockstep_answers(path, ticks, executor)
 
     plant = simulator_parameters.make_plant(node_parameters(path, SIMULATOR, simulator_parameters.DEFAULTS))
     ctrl = node_parameters(path, CONTROLLER, controller_parameters.DEFAULTS)
