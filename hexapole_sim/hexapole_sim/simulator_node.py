@@ -52,7 +52,7 @@ from hexapole_common.ros_conventions import (
 
 from hexapole_common.lockstep_actions import TICK_TOLERANCE_S
 from hexapole_common.ros_diagnostics import WARN, OK, NodeDiagnostics
-from hexapole_common.image_messages import IMAGE_QOS, camera_info_message, image_message
+from hexapole_common.image_messages import IMAGE_QOS, CameraInfoStamper, image_message
 
 from .simulator_parameters import (
     CAMERA_BACKEND, DEFAULTS, DESCRIPTIONS, LOCKSTEP, POSITION_BACKEND, REALTIME, make_camera_backend, make_late_frames, make_plant,
@@ -96,8 +96,13 @@ class SimulatorNode(Node):
         else:
             self.image_pub = self.create_publisher(Image, TOPIC_IMAGE, IMAGE_QOS)
             self.info_pub = self.create_publisher(CameraInfo, TOPIC_CAMERA_INFO, IMAGE_QOS)
+            sensor = self.camera.config.sensor
+            self._camera_info = CameraInfoStamper(sensor.sensor_px, sensor.pixel_size_m, p["camera_frame_id"])
             self._setup_roi_follower()
         self.truth_pub = self.create_publisher(PointStamped, TOPIC_TRUE_POSITION, CONTROL_QOS)
+        # one message each, refilled every frame and published at once (a fresh message costs tens of us of Python)
+        self._truth_msg, self._stage_msg = PointStamped(), PointStamped()
+        self._truth_msg.header.frame_id = self._stage_msg.header.frame_id = p["frame_id"]
         self.stage_pub = self.create_publisher(PointStamped, TOPIC_STAGE_STATE, CONTROL_QOS)
         self.create_subscription(CoilCurrents, TOPIC_APPLIED, self._on_applied, loop_reader_qos(p["time_mode"] == LOCKSTEP))
         self.create_subscription(PointStamped, TOPIC_STAGE_COMMAND, self._on_stage, CONTROL_QOS)
@@ -197,20 +202,18 @@ class SimulatorNode(Node):
     def _publish_frame(self, frame_stamp, now_stamp) -> None:
         self.diagnostics.tick()
         m = self._frame
-        truth = PointStamped()
-        truth.header.stamp, truth.header.frame_id = now_stamp, self.params["frame_id"]
+        truth, stage = self._truth_msg, self._stage_msg
+        truth.header.stamp = now_stamp
         fill_xyz(truth.point, self.plant.position_m[0])
-        stage = PointStamped()
-        stage.header.stamp, stage.header.frame_id = frame_stamp, self.params["frame_id"]
+        stage.header.stamp = frame_stamp
         fill_xyz(stage.point, m.stage_offset_m)
         self.stage_pub.publish(stage)  # before the frame: a reader has the offset when the frame arrives
         if self.camera is not None:
             roi = self._next_roi(stamp_key(frame_stamp))
             frame = self.camera.frame(m.substep_means_m[:, 0], m.exposure_centre_s, roi)
-            camera_frame, sensor = self.params["camera_frame_id"], self.camera.config.sensor
             self.truth_pub.publish(truth)
-            self.info_pub.publish(camera_info_message(sensor.sensor_px, sensor.pixel_size_m, frame_stamp, camera_frame, roi))
-            self.image_pub.publish(image_message(frame, self.camera.config.encoding, frame_stamp, camera_frame))
+            self.info_pub.publish(self._camera_info.message(frame_stamp, roi))
+            self.image_pub.publish(image_message(frame, self.camera.config.encoding, frame_stamp, self.params["camera_frame_id"]))
             return
         msg = BeadPosition()
         msg.header.stamp, msg.header.frame_id = frame_stamp, self.params["frame_id"]
