@@ -7,6 +7,7 @@ is asserted; the numbers are for reading (docs/benchmarks.md keeps a run).
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import subprocess
@@ -34,6 +35,7 @@ from hexapole_control.closed_loop_theory import random_delay_statistics
 from hexapole_sim import simulator_parameters
 from hexapole_sim.closed_loop import run_offline_loop
 from hexapole_sim.loop_theory import loop_model
+from hexapole_bringup import loop_profile
 from hexapole_bringup.benchmark_common import print_header, table, work_directory
 from hexapole_bringup.topic_collector import TopicCollector
 from hexapole_bringup.graph import (
@@ -159,6 +161,59 @@ def bench_lockstep(frames: int, work: Path, z_model: str | None = None, renderer
         f"{1e3 / rate:.2f} ms):",
         "",
         table(["node", "CPU ms per frame"], cpu_rows),
+    ])
+
+
+# --- 2b. where a lock-step frame's time goes ------------------------------------
+
+PROFILE_COLUMNS = ("executor", "rcl wait", "take", "publish", "node's own Python (callbacks, messages)")
+
+
+def bench_profile(frames: int, work: Path, z_model: str | None = None, executor: str | None = None) -> str:
+    """The lock-step graph with every node run under hexapole_bringup.loop_profile: CPU ms per frame of each node in its
+    executor, DDS calls, own Python and pure core, and the rest (threads and code not wrapped: DDS's own threads, the
+    simulator's loop thread outside its calls, garbage collection) from the process's CPU time."""
+    overrides = {"max_ticks": frames, "min_position_subscribers": 3}
+    label = f"{'camera' if z_model else 'position'}-{executor or 'default'}"
+    params = write_params(work / f"profile-{label}.yaml", overrides)
+    graph = Graph(params, work / f"profile-{label}-logs", time_mode="lockstep", executor=executor, **camera_graph(z_model))
+    accounts = {}
+    for name, node in graph.nodes.items():
+        accounts[name] = work / f"profile-{label}-{name}.json"
+        accounts[name].unlink(missing_ok=True)
+        at = node.command.index("-m")
+        node.command[at:at + 2] = ["-m", "hexapole_bringup.loop_profile", str(accounts[name]), node.command[at + 1]]
+    probe = TopicCollector("benchmark_profile_probe")
+    positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
+    graph.start()
+    sim_log = graph.nodes[SIMULATOR].log_path
+    try:
+        probe.wait_for(lambda: len(positions) >= 1, 90, "the first lock-step frame")
+        cpu_first, frames_first, wall_first = node_usage(graph), len(positions), time.monotonic()
+        probe.wait_for(lambda: sim_log.exists() and MAX_TICKS_LINE.search(sim_log.read_text()), 90 + frames * 0.25, "the simulator's max_ticks log line")
+        cpu_last, frames_last, wall_last = node_usage(graph), len(positions), time.monotonic()
+    finally:
+        graph.stop()
+        probe.close()
+    counted = max(frames_last - frames_first, 1)
+    rows, numbers = [], []
+    for name, path in accounts.items():
+        per_frame = loop_profile.summary(json.loads(path.read_text()), frames) if path.exists() else {}
+        cores = {k[len("core: "):]: v for k, v in per_frame.items() if k.startswith("core: ")}
+        total = (cpu_last[name][1] - cpu_first[name][1]) / counted * 1e3
+        values = [total, *(per_frame.get(c, 0.0) for c in PROFILE_COLUMNS), sum(cores.values()), total - sum(per_frame.values())]
+        numbers.append(values)
+        rows.append([name, *(f"{v:.2f}" for v in values[:-2]), " + ".join(f"{k} {v:.2f}" for k, v in cores.items()) or "-",
+                     f"{values[-1]:.2f}"])
+    sums = np.sum(numbers, axis=0)
+    rows.append(["sum", *(f"{v:.2f}" for v in sums[:-2]), f"{sums[-2]:.2f}", f"{sums[-1]:.2f}"])
+    rate = (frames_last - frames_first) / max(wall_last - wall_first, 1e-9)
+    return "\n".join([
+        f"#### 2b. Where a lock-step frame's CPU time goes ({'through images' if z_model else 'position backend'}; executor "
+        f"{executor or 'default (events)'}; {frames} frames, {rate:,.0f} frames/s under the profiler; load average at end "
+        f"{' / '.join(f'{x:.2f}' for x in os.getloadavg())})",
+        "",
+        table(["node", "CPU ms per frame", *PROFILE_COLUMNS, "core", "rest (DDS threads, loop thread, gc)"], rows),
     ])
 
 
@@ -409,8 +464,9 @@ def main(argv=None) -> int:
     parser.add_argument("--warmup-seconds", type=float, default=2.0, help="real time: run this long after the loop closes before the window (default 2)")
     parser.add_argument("--soak", action="store_true", help="issue 6's soak: real time at 200 Hz for 10 min, then 1 kHz for 2 min (nothing else; "
                         "--realtime-seconds S: each S long)")
-    parser.add_argument("--only", choices=("offline", "lockstep", "realtime", "executors"), action="append",
-                        help="run only this measurement (may be repeated)")
+    parser.add_argument("--only", choices=("offline", "lockstep", "profile", "realtime", "executors"), action="append",
+                        help="run only this measurement (may be repeated; profile: the lock-step graph with each node's CPU per frame "
+                             "split into executor, DDS, own Python and core, hexapole_bringup.loop_profile; not in the default set)")
     parser.add_argument("--camera", metavar="Z_MODEL", help="lock-step and real time through images: the simulator's camera backend "
                         "and the tracker node with this z model (scripts/calibrate-z); default: the position backend")
     parser.add_argument("--renderers", default="reference,table", help="with --camera: the simulator's camera_renderer values the "
@@ -443,7 +499,7 @@ def main(argv=None) -> int:
             print("- the probe (this process): " + "; ".join(realtime_scheduling.apply(realtime_scheduling.RealtimeOptions(max(1, realtime.fifo_priority - 1)))), flush=True)
         if "offline" in which:
             print("\n" + bench_offline(steps, args.repeats), flush=True)
-        if {"lockstep", "realtime", "soak", "executors"} & set(which):
+        if {"lockstep", "profile", "realtime", "soak", "executors"} & set(which):
             rclpy.init()
             try:
                 if "executors" in which:
@@ -460,6 +516,9 @@ def main(argv=None) -> int:
                     for renderer in (args.renderers.split(",") if args.camera else ("table",)):  # through images: before and after issue 10
                         for executor in executors:
                             print("\n" + bench_lockstep(steps, work, args.camera, renderer, executor), flush=True)
+                if "profile" in which:
+                    for executor in executors:
+                        print("\n" + bench_profile(steps, work, args.camera, executor), flush=True)
                 if "realtime" in which:
                     for rate in args.rate or [200.0]:
                         for delay_model in delay_models:
