@@ -39,7 +39,23 @@ from .realtime_scheduling import ENV_VARIABLE, RealtimeOptions, SchedulingRefuse
 
 SPIN_TIMEOUT_S = 0.1  # how soon a signal is noticed
 EXECUTOR_VARIABLE = "HEXAPOLE_EXECUTOR"
-EXECUTORS = {"events": EventsExecutor, "single": SingleThreadedExecutor}
+
+
+def events_executor():
+    """rclpy's EventsExecutor. Its factory calls faulthandler.enable(), which needs a stderr with a file descriptor; a
+    replaced stderr without one (pytest's capture, an in-process run) gets the process's own stderr for that call."""
+    try:
+        sys.stderr.fileno()
+    except (AttributeError, OSError, ValueError):  # io.UnsupportedOperation is both an OSError and a ValueError
+        replaced, sys.stderr = sys.stderr, sys.__stderr__
+        try:
+            return EventsExecutor()
+        finally:
+            sys.stderr = replaced
+    return EventsExecutor()
+
+
+EXECUTORS = {"events": events_executor, "single": SingleThreadedExecutor}
 DEFAULT_EXECUTOR = "events"
 
 
