@@ -41,7 +41,7 @@ DEFAULTS = {
     "saturation_slope": 0.3,
     "initial_position_m": (0.0, 0.0, 0.0),
     "start_time_s": 1.0,
-    "answer_timeout_s": 0.2,
+    "answer_timeout_s": 2.0,
     "input_timeout_s": 0.05,
     "max_ticks": 0,
     "graph_wait_s": 60.0,
@@ -92,7 +92,8 @@ DESCRIPTIONS = {
     "saturation_slope": "differential flux per summed ampere beyond the knee, relative to below it (0..1]",
     "initial_position_m": "bead position at start, m",
     "start_time_s": "simulated time of tick 0 (lock-step), s",
-    "answer_timeout_s": "lock-step: wall time to wait for the applied current before a missed deadline, s",
+    "answer_timeout_s": "lock-step: wall time to wait for the applied current before a missed deadline, s (a run with a missed "
+                        "deadline is no longer reproducible from its seed: long enough for any stall of a busy machine)",
     "input_timeout_s": "applied currents older than this (simulated time) count as zero, s",
     "max_ticks": "stop after this many ticks (0: run until shut down)",
     "graph_wait_s": "lock-step: wall time to wait for the controller and output node to appear, s",

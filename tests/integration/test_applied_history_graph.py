@@ -13,7 +13,7 @@ from hexapole_sim.output_faults import OutputFaults
 from hexapole_bringup.graph import COIL_OUTPUT, CONTROLLER, SIMULATOR
 
 TICKS, LOST_FROM, LOST_COUNT = 400, 200, 8  # fewer than max_delay_steps (10) ticks without a frame: not a clock jump
-ANSWER_TIMEOUT_S = 2.0  # lock-step waits this long for each answer: at load 10-40 on 2 cores a node now and then stalls beyond the default 0.2 s
+ANSWER_TIMEOUT_S = 2.0  # lock-step waits this long for each answer (the default): at load 10-40 on 2 cores a node now and then stalls beyond 0.2 s
 HELD_FRAMES = 3  # tracking_lost_timeout_s 0.0125 s: lost frames at 0, 5 and 10 ms are held, the one at 15 ms is the safe state
 
 

@@ -88,7 +88,8 @@ def test_kill_the_tracker_in_the_camera_loop_then_restart(probe, params_file, tm
     frame at 20-25 frames/s of wall time (the whole test takes about 25 s). With the tracker dead, the simulator's
     clock moves one tick per answer_timeout_s (0.2 s of wall time) and the output node's watchdog, on that clock,
     must reach the safe state within command_timeout_s of simulated time (plus its period and one tick)."""
-    path = params_file({SIMULATOR: {"seed": 5, "min_applied_subscribers": 2}, TRACKER: {"z_model_file": str(z_model_file)}})
+    path = params_file({SIMULATOR: {"seed": 5, "min_applied_subscribers": 2, "answer_timeout_s": 0.2},  # a dead tracker: 0.2 s a tick
+                        TRACKER: {"z_model_file": str(z_model_file)}})
     applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
     graph = Graph(path, tmp_path / "logs", with_tracker=True)
     graph.start()

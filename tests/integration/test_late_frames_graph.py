@@ -16,7 +16,7 @@ from hexapole_sim.loop_theory import expected_random_delay_loop
 
 TICKS, WARMUP = 2400, 200
 LATE = (0.08, 0.02)  # one tick late with 0.08, two with 0.02: delays 2, 3, 4 with 0.9, 0.08, 0.02
-ANSWER_TIMEOUT_S = 2.0  # lock-step waits this long for each answer: at load 10-40 on 2 cores a node now and then stalls beyond the default 0.2 s
+ANSWER_TIMEOUT_S = 2.0  # lock-step waits this long for each answer (the default): at load 10-40 on 2 cores a node now and then stalls beyond 0.2 s
 
 
 @pytest.mark.slow
