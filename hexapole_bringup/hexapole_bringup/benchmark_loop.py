@@ -12,7 +12,9 @@ import os
 import re
 import subprocess
 import sys
+import threading
 import time
+from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -240,6 +242,38 @@ def law_variant(entry: str) -> tuple[str, str]:
     return delay_model, law_history or controller_parameters.DEFAULTS["law_history"]
 
 
+class RunawayGuard:
+    """Ends a SCHED_FIFO run that starves the machine: nodes at FIFO priority that want more CPU than there is (images
+    rendered faster than 2 cores can) leave nothing to normal processes, nor to this probe one priority below them,
+    so the run would never end. A thread of this process, at a priority above the nodes', sleeps through the run's
+    longest expected length and, if the run is still going, kills the graph's nodes (SIGKILL) and says so."""
+
+    def __init__(self, graph: Graph, fifo_priority: int, limit_s: float) -> None:
+        self.graph, self.priority, self.limit_s, self.tripped = graph, min(int(fifo_priority) + 1, os.sched_get_priority_max(os.SCHED_FIFO)), limit_s, False
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._watch, name="runaway-guard", daemon=True)
+
+    def _watch(self) -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))  # this thread only (Linux)
+        except OSError:
+            pass  # the nodes could not get FIFO either: nothing can starve this process
+        if not self._done.wait(self.limit_s):
+            self.tripped = True
+            print(f"benchmark-loop: the SCHED_FIFO run was still going after {self.limit_s:.0f} s (the nodes starve the machine): "
+                  "its nodes were killed", file=sys.stderr, flush=True)
+            for name in self.graph.nodes:
+                self.graph.kill(name)
+
+    def __enter__(self) -> "RunawayGuard":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._done.set()
+        self._thread.join(timeout=5)
+
+
 def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: float = 0.005, z_model: str | None = None,
                    delay_model: str = "fixed", realtime=None, executor: str | None = None) -> str:
     label = delay_model.replace(":", "-")
@@ -260,20 +294,22 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
     truth = probe.collect(PointStamped, TOPIC_TRUE_POSITION, CONTROL_QOS)
     graph = Graph(params, work / f"realtime-{'camera-' if z_model else ''}logs-{sample_time_s * 1e3:g}ms-{label}-{executor or 'default'}", time_mode="realtime",
                   realtime=realtime, executor=executor, **camera_graph(z_model))
+    guard = RunawayGuard(graph, realtime.fifo_priority, 150 + warmup_s + seconds) if realtime is not None and realtime.fifo_priority else nullcontext()
     graph.start()
     try:
-        def loop_closed() -> bool:  # some applied current answers a frame the probe saw
-            seen = {stamp_key(m.header.stamp) for m in positions[-50:]}
-            return any(stamp_key(m.measurement_stamp) in seen for m in applied[-50:])
+        with guard:
+            def loop_closed() -> bool:  # some applied current answers a frame the probe saw
+                seen = {stamp_key(m.header.stamp) for m in positions[-50:]}
+                return any(stamp_key(m.measurement_stamp) in seen for m in applied[-50:])
 
-        probe.wait_for(loop_closed, 90, "the real-time loop to close (an applied current answering a frame)")
-        window_start = time.time() + warmup_s
-        window_end = window_start + seconds
-        probe.wait_for(lambda: time.time() > window_start, warmup_s + 5, "the start of the window")
-        usage_start, wall_start = node_usage(graph), time.monotonic()
-        probe.wait_for(lambda: time.time() > window_end, seconds + 30, "the end of the window")
-        usage_end, wall_end = node_usage(graph), time.monotonic()
-        probe.wait_for(lambda: time.time() > window_end + 0.5, 5, "the last answers")
+            probe.wait_for(loop_closed, 90, "the real-time loop to close (an applied current answering a frame)")
+            window_start = time.time() + warmup_s
+            window_end = window_start + seconds
+            probe.wait_for(lambda: time.time() > window_start, warmup_s + 5, "the start of the window")
+            usage_start, wall_start = node_usage(graph), time.monotonic()
+            probe.wait_for(lambda: time.time() > window_end, seconds + 30, "the end of the window")
+            usage_end, wall_end = node_usage(graph), time.monotonic()
+            probe.wait_for(lambda: time.time() > window_end + 0.5, 5, "the last answers")
     finally:
         graph.stop()
         probe.close()
