@@ -178,15 +178,24 @@ def _angular_sums(image, index, centre_r, centre_c, h, orders, n_inner, values, 
 
 
 @njit(cache=CACHE, nogil=True)
+def _means(angular, counts):
+    """The angular sums divided in place by their bins' pixel counts (0 where a bin is empty)."""
+    for b in range(angular.shape[1]):
+        for j in range(angular.shape[0]):
+            angular[j, b] = angular[j, b] / counts[b] if counts[b] > 0 else 0.0
+    return angular
+
+
+@njit(cache=CACHE, nogil=True)
 def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_variance_e2, orders, n_inner, moments):
     """(values, counts, angular, ff, vf) over the whole image about (centre_r, centre_c) px, each pixel in the bin round(r / h).
 
     NaN pixels are masked: in no bin. clip_sigma > 0: one pass of sigma clipping, pixels beyond clip_sigma * sqrt(max(value, 0) +
     extra_variance_e2) of their bin's mean left out and the bins recomputed (RadialProfiler.radius_vector).
-    angular (2 len(orders), n_inner): the sums over each of the first n_inner bins' pixels (those kept) of
-    cos n t, sin n t for every n of orders (t: the pixel's direction from the centre); divided by the counts
-    by the caller. moments: also ff (n_inner, J, J), the sums of the products of those features, and vf
-    (n_inner, J), the sums of the pixel values times them (the calibration's regression); else both empty."""
+    angular (2 len(orders), n_inner): the means over each of the first n_inner bins' pixels (those kept) of
+    cos n t, sin n t for every n of orders (t: the pixel's direction from the centre; 0 in an empty bin).
+    moments: also ff (n_inner, J, J), the sums of the products of those features, and vf (n_inner, J), the
+    sums of the pixel values times them (the calibration's regression); else both empty."""
     rows, cols = image.shape
     index = np.empty((rows, cols), dtype=np.int32)
     sums = np.zeros(n_bins)
@@ -222,14 +231,14 @@ def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_varian
     if n_inner > 0:
         _angular_sums(image, index, centre_r, centre_c, h, orders, n_inner, values, limit, angular, ff, vf, moments)
     if not clip_sigma > 0:
-        return values, counts, angular, ff, vf
+        return values, counts, _means(angular, counts), ff, vf
     any_beyond = False
     for b in range(n_bins):
         limit[b] = clip_sigma * math.sqrt(max(values[b], 0.0) + extra_variance_e2)
         if counts[b] > 0 and (highest[b] - values[b] > limit[b] or values[b] - lowest[b] > limit[b]):
             any_beyond = True
     if not any_beyond:
-        return values, counts, angular, ff, vf
+        return values, counts, _means(angular, counts), ff, vf
     kept_sums = np.zeros(n_bins)
     kept_counts = np.zeros(n_bins)
     for row in range(rows):
@@ -248,7 +257,7 @@ def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_varian
     for b in range(n_bins):
         if kept_counts[b] > 0:
             kept[b] = kept_sums[b] / kept_counts[b]
-    return kept, kept_counts, angular, ff, vf
+    return kept, kept_counts, _means(angular, kept_counts), ff, vf
 
 
 @njit(cache=CACHE, nogil=True)

@@ -74,7 +74,7 @@ class RadialProfiler:
             image, float(centre_rc[0]), float(centre_rc[1]), self.bin_width_px, self.n_bins,
             0.0 if clip_sigma is None else float(clip_sigma), float(extra_variance_e2), _orders(tuple(angular_orders)),
             int(angular_bins), False)
-        return values, counts, _per_pixel(angular, counts)
+        return values, counts, angular
 
     def angular_moments(self, image: np.ndarray, centre_rc: tuple, clip_sigma: float | None, extra_variance_e2: float,
                         angular_orders: tuple, angular_bins: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -88,8 +88,7 @@ class RadialProfiler:
             image, float(centre_rc[0]), float(centre_rc[1]), self.bin_width_px, self.n_bins,
             0.0 if clip_sigma is None else float(clip_sigma), float(extra_variance_e2), _orders(tuple(angular_orders)),
             int(angular_bins), True)
-        n = counts[:angular_bins]
-        mean_f = _per_pixel(angular, counts)
+        n, mean_f = counts[:angular_bins], angular
         scatter = ff - n[:, None, None] * mean_f.T[:, :, None] * mean_f.T[:, None, :]
         cross = vf - (n * values[:angular_bins])[:, None] * mean_f.T
         return scatter, cross, mean_f
@@ -102,9 +101,3 @@ def _orders(angular_orders: tuple) -> np.ndarray:
     if np.any(orders < 1):
         raise ValueError(f"angular orders must be positive integers, got {angular_orders!r}")
     return orders
-
-
-def _per_pixel(angular: np.ndarray, counts: np.ndarray) -> np.ndarray:
-    """The angular sums divided by their bins' pixel counts (0 where a bin is empty)."""
-    n = counts[: angular.shape[1]]
-    return np.divide(angular, n, out=np.zeros_like(angular), where=n > 0)
