@@ -10,7 +10,8 @@ solved in closed form per knot), then Gauss-Newton on (A, z) along the spline
 (sub-sample refinement) until a z step is below tolerance_m (the steps shrink
 15- to 50-fold per iteration: 1-3 iterations from the vertex of the parabola
 through the three best knots). z is
-confined to the calibrated range; a minimum on its boundary is reported as out
+confined to the calibrated range; a minimum on its boundary (or within 3 of the
+match's own z standard deviations of it, EDGE_SIGMAS) is reported as out
 of range, never as a z.
 
 Speed (docs/tracking.md "Latency"): everything per frame works on the valid
@@ -61,6 +62,8 @@ SPREAD_WEIGHT_RATIO = 3.0
 """A bin whose calibrated spread exceeds this many times a frame's shot-noise variance gets weight 1 / (shot + spread) in the
 z fit (structure that is not radial: rings modulated in angle, astigmatism, dust); below, 1 / shot (the plain bead's
 sub-pixel-phase spread stays weighted by the shot noise alone, which keeps its precision at the Cramer-Rao bound)."""
+EDGE_SIGMAS = 3.0
+"""A match within this many of its own z standard deviations of either end of the calibrated range is OUT_OF_RANGE."""
 RESIDUAL_STATISTICS = ("lateral_chi2_median", "lateral_chi2_max", "z_chi2_median", "z_chi2_max", "frames")
 """Per-knot residual statistics of the calibration frames stored in the file (arrays of the knots' length)."""
 
@@ -252,7 +255,9 @@ class ZModel:
         if self._bin_variance is not None:  # misfit against the shot noise plus the spread the calibration measured at this z
             w = np.where(use, 1.0 / (shot + self._bin_variance[self.knot_index(z)]), 0.0)
         chi2 = float(residual * w @ residual / max(n - 2, 1))
-        edge = 1e-3 * self._spacing
+        # A z within EDGE_SIGMAS standard deviations of the range's end cannot be told from one just beyond it (whose
+        # match can end there, inside by a nm): out of range too.
+        edge = max(1e-3 * self._spacing, EDGE_SIGMAS * sigma_z if np.isfinite(sigma_z) else 0.0)
         in_range = bool(lo + edge < z < hi - edge and np.isfinite(z) and np.isfinite(scale) and scale > 0)
         return ZMatch(z if in_range else float("nan"), scale, chi2, in_range, sigma_z)
 
