@@ -11,6 +11,7 @@ the camera's ROI is, pixel for pixel, the frame a software cut of the whole sens
 from __future__ import annotations
 
 import sys
+import time
 import types
 
 import numpy as np
@@ -155,6 +156,7 @@ def stand_in_harvesters(monkeypatch, camera: SfncCamera):
 
         def fetch(self, timeout):
             assert camera.streaming, "fetch while stopped"
+            time.sleep(0.005)  # a camera's frame period (200 frames/s): a live reading thread never spins
             return Buffer(camera.frame())
 
         def destroy(self):
