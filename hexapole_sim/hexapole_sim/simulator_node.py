@@ -61,8 +61,8 @@ from .simulator_parameters import (
 )
 from hexapole_common.node_runner import run_node
 
-STAGE_RANGE_M = 10e-6
-CONTROLLER_NODE_NAME = "hexapole_controller"  # the piezo stage moves +-10 um (20 um range)
+STAGE_RANGE_M = 10e-6  # the piezo stage moves +-10 um (20 um range)
+CONTROLLER_NODE_NAME = "hexapole_controller"  # the controller node's name: it reads the applied currents too
 
 
 class SimulatorNode(Node):
