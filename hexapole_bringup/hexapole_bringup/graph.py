@@ -163,13 +163,13 @@ class Graph:
 
     def log_tails(self, lines: int = 8, width: int = 300) -> str:
         """The last `lines` lines of every node's log (each cut to `width` characters), for a failure message."""
-        parts = []
+        parts, running = [], self.running()
         for name, node in self.nodes.items():
             try:
                 text = node.log_path.read_text(errors="replace").splitlines()[-lines:]
             except OSError as error:
                 text = [f"(no log: {error})"]
-            parts.append(f"--- {name} ({'running' if self.running()[name] else 'not running'})\n" + "\n".join(t[:width] for t in text))
+            parts.append(f"--- {name} ({'running' if running[name] else 'not running'})\n" + "\n".join(t[:width] for t in text))
         return "\n".join(parts)
 
     def running(self) -> dict[str, bool]:
