@@ -22,9 +22,9 @@ never has one) and position_std_m.z = inf. Only a controller in 'lateral'
 mode acts on such positions.
 
 A missing, corrupt or mismatched z model (ROI, pixel size, bins) stops the
-node at start with the reason. An image without its CameraInfo (when the
-next image arrives, or best effort also after camera_info_wait_s), or whose CameraInfo has another pixel size, a roi off
-the sensor or of another size than the image, is LOST, counted
+node at start with the reason. An image without its CameraInfo (a CameraInfo of a later stamp came first, or none
+came within camera_info_wait_s, reliable: reliable_camera_info_wait_s; camera_info_pairing), or whose CameraInfo has
+another pixel size, a roi off the sensor or of another size than the image, is LOST, counted
 (bad_camera_info) and logged. Lock-step: the image subscription is created
 only once `min_position_subscribers` readers (controller, output node, any
 recorder) see this node's positions, so the simulator, which waits for an
@@ -58,6 +58,7 @@ from hexapole_common.ros_conventions import (  # noqa: E402
 from hexapole_common.ros_diagnostics import OK, WARN, NodeDiagnostics  # noqa: E402
 
 from .bead_search import find_bead_rc  # noqa: E402
+from .camera_info_pairing import CameraInfoPairing  # noqa: E402
 from hexapole_common.image_messages import IMAGE_RELIABLE_QOS, ImageWindow, image_window  # noqa: E402
 from hexapole_common.sensor_geometry import Roi, sensor_from_parameters, sensor_parameter_defaults  # noqa: E402
 from .tracker import LateralResult, TrackResult, TrackStatus, Tracker, TrackerConfig  # noqa: E402
@@ -81,7 +82,8 @@ DEFAULTS = {
     "frame_id": MEASUREMENT_FRAME_ID,
     "position_std_m": (1e-9, 1e-9, 5e-9),
     "min_position_subscribers": 2,
-    "camera_info_wait_s": 0.02,
+    "camera_info_wait_s": 0.05,
+    "reliable_camera_info_wait_s": 5.0,
     "image_reliability": "best_effort",
     "max_lateral_chi2": 0.0,
     "max_z_chi2": 0.0,
@@ -101,7 +103,9 @@ DESCRIPTIONS = {
     "position_std_m": "1-sigma uncertainty reported per axis, m (docs/tracking.md: well below these in simulation)",
     "min_position_subscribers": "subscribe to images only once this many readers see the positions (controller, output node, recorders)",
     "camera_info_wait_s": "best effort: wall time an image waits for its camera_info (same stamp) before it is LOST for want of one, s "
-                          "(reliable: it waits until the next image arrives, without a wall-clock limit)",
+                          "(sooner when a camera_info of a later stamp comes first: its own was lost)",
+    "reliable_camera_info_wait_s": "the same with reliable images, s: a reliable writer resends a missed camera_info after its next "
+                                   "heartbeat, which may take seconds",
     "image_reliability": "images and camera_info: 'best_effort' (sensor data, what camera drivers offer; a frame sent before this "
                          "reader has matched is lost) or 'reliable' (every frame of a reliable publisher arrives: lock-step, replay)",
     "max_lateral_chi2": "LOST above this symmetric-fit misfit per pixel; 0: the z model's, measured per z by its calibration "
@@ -195,17 +199,16 @@ class TrackerNode(Node):
         self.search_frames = 0  # frames larger than the tracking ROI (a search for a lost bead)
         self.frames_seen = 0
         self.track_ms = 0.0
-        self._infos: dict = {}  # stamp key -> CameraInfo, the newest few
-        self._pending: list = []  # (wall time, Image) waiting for their CameraInfo
         self.position_pub = self.create_publisher(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
         self._subscription = None
         if p["image_reliability"] not in IMAGE_SUBSCRIPTION_QOS:
             raise ValueError(f"image_reliability must be one of {sorted(IMAGE_SUBSCRIPTION_QOS)}, got {p['image_reliability']!r}")
         self._image_qos = IMAGE_SUBSCRIPTION_QOS[p["image_reliability"]]
+        wait_s = float(p["camera_info_wait_s"] if p["image_reliability"] == "best_effort" else p["reliable_camera_info_wait_s"])
+        self.pairing = CameraInfoPairing(wait_s)  # images and their CameraInfo, matched by stamp
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._ready_timer = self.create_timer(0.05, self._subscribe_when_connected, clock=steady)
-        if p["image_reliability"] == "best_effort":  # reliable: every CameraInfo comes, an image waits for its own or the next image
-            self._pending_timer = self.create_timer(max(float(p["camera_info_wait_s"]) / 2, 0.005), self._flush_pending, clock=steady)
+        self._pending_timer = self.create_timer(min(max(wait_s / 2, 0.005), 0.1), self._flush_pending, clock=steady)
         self.diagnostics = NodeDiagnostics(
             self, lambda: {**{s.name.lower(): n for s, n in self.counts.items()}, "lateral_only": self.lateral_only_count, "malformed": self.malformed,
                            "bad_camera_info": self.bad_camera_info, "search_frames": self.search_frames, "last_track_ms": round(self.track_ms, 3)},
@@ -233,31 +236,17 @@ class TrackerNode(Node):
 
     # --- images and their CameraInfo, matched by stamp ----------------------------------
     def _on_camera_info(self, msg: CameraInfo) -> None:
-        key = stamp_key(msg.header.stamp)
-        for i, (_, image) in enumerate(self._pending):
-            if stamp_key(image.header.stamp) == key:
-                del self._pending[i]
-                self._process(image, msg)
-                return
-        self._infos[key] = msg
-        while len(self._infos) > 16:
-            self._infos.pop(next(iter(self._infos)))
+        for image, info in self.pairing.on_info(stamp_key(msg.header.stamp), msg):
+            self._process(image, info)
 
     def _on_image(self, msg: Image) -> None:
-        info = self._infos.pop(stamp_key(msg.header.stamp), None)
-        if info is not None:
-            self._process(msg, info)
-        else:
-            self._pending.append((time.monotonic(), msg))
-            self._flush_pending(keep_newest=True)
+        for image, info in self.pairing.on_image(stamp_key(msg.header.stamp), msg, time.monotonic()):
+            self._process(image, info)
 
-    def _flush_pending(self, keep_newest: bool = False) -> None:
-        """Images whose CameraInfo has not come before the next image, or best effort within camera_info_wait_s: LOST (never
-        tracked without knowing the ROI)."""
-        wait_s = self.params["camera_info_wait_s"] if self.params["image_reliability"] == "best_effort" else np.inf
-        deadline = time.monotonic() - wait_s
-        while self._pending and (self._pending[0][0] < deadline or (keep_newest and len(self._pending) > 1)):
-            self._process(self._pending.pop(0)[1], None)
+    def _flush_pending(self) -> None:
+        """Images whose CameraInfo has not come within the wait: LOST (never tracked without knowing the ROI)."""
+        for image, info in self.pairing.expire(time.monotonic()):
+            self._process(image, info)
 
     # --- tracking ------------------------------------------------------------------------
     def _reject(self, reason: str, counter: str) -> tuple[int, np.ndarray, float]:

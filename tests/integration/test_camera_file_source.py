@@ -107,7 +107,8 @@ def test_video_through_the_camera_node_gives_the_positions_of_the_direct_frames(
         # the same frames, cropped with numpy, straight from a test publisher; any the tracker missed are sent again
         publisher = probe.node.create_publisher(Image, TOPIC_IMAGE, IMAGE_QOS)
         info_publisher = probe.node.create_publisher(CameraInfo, TOPIC_CAMERA_INFO, IMAGE_QOS)
-        probe.wait_for(lambda: publisher.get_subscription_count() >= 2, 30, "the tracker subscribing to the test publisher")
+        probe.wait_for(lambda: publisher.get_subscription_count() >= 2 and info_publisher.get_subscription_count() >= 2, 30,
+                       "the tracker subscribing to the test publishers")
         for _ in range(5):
             seen = by_frame(positions, DIRECT_START_S)
             for i in (i for i in range(FRAMES) if i not in seen):

@@ -99,8 +99,7 @@ def test_bad_camera_info_and_a_bead_outside_the_roi_are_lost(node):
             tracker_node._on_image(case[1])
         else:
             tracker_node._on_image(case)
-    tracker_node._flush_pending(keep_newest=False)  # as the timer does once camera_info_wait_s has passed
-    tracker_node.params["camera_info_wait_s"] = 0.0
+    tracker_node.pairing.wait_s = 0.0  # as the timer does once camera_info_wait_s has passed
     tracker_node._flush_pending()
     statuses = [m.status for m in published]
     assert statuses[0] == 0 and len(statuses) == 1 + len(cases)
@@ -111,27 +110,36 @@ def test_bad_camera_info_and_a_bead_outside_the_roi_are_lost(node):
 
 
 @pytest.mark.parametrize("node", ["reliable"], indirect=True)
-def test_reliable_images_wait_for_their_camera_info_without_a_wall_clock_limit(node):
-    """image_reliability 'reliable' (lock-step, replay): every CameraInfo comes, so an image waits for its own however late
-    (a busy machine), and is LOST for want of one only when the next image has come."""
+def test_reliable_images_wait_for_their_camera_info_until_a_later_one_comes(node):
+    """image_reliability 'reliable' (lock-step, replay): an image waits for its own CameraInfo however late (a reliable
+    writer resends after a heartbeat), also while the next image arrives; it is LOST for want of one only when a
+    CameraInfo of a later stamp comes first (each topic keeps its order) or after reliable_camera_info_wait_s."""
     tracker_node, published = node
     camera = Camera()
     truth = np.array([3e-6, -2e-6, 1e-6])
-    late_info, image = camera.messages(truth, SENSOR.roi_about(truth[:2]))
-    tracker_node._on_image(image)
-    tracker_node.params["camera_info_wait_s"] = 0.0  # long past any best-effort wait
+    first_info, first = camera.messages(truth, SENSOR.roi_about(truth[:2]))
+    second_info, second = camera.messages(truth, SENSOR.roi_about(truth[:2]))
+    tracker_node._on_image(first)
+    tracker_node._on_image(second)  # the next image before the first's CameraInfo: both wait
     tracker_node._flush_pending()
-    assert published == []
-    tracker_node._on_camera_info(late_info)
-    assert [m.status for m in published] == [0]
+    assert published == [] and tracker_node.pairing.waiting == 2
+    tracker_node._on_camera_info(first_info)
+    tracker_node._on_camera_info(second_info)
+    assert [m.status for m in published] == [0, 0]
     _, orphan = camera.messages(truth, SENSOR.roi_about(truth[:2]))  # its CameraInfo never comes
     info, image = camera.messages(truth, SENSOR.roi_about(truth[:2]))
     tracker_node._on_image(orphan)
+    tracker_node._on_image(image)
+    assert len(published) == 2
+    tracker_node._on_camera_info(info)  # a later stamp's CameraInfo: the orphan is LOST, then the image tracked
+    assert [m.status for m in published] == [0, 0, 1, 0] and tracker_node.bad_camera_info == 1  # TRACKING, LOST, TRACKING
+    _, last = camera.messages(truth, SENSOR.roi_about(truth[:2]))  # the stream's last image, its CameraInfo lost
+    tracker_node._on_image(last)
     tracker_node._flush_pending()
-    assert len(published) == 1
-    tracker_node._on_image(image)  # the next image: the orphan is LOST
-    tracker_node._on_camera_info(info)
-    assert [m.status for m in published] == [0, 1, 0] and tracker_node.bad_camera_info == 1  # TRACKING, LOST, TRACKING
+    assert len(published) == 4  # within reliable_camera_info_wait_s
+    tracker_node.pairing.wait_s = 0.0
+    tracker_node._flush_pending()
+    assert [m.status for m in published][-1] == 1 and tracker_node.bad_camera_info == 2
 
 
 def test_an_unknown_image_reliability_is_refused_at_start(model_file):
