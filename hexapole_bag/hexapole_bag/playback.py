@@ -8,6 +8,7 @@ that message late and never shifts the ones after it.
 
 from __future__ import annotations
 
+import statistics
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
@@ -15,6 +16,8 @@ from dataclasses import dataclass, field
 
 Message = tuple[str, int, bytes]  # (topic, bag time ns, CDR bytes)
 CLOCK_TOPIC = "/clock"
+LATENESS_KEPT = 100_000
+"""Messages whose lateness PlayStats keeps for its median (the first ones: about 1 MB; the maximum is over all)."""
 
 
 def parse_remaps(items: Iterable[str]) -> dict[str, str]:
@@ -32,7 +35,11 @@ def parse_remaps(items: Iterable[str]) -> dict[str, str]:
 class PlayStats:
     published: dict[str, int] = field(default_factory=dict)
     passes: int = 0
-    lateness_s: list[float] = field(default_factory=list)  # publish time minus due time, per message
+    lateness_s: list[float] = field(default_factory=list)  # publish time minus due time, s, of the first LATENESS_KEPT messages
+    max_lateness_s: float = 0.0  # the largest publish time minus due time, s, of all
+
+    def median_lateness_s(self) -> float:
+        return float(statistics.median(self.lateness_s)) if self.lateness_s else 0.0
 
 
 class Playback:
@@ -40,13 +47,12 @@ class Playback:
 
     def __init__(self, source: Callable[[], Iterator[Message]], rate: float = 1.0, loop: bool = False,
                  clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep,
-                 stop: threading.Event | None = None, keep_lateness: bool = False, end_ns: int | None = None) -> None:
+                 stop: threading.Event | None = None, end_ns: int | None = None) -> None:
         if not rate > 0:
             raise ValueError(f"rate must be > 0, got {rate}")
         self.source, self.rate, self.loop = source, rate, loop
         self.clock, self.sleep = clock, sleep
         self.stop = stop or threading.Event()
-        self.keep_lateness = keep_lateness
         self.end_ns = end_ns  # the bag's last timestamp: /clock never runs past it
         self._origin: tuple[float, int] | None = None  # (w0, t0) of the current pass
         self._frozen_ns: int | None = None
@@ -95,8 +101,10 @@ class Playback:
             if self.stop.is_set():
                 break
             publish(topic, data)
-            if self.keep_lateness:
-                stats.lateness_s.append(self.clock() - due)
+            late_s = self.clock() - due
+            stats.max_lateness_s = max(stats.max_lateness_s, late_s)
+            if len(stats.lateness_s) < LATENESS_KEPT:
+                stats.lateness_s.append(late_s)
             stats.published[topic] = stats.published.get(topic, 0) + 1
             played += 1
         return played

@@ -104,6 +104,8 @@ def play(bag: Path, rate: float, loop: bool, topics: list[str] | None, remaps: d
         published = sum(stats.published.values())
         print(f"published {published} messages in {stats.passes} pass(es): "
               + ", ".join(f"{t} {n}" for t, n in stats.published.items()), flush=True)
+        print(f"published after the due time: median {stats.median_lateness_s() * 1e3:.2f} ms, "  # a starved or stalled player
+              f"max {stats.max_lateness_s * 1e3:.1f} ms", flush=True)
         available = sum(info.topics[t].count for t in classes)
         if published == 0 and available and not signalled:
             print(f"play: error: published nothing, although the selected topics of {bag} hold {available} messages",

@@ -69,7 +69,8 @@ class RecorderOptions:
     chunk_interval_s: float = 1.0
     qos_depth: int = 1000
     poll_interval_s: float = 0.05
-    drain_s: float = 1.0
+    drain_s: float = 30.0  # at most this wall time, after the stop, taking what was sent before it
+    drain_quiet_s: float = 0.25  # the drain ends once no message sent before the stop has come for this long (and 10 spins)
     use_sim_time: bool = False
     max_file_bytes: int | None = None
     max_file_duration_s: float | None = None
@@ -97,6 +98,8 @@ class Recorder(Node):
         self.use_sim_time = bool(self.get_parameter("use_sim_time").value)
         self.queue: queue.SimpleQueue = queue.SimpleQueue()
         self.received = 0
+        self.backlog_taken = 0  # messages sent before the stop and taken after it (the final drain)
+        self._stopped_at_ns: int | None = None  # wall time of the stop, ns
         self.dropped = 0  # arrived after a limit stopped the recording
         self.error = ""
         self.recordings: dict[str, _Recording] = {}
@@ -204,8 +207,16 @@ class Recorder(Node):
         # rosbag2: receive time = the node clock in the callback (monotonic in callback order, unlike the rmw's
         # per-reader received_timestamp); send time = the publisher's source_timestamp.
         stamp = self.get_clock().now().nanoseconds if self.use_sim_time else time.time_ns()
-        self.queue.put((connection, stamp, data, info.get("source_timestamp") or stamp))
+        sent_ns = info.get("source_timestamp")
+        self.queue.put((connection, stamp, data, sent_ns or stamp))
+        self._count(sent_ns)
+
+    def _count(self, sent_ns: int | None) -> None:
+        """One more message taken, sent at sent_ns (the publisher's wall clock; None: unknown, taken as before the stop; a
+        publisher on another host whose clock is behind this one's can make the final drain last up to drain_s)."""
         self.received += 1
+        if self._stopped_at_ns is not None and (not sent_ns or sent_ns <= self._stopped_at_ns):
+            self.backlog_taken += 1
 
     def _write_loop(self) -> None:
         while True:
@@ -238,13 +249,25 @@ class Recorder(Node):
         self.stop.set()
 
     def finish(self, executor) -> None:
-        """Take what DDS already holds (until a quiet spin or drain_s), stop subscribing, write the queue out."""
+        """Take what was sent before the stop, stop subscribing, write the queue out.
+
+        The drain spins while messages sent before the stop (their source timestamp) still come: it ends after
+        drain_quiet_s and 10 spins without one, at most drain_s. A lock-step loop's recorder thus takes its whole backlog
+        however busy the machine (the publishers are gone, every message in DDS was sent before), a live recording ends
+        within a fraction of a second (what comes now was sent after the stop), and a spin that runs another callback
+        (the lock-step /clock, the time source, a timer) does not end it: ending at the first spin without a recorded
+        message once lost a backlog's tail."""
+        self._stopped_at_ns = time.time_ns()
         deadline = time.monotonic() + self.options.drain_s
+        last, empty_spins, quiet_since = self.backlog_taken, 0, time.monotonic()
         while not self.error and time.monotonic() < deadline:
-            before = self.received
-            executor.spin_once(timeout_sec=0.05)
-            if self.received == before:
-                break
+            executor.spin_once(timeout_sec=0.02)
+            if self.backlog_taken != last:
+                last, empty_spins, quiet_since = self.backlog_taken, 0, time.monotonic()
+            else:
+                empty_spins += 1
+                if empty_spins >= 10 and time.monotonic() - quiet_since >= self.options.drain_quiet_s:
+                    break
         if self.holds is not None:
             self.holds.done(delivery_timeout_s=2.0)
         for recording in self.recordings.values():

@@ -24,6 +24,7 @@ from ament_index_python.packages import get_package_share_directory
 import argparse
 from hexapole_common.node_runner import EXECUTORS
 from hexapole_common.realtime_scheduling import RealtimeOptions
+from hexapole_common.ros_conventions import CONTROLLER_NODE_NAME
 from hexapole_common.sensor_geometry import SensorGeometry, sensor_from_parameters
 from hexapole_tracker.tracker_geometry import measurable_limits
 from hexapole_sim.simulator_parameters import CAMERA_PREFIX, SENSOR_DEFAULTS
@@ -37,7 +38,7 @@ def graph_params_file() -> Path:
     return Path(get_package_share_directory(PARAMS_PACKAGE)) / "config" / "graph.yaml"
 
 
-CONTROLLER = "hexapole_controller"
+CONTROLLER = CONTROLLER_NODE_NAME
 COIL_OUTPUT = "hexapole_coil_output"
 NODE_MODULES = {
     SIMULATOR: "hexapole_sim.simulator_node",

@@ -175,7 +175,9 @@ def run_plan(plan: Plan, out_dir: str | Path, options: SessionOptions = SessionO
         record["interrupted_at_s"] = driver.time_s
     finally:
         if lockstep and record.get("complete"):
-            driver.wait_for_recorder(RECORDER, 10.0)  # it has heard the last tick (it holds the loop up to 1 s behind)
+            if not driver.wait_for_recorder(RECORDER, 10.0):  # it has heard the last tick (it holds the loop up to 1 s behind)
+                print(f"[session] {plan.name}: the recorder's hold stood still for 10 s before the last tick; its final drain takes the rest "
+                      f"(see {out / 'logs' / (RECORDER + '.log')})", file=sys.stderr, flush=True)
         codes = graph.stop(last=(RECORDER,))  # the recorder last: it hears the coil output's final message too
         record["exit_codes"] = codes
         param_node.destroy_node()
@@ -232,12 +234,16 @@ class _LockstepDriver:
         self._holds_seen[msg.session] = (msg.done, msg_to_time(msg.until))
 
     def wait_for_recorder(self, name: str, timeout_s: float) -> bool:
-        """Wait until the recorder has handled the loop's last /clock (its hold is then that clock plus its lead) or is done."""
-        deadline = time.monotonic() + timeout_s
+        """Wait until the recorder has handled the loop's last /clock (its hold is then that clock plus its lead) or is done;
+        False after timeout_s of wall time in which its hold did not move (a recorder catching up on a busy machine is
+        waited for however long it takes)."""
+        deadline, seen = time.monotonic() + timeout_s, None
         while time.monotonic() < deadline:
             done, until_s = self._holds_seen.get("/" + name, self._holds_seen.get(name, (False, -1.0)))
             if done or (self.holds.time_s is not None and until_s >= self.holds.time_s + RECORDER_LEAD_S - 1e-7):
                 return True
+            if until_s != seen:
+                deadline, seen = time.monotonic() + timeout_s, until_s
             time.sleep(0.02)
         return False
 

@@ -31,6 +31,9 @@ stamped with the offered message's stamp: the acknowledgement a lock-step sessio
 TOPIC_LOCKSTEP_HOLD = "/hexapole/lockstep/hold"
 """hexapole_msgs/LockstepHold: a lock-step session's next action time, which the simulator does not pass unacknowledged."""
 TOPIC_CLOCK = "/clock"
+CONTROLLER_NODE_NAME = "hexapole_controller"
+"""The controller node's name: the coil output node checks the command's publisher by it, the simulator leaves it out of the
+applied currents' readers it waits for (the controller reads them for its law's history), the launcher addresses it."""
 
 CONTROL_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000, durability=DurabilityPolicy.VOLATILE)
 """Loop topics: reliable, matches `ros2 topic pub` (reliable, volatile). The depth (5 s at 200 Hz) lets a

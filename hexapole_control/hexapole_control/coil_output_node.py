@@ -30,7 +30,7 @@ from dataclasses import asdict
 from .output_safety import CoilOutputSafety, OutputDecision
 from hexapole_common.ros_diagnostics import OK, WARN, NodeDiagnostics
 from hexapole_common.ros_conventions import (
-    CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, declare_parameters, loop_reader_qos, msg_to_ns, msg_to_time, ns_to_msg,
+    CONTROL_QOS, CONTROLLER_NODE_NAME, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, declare_parameters, loop_reader_qos, msg_to_ns, msg_to_time, ns_to_msg,
 )
 from hexapole_common.node_runner import run_node
 
@@ -49,7 +49,7 @@ DEFAULTS = {
     "offset_v": (0.0,) * 6,
     "daq_range_v": 10.0,
     "amplifier_rating_a": 1.2,
-    "command_publisher_node": "hexapole_controller",
+    "command_publisher_node": CONTROLLER_NODE_NAME,
     "refuse_other_command_publishers": False,
 }
 DESCRIPTIONS = {

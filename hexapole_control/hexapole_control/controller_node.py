@@ -24,7 +24,7 @@ from . import controller_parameters as cp
 from .answer_stamp import AnswerStamp
 from .measured_delay import NO_FRAME, DelayMeasurement
 from hexapole_common.ros_conventions import (
-    CONTROL_QOS, LATCHED_QOS, TOPIC_ACTIVE_SETPOINT, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_SETPOINT,
+    CONTROL_QOS, CONTROLLER_NODE_NAME, LATCHED_QOS, TOPIC_ACTIVE_SETPOINT, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_SETPOINT,
     declare_parameters, loop_reader_qos, fill_xyz, msg_to_ns, msg_to_time, ns_to_msg, point_to_array,
 )
 from .reference_shaper import ReferenceShaper
@@ -35,7 +35,7 @@ from hexapole_common.node_runner import run_node
 
 class ControllerNode(Node):
     def __init__(self) -> None:
-        super().__init__("hexapole_controller")
+        super().__init__(CONTROLLER_NODE_NAME)
         self.params = declare_parameters(self, cp.DEFAULTS, cp.DESCRIPTIONS, cp.RANGES, cp.READ_ONLY)
         self.inverse_model = self._make_inverse_model(self.params)
         self.servo = cp.make_servo(self.params, self.inverse_model)

@@ -45,7 +45,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image
 
 from hexapole_common.ros_conventions import (
-    CONTROL_QOS, LATCHED_QOS, TOPIC_APPLIED, TOPIC_LOCKSTEP_HOLD, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_COMMAND, TOPIC_IMAGE, TOPIC_STAGE_COMMAND,
+    CONTROL_QOS, CONTROLLER_NODE_NAME, LATCHED_QOS, TOPIC_APPLIED, TOPIC_LOCKSTEP_HOLD, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_COMMAND, TOPIC_IMAGE, TOPIC_STAGE_COMMAND,
     TOPIC_STAGE_STATE, TOPIC_TRUE_POSITION,
     declare_parameters, loop_reader_qos, fill_xyz, msg_to_time, point_to_array, stamp_key, time_to_msg,
 )
@@ -62,7 +62,6 @@ from .simulator_parameters import (
 from hexapole_common.node_runner import run_node
 
 STAGE_RANGE_M = 10e-6  # the piezo stage moves +-10 um (20 um range)
-CONTROLLER_NODE_NAME = "hexapole_controller"  # the controller node's name: it reads the applied currents too
 
 
 class SimulatorNode(Node):

@@ -66,10 +66,12 @@ def test_a_late_message_does_not_delay_the_next():
             yield item
 
     published = []
-    Playback(source, 1.0, clock=clock, sleep=clock.sleep).run(lambda t, d: published.append(clock()))
+    stats = Playback(source, 1.0, clock=clock, sleep=clock.sleep).run(lambda t, d: published.append(clock()))
     start = published[0]
     assert published[2] - start == pytest.approx(0.302)  # a1 is late...
     assert published[4] - start == pytest.approx(0.5)  # ...b1 is on time: the schedule is absolute
+    # the player reports its lateness: a1 0.292 s, a2 (due with a1) 0.292 s, the others on time
+    assert stats.max_lateness_s == pytest.approx(0.292) and stats.median_lateness_s() == pytest.approx(0.0)
 
 
 def test_loop_restarts_bag_time_and_stop_ends_it():

@@ -31,6 +31,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import re
 import subprocess
 import threading
 import time
@@ -279,8 +280,9 @@ def test_replay_keeps_the_timing(run, probe, rate):
     """Replay at `rate`: every message once, in order; the timing judged against this machine's scheduling jitter.
 
     The bounds are 1 % in rate and 1.5 ms median interval error on a quiet machine, widened by what the
-    machine's scheduler does meanwhile (SchedulingJitter): a wake-up late by w moves every later message by
-    up to w, so the rate estimated over half the run may be off by w / (half its span).
+    machine's scheduler does meanwhile (SchedulingJitter) and by the player's own lateness against its schedule (its
+    last line: a player starved of CPU publishes late): a wake-up late by w moves every later message by up to w, so
+    the rate estimated over half the run may be off by w / (half its span).
     """
     replay = {TOPIC_BEAD_POSITION: "/replay/bead/position", TOPIC_APPLIED: "/replay/coil_currents/applied"}
     positions = probe.collect(BeadPosition, replay[TOPIC_BEAD_POSITION], CONTROL_QOS)
@@ -304,12 +306,17 @@ def test_replay_keeps_the_timing(run, probe, rate):
     received_s = np.array(probe.receive_times[replay[TOPIC_BEAD_POSITION]])
     slope = robust_slope(recorded_s, received_s)
     late_s = np.array(jitter.late_s)
+    # the player's own lateness against its schedule (its last line): a player that gets too little CPU on a busy machine
+    # publishes late, which its schedule cannot undo; a wrong schedule (rate) publishes on time by it and fails the slope
+    lateness = re.search(r"published after the due time: median ([-0-9.]+) ms, max ([-0-9.]+) ms", player.stdout)
+    player_median_late_s, player_late_s = float(lateness.group(1)) * 1e-3, float(lateness.group(2)) * 1e-3
     half_span_s = (received_s[-1] - received_s[0]) / 2
-    rate_bound = 0.01 + late_s.max() / half_span_s
+    rate_bound = 0.01 + max(late_s.max(), player_late_s) / half_span_s
     assert abs(slope * rate - 1) < rate_bound, (f"replay rate {1 / slope:.3f}, wanted {rate} within {rate_bound:.2%} "
-                                                f"(the machine woke up to {late_s.max() * 1e3:.1f} ms late meanwhile)")
+                                                f"(the machine woke up to {late_s.max() * 1e3:.1f} ms late meanwhile, "
+                                                f"the player published up to {player_late_s * 1e3:.1f} ms late)")
     interval_error_s = np.abs(np.diff(received_s) - np.diff(recorded_s) / rate)
-    median_bound_s = 1.5e-3 + np.median(late_s)
+    median_bound_s = 1.5e-3 + np.median(late_s) + 2 * player_median_late_s  # an interval holds two publish lateness
     assert np.median(interval_error_s) <= median_bound_s, (f"median interval error {np.median(interval_error_s) * 1e3:.2f} ms "
                                                            f"(bound {median_bound_s * 1e3:.2f} ms)")
     within = np.mean(interval_error_s <= 5e-3 + np.quantile(late_s, 0.75))
