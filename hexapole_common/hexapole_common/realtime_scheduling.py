@@ -4,12 +4,12 @@ Pure (no rclpy). The launcher (graph.py, `scripts/run-graph --fifo-priority 80 -
 passes the options to each loop node through the environment variable HEXAPOLE_REALTIME (`RealtimeOptions.to_env`);
 node_runner applies them in the node's own process after the node is built (memory locks do not survive exec):
 
-- SCHED_FIFO at `fifo_priority` (1..99; os.sched_setscheduler): the process runs before every normal-priority
+- SCHED_FIFO at `fifo_priority` (1..99; os.sched_setscheduler on every thread): the process runs before every normal-priority
   process that is ready, so busy neighbours cannot delay a tick (needs root, CAP_SYS_NICE or an rtprio limit,
   `ulimit -r`, at least the priority);
 - mlockall(MCL_CURRENT | MCL_FUTURE) through libc: no page fault in a tick (needs CAP_IPC_LOCK or a large
   enough `ulimit -l`);
-- CPU affinity (os.sched_setaffinity) to `cpus`;
+- CPU affinity (os.sched_setaffinity, every thread) to `cpus`;
 - the garbage collector: after start-up gc.collect() and gc.freeze() (every object so far is left out of
   collections), then gc.disable(); the node runner collects the youngest generation between ticks
   (`collect_between_ticks`), never inside a callback.
@@ -64,27 +64,53 @@ def _refused(what: str, error_number: int, remedy: str) -> SchedulingRefused:
                              f"{remedy}")
 
 
+def threads_of(pid: int = 0) -> list[int]:
+    """The thread ids of process `pid` (0: this one), from /proc/PID/task; the process id itself first."""
+    pid = pid or os.getpid()
+    try:
+        tids = sorted(int(t) for t in os.listdir(f"/proc/{pid}/task"))
+    except OSError:  # no procfs: the process's main thread only
+        return [pid]
+    return [pid] + [t for t in tids if t != pid]
+
+
+def _each_thread(pid: int, call) -> int:
+    """call(tid) for every thread of `pid` now (a thread that ended meanwhile is skipped); the number of threads done.
+    Linux's sched_setscheduler and sched_setaffinity act on one thread: the threads that DDS and rclpy started while
+    the node was built (the receive threads that deliver every message) would otherwise keep the normal policy."""
+    done = 0
+    for tid in threads_of(pid):
+        try:
+            call(tid)
+        except ProcessLookupError:
+            continue
+        done += 1
+    return done
+
+
 def apply(options: RealtimeOptions, pid: int = 0) -> list[str]:
-    """Apply the options to process `pid` (0: this one; memory locking and the collector only to this one).
-    Returns what was applied, one line each; raises SchedulingRefused."""
+    """Apply the options to every thread of process `pid` (0: this one; memory locking and the collector only to this
+    one); threads started later inherit them from their creator. Returns what was applied, one line each; raises
+    SchedulingRefused."""
     done = []
+    pid = pid or os.getpid()
     if options.cpus:
         try:
-            os.sched_setaffinity(pid, set(options.cpus))
+            threads = _each_thread(pid, lambda tid: os.sched_setaffinity(tid, set(options.cpus)))
         except OSError as error:
             raise _refused(f"CPU affinity {sorted(options.cpus)}", error.errno, f"use CPUs of {sorted(os.sched_getaffinity(pid))}") from error
-        done.append(f"CPU affinity {sorted(os.sched_getaffinity(pid))}")
+        done.append(f"CPU affinity {sorted(os.sched_getaffinity(pid))} ({threads} threads)")
     if options.fifo_priority:
         low, high = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
         if not low <= options.fifo_priority <= high:
             raise _refused(f"SCHED_FIFO priority {options.fifo_priority}", errno.EINVAL, f"use a priority in {low} .. {high}")
         try:
-            os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(options.fifo_priority))
+            threads = _each_thread(pid, lambda tid: os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(options.fifo_priority)))
         except OSError as error:
             raise _refused(f"SCHED_FIFO priority {options.fifo_priority}", error.errno,
                            "run as root, grant CAP_SYS_NICE (setcap cap_sys_nice+ep on the Python binary) or raise the rtprio "
                            "limit (ulimit -r, /etc/security/limits.conf)") from error
-        done.append(f"SCHED_FIFO priority {os.sched_getparam(pid).sched_priority}")
+        done.append(f"SCHED_FIFO priority {os.sched_getparam(pid).sched_priority} ({threads} threads)")
     if options.lock_memory:
         if pid not in (0, os.getpid()):
             raise SchedulingRefused("real-time option refused: memory can only be locked by the process itself")

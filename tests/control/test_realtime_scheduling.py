@@ -11,16 +11,28 @@ import pytest
 from hexapole_common.realtime_scheduling import RealtimeOptions, fifo_permitted
 
 CHILD = """
-import gc, os, sys
+import gc, os, sys, threading
 from hexapole_common.realtime_scheduling import RealtimeOptions, SchedulingRefused, apply
 options = RealtimeOptions.from_env(sys.argv[1])
+started, release = threading.Event(), threading.Event()
+def earlier():  # a thread started before apply, as DDS starts its receive threads while a node is built
+    started.set()
+    release.wait()
+thread = threading.Thread(target=earlier)
+thread.start()
+started.wait()
 try:
     apply(options)
 except SchedulingRefused as error:
     print("REFUSED", error)
     sys.exit(3)
+finally:
+    release.set()
 print("POLICY", os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+print("THREAD_POLICY", os.sched_getscheduler(thread.native_id), os.sched_getparam(thread.native_id).sched_priority)
 print("CPUS", sorted(os.sched_getaffinity(0)))
+print("THREAD_CPUS", sorted(os.sched_getaffinity(thread.native_id)))
+thread.join()
 print("GC", int(gc.isenabled()), gc.get_freeze_count())
 print("LOCKED", next((l.split()[1] for l in open("/proc/self/status") if l.startswith("VmLck")), "?"))
 """
@@ -44,7 +56,9 @@ def test_applied_when_fifo_permitted():
     assert result.returncode == 0, result.stdout + result.stderr
     lines = dict(line.split(" ", 1) for line in result.stdout.splitlines())
     assert lines["POLICY"] == f"{os.SCHED_FIFO} 10"
+    assert lines["THREAD_POLICY"] == f"{os.SCHED_FIFO} 10"  # every thread, not only the one that called apply
     assert lines["CPUS"] == f"[{cpu}]"
+    assert lines["THREAD_CPUS"] == f"[{cpu}]"
     gc_enabled, frozen = lines["GC"].split()
     assert gc_enabled == "0" and int(frozen) > 0
     assert int(lines["LOCKED"]) > 0  # kB locked

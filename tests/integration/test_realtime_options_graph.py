@@ -6,7 +6,7 @@ from __future__ import annotations
 import os
 import time
 
-from hexapole_common.realtime_scheduling import RealtimeOptions, fifo_permitted
+from hexapole_common.realtime_scheduling import RealtimeOptions, fifo_permitted, threads_of
 from hexapole_bringup.graph import NODE_MODULES, Graph, graph_params_file
 
 
@@ -26,8 +26,10 @@ def test_every_node_runs_sched_fifo_or_says_why_not(tmp_path):
         if fifo_permitted():
             assert wait_for_logs(graph, "real time: SCHED_FIFO priority 10"), {n: p.log_path.read_text()[-400:] for n, p in graph.nodes.items()}
             for node in graph.nodes.values():
-                assert os.sched_getscheduler(node.process.pid) == os.SCHED_FIFO
-                assert os.sched_getparam(node.process.pid).sched_priority == 10
+                threads = threads_of(node.process.pid)  # DDS's receive threads too: they deliver every message
+                assert len(threads) > 1
+                assert [os.sched_getscheduler(tid) for tid in threads] == [os.SCHED_FIFO] * len(threads)
+                assert [os.sched_getparam(tid).sched_priority for tid in threads] == [10] * len(threads)
         else:
             assert wait_for_logs(graph, "real-time option refused: SCHED_FIFO priority 10")
     refused = Graph(graph_params_file(), tmp_path / "refused", time_mode="realtime", realtime=RealtimeOptions(100))  # out of 1..99: refused whatever the permissions
