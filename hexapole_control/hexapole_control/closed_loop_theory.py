@@ -40,7 +40,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import block_diag
+from scipy.linalg import block_diag, solve_discrete_lyapunov
 
 from .controllers import make_controller, observer_gain
 from .stability import spectral_radius
@@ -406,6 +406,19 @@ def measurement_frame_random_delay_statistics(model: LoopModel, anti_spring_a_n_
     noise white per measurement axis (so correlated between actuation axes), as measurement_frame_statistics."""
 
     p = _probabilities(delay_probabilities)
+    joint, true_rows = _measurement_frame_loop(model, anti_spring_a_n_per_m, noise_m, rotation, p, delay_model, law_history)
+    cov = _stationary_second_moment(joint, p)
+    cov_m_a = sum(w * joint.readouts[d] @ cov @ joint.readouts[d].T for d, w in p.items())
+    cov_x_a = true_rows @ cov @ true_rows.T
+    return rotation @ cov_m_a @ rotation.T, rotation @ cov_x_a @ rotation.T
+
+
+def _measurement_frame_loop(model: LoopModel, anti_spring_a_n_per_m, noise_m, rotation: np.ndarray, modes, delay_model: str,
+                            law_history: str) -> tuple[JumpLinearLoop, np.ndarray]:
+    """The three actuation axes (each its own kappa) as one jump-linear loop over `modes` (delays, or (d, output mode)
+    pairs), the measurement noise white per measurement axis; and the rows (3, 3n) reading the true actuation-axis
+    positions from the joint state."""
+    p = dict.fromkeys(modes, 1.0)
     axes = [_loop_for(LoopModel(**{**model.__dict__, "anti_spring_n_per_m": float(kappa), "measurement_noise_m": 0.0}), p, delay_model, law_history)
             for kappa in np.asarray(anti_spring_a_n_per_m, dtype=float)]
     q = block_diag(*[axis.noise_covariance for axis in axes])
@@ -414,10 +427,70 @@ def measurement_frame_random_delay_statistics(model: LoopModel, anti_spring_a_n_
     joint = JumpLinearLoop({d: block_diag(*[a.transitions[d] for a in axes]) for d in p},
                            {d: block_diag(*[a.inputs[d] for a in axes]) for d in p},
                            {d: block_diag(*[a.readouts[d][None, :] for a in axes]) for d in p}, q)
-    cov = _stationary_second_moment(joint, p)
     n = axes[0].transitions[next(iter(p))].shape[0]
     true_rows = np.zeros((3, 3 * n))
     true_rows[range(3), [i * n for i in range(3)]] = 1.0
-    cov_m_a = sum(w * joint.readouts[d] @ cov @ joint.readouts[d].T for d, w in p.items())
-    cov_x_a = true_rows @ cov @ true_rows.T
-    return rotation @ cov_m_a @ rotation.T, rotation @ cov_x_a @ rotation.T
+    return joint, true_rows
+
+
+# --- a known sequence of modes --------------------------------------------------------------------------------------
+#
+# When the modes that occurred are known tick by tick (a real-time run: which frame's command the plant held over each
+# tick, or none), the loop is a linear time-varying system along that sequence, and as long as the sequence does not
+# depend on the bead (a busy computer's stalls do not), the second moment follows it exactly:
+#     P(k+1) = A_{m_k} P(k) A_{m_k}^T + B_{m_k} Q B_{m_k}^T,
+# whatever the correlation of the modes in time (runs of late ticks, a stall). The expected sample variance over the
+# window is the mean of P(k) over its ticks (zero mean). The i.i.d. theory above gives the same only for modes drawn
+# independently per tick; runs of holds or late frames make a larger spread than their frequencies alone.
+
+
+def mode_sequence_mean_second_moment(loop: JumpLinearLoop, sequence, initial: np.ndarray, rtol: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
+    """Mean over k = 1..N of P(k) along sequence (N modes, keys of loop.transitions) from P(0) = initial, and the mean
+    of the readout's second moment C_{m_k} P(k) C_{m_k}^T (the measured position at each tick). A run of one mode is
+    stepped until P settles to rtol (then the rest of the run adds the settled P), so long runs cost little."""
+    sequence = list(sequence)
+    if not sequence:
+        raise ValueError("an empty sequence of modes has no mean")
+    missing = set(sequence) - set(loop.transitions)
+    if missing:
+        raise ValueError(f"modes {sorted(missing, key=str)} are not modes of the loop")
+    forcing = {m: loop.inputs[m] @ loop.noise_covariance @ loop.inputs[m].T for m in set(sequence)}
+    cov, total, total_read = np.array(initial, dtype=float), np.zeros_like(initial, dtype=float), 0.0
+    k = 0
+    while k < len(sequence):
+        mode, a, c = sequence[k], loop.transitions[sequence[k]], loop.readouts[sequence[k]]
+        run_end = k
+        while run_end < len(sequence) and sequence[run_end] == mode:
+            run_end += 1
+        while k < run_end:
+            new = a @ cov @ a.T + forcing[mode]
+            settled = np.max(np.abs(new - cov)) <= rtol * np.max(np.abs(new))
+            cov = 0.5 * (new + new.T)
+            repeat = run_end - k if settled else 1
+            total += repeat * cov
+            total_read = total_read + repeat * (c @ cov @ c.T)
+            k += repeat
+    return total / len(sequence), total_read / len(sequence)
+
+
+def measurement_frame_mode_sequence_statistics(model: LoopModel, anti_spring_a_n_per_m, noise_m, rotation: np.ndarray, sequence,
+                                               delay_model: str = "measured", law_history: str = "applied",
+                                               initial_mode=None) -> tuple[np.ndarray, np.ndarray]:
+    """Exact covariance (3, 3), averaged over the ticks of `sequence`, of the measured and of the true position in the
+    measurement frame, for that known sequence of modes (delays d, or (d, output mode) pairs, one per tick), starting
+    from the stationary state of initial_mode (default: the most frequent mode of the sequence)."""
+    sequence = [(int(m[0]), m[1]) if isinstance(m, tuple) else int(m) for m in sequence]
+    if not sequence:
+        raise ValueError("an empty sequence of modes has no mean")
+    modes = sorted(set(sequence), key=str)
+    if initial_mode is None:
+        values, counts = np.unique(np.array([str(m) for m in sequence]), return_counts=True)
+        initial_mode = next(m for m in modes if str(m) == values[np.argmax(counts)])
+    joint, true_rows = _measurement_frame_loop(model, anti_spring_a_n_per_m, noise_m, rotation, [*modes, initial_mode], delay_model, law_history)
+    a = joint.transitions[initial_mode]
+    if np.max(np.abs(np.linalg.eigvals(a))) >= 1.0:
+        raise ValueError(f"the initial mode {initial_mode} is not stable: no stationary state to start from")
+    b = joint.inputs[initial_mode]
+    initial = solve_discrete_lyapunov(a, b @ joint.noise_covariance @ b.T)  # P = A P A^T + B Q B^T
+    cov, cov_m_a = mode_sequence_mean_second_moment(joint, sequence, initial)
+    return rotation @ cov_m_a @ rotation.T, rotation @ (true_rows @ cov @ true_rows.T) @ rotation.T
