@@ -7,6 +7,7 @@ is asserted; the numbers are for reading (docs/benchmarks.md keeps a run).
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import re
@@ -19,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
+from scipy.linalg import solve_discrete_lyapunov
 from geometry_msgs.msg import PointStamped
 from hexapole_msgs.msg import BeadPosition, CoilCurrents
 from rclpy.executors import SingleThreadedExecutor
@@ -29,17 +31,20 @@ from rclpy.node import Node
 from hexapole_common import realtime_scheduling
 from hexapole_common.parameters_file import node_parameters, write_with_overrides
 from hexapole_common.ros_conventions import (
-    CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_TRUE_POSITION, msg_to_time, point_to_array, stamp_key,
+    CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_TRUE_POSITION, msg_to_ns, msg_to_time, point_to_array, stamp_key,
 )
 from hexapole_control import controller_parameters
 from hexapole_control.controllers import DELAY_MODELS
 from hexapole_control.servo import LAW_HISTORIES
 from hexapole_control.bead import BeadProperties
-from hexapole_control.closed_loop_theory import random_delay_statistics
+from hexapole_control.actuator_geometry import ROTATION_ACTUATION_TO_MEASUREMENT
+from hexapole_control.closed_loop_theory import (
+    jump_linear_loop, measurement_frame_mode_sequence_statistics, measurement_frame_random_delay_statistics, mode_sequence_monte_carlo,
+)
 from hexapole_sim import simulator_parameters
 from hexapole_sim.closed_loop import run_offline_loop
-from hexapole_sim.loop_theory import loop_model
-from hexapole_bringup import loop_profile
+from hexapole_sim.loop_theory import expected_loop, loop_model
+from hexapole_bringup import loop_profile, realtime_modes
 from hexapole_bringup.benchmark_common import print_header, table, work_directory
 from hexapole_bringup.topic_collector import TopicCollector
 from hexapole_bringup.graph import (
@@ -314,6 +319,8 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
         graph.stop()
         probe.close()
     positions, applied, truth = (probe.received(topic) for topic in (TOPIC_BEAD_POSITION, TOPIC_APPLIED, TOPIC_TRUE_POSITION))
+    raw_path = graph.log_dir.with_suffix(".npz")
+    save_raw(raw_path, positions, applied, truth, window_start, window_end, ts, delay, params, delay_model, law_history)
 
     frames = [(t, m) for t, m in positions if window_start <= t < window_end]
     answers = {}
@@ -361,7 +368,7 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
          f"{sim_missed} of {sim_known} ({sim_missed / max(sim_known, 1):.1%})"],
         ["safe-state messages of the coil output in the window (watchdog)", safe_events],
         ["bead position std x / y / z over the window (nm)", " / ".join(f"{v:.0f}" for v in measured.std(axis=0)) if n else "-"],
-        *delay_rows(frames, answers, applied, truth, window_start, window_end, ts, params, delay_model),
+        *delay_rows(load_raw(raw_path), params, delay_model, law_history),
     ]
     node_rows = [[name, f"{usage_start[name][0] / 2**20:.1f}", f"{usage_end[name][0] / 2**20:.1f}",
                   f"{(usage_end[name][1] - usage_start[name][1]) / (wall_end - wall_start):.1%}"] for name in usage_start]
@@ -380,34 +387,122 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
     ])
 
 
-def delay_rows(frames, answers, applied, truth, window_start, window_end, ts, params, delay_model) -> list[list]:
-    """The delays that occurred and the true position's std against the theory of that delay mix.
+def save_raw(path: Path, positions, applied, truth, window_start: float, window_end: float, ts: float, delay: int, params: Path,
+             delay_model: str, law_history: str) -> None:
+    """The probe's messages of a real-time run as arrays (stamps in integer ns, receipts in s of time.time()), so a run's
+    tables can be recomputed: frames (receipt, stamp, frame index, position), applied currents (receipt, stamp,
+    measurement stamp, safe state), truth (receipt, stamp, position)."""
+    np.savez_compressed(
+        path, window_s=np.array([window_start, window_end]), sample_time_s=ts, delay_steps=delay, params_file=str(Path(params).resolve()),
+        delay_model=delay_model, law_history=law_history,
+        frame_receipt_s=np.array([t for t, _ in positions]), frame_stamp_ns=np.array([msg_to_ns(m.header.stamp) for _, m in positions], dtype=np.int64),
+        frame_index=np.array([m.frame_index for _, m in positions], dtype=np.int64),
+        frame_position_m=np.array([point_to_array(m.position) for _, m in positions]).reshape(-1, 3),
+        applied_receipt_s=np.array([t for t, _ in applied]), applied_stamp_ns=np.array([msg_to_ns(m.header.stamp) for _, m in applied], dtype=np.int64),
+        applied_measurement_stamp_ns=np.array([msg_to_ns(m.measurement_stamp) for _, m in applied], dtype=np.int64),
+        applied_safe_state=np.array([bool(m.safe_state) for _, m in applied]),
+        applied_currents_a=np.array([list(m.currents_a) for _, m in applied]).reshape(-1, 6),
+        truth_receipt_s=np.array([t for t, _ in truth]), truth_stamp_ns=np.array([msg_to_ns(m.header.stamp) for _, m in truth], dtype=np.int64),
+        truth_position_m=np.array([point_to_array(m.point) for _, m in truth]).reshape(-1, 3))
 
-    A frame's delay is the ticks from its exposure (its stamp) to the tick its answer acted on, estimated from the
-    answer's receipt at the probe: floor((receipt - stamp) / t_s); unanswered frames are left out. The theory is
-    the jump-linear one for i.i.d. delays with those frequencies (closed_loop_theory), for the law that ran."""
-    delays = [int((answers[stamp_key(m.header.stamp)][0] - msg_to_time(m.header.stamp)) // ts)
-              for _, m in frames if stamp_key(m.header.stamp) in answers]
-    true = np.array([point_to_array(m.point) for t, m in truth if window_start <= t < window_end]) * 1e9
-    if not delays or true.size == 0:
-        return [["delays / true std", "-"]]
-    values, counts = np.unique(np.clip(delays, 1, 10), return_counts=True)
-    mix = {int(v): c / counts.sum() for v, c in zip(values, counts)}
-    shares = ", ".join(f"{v}: {p:.2%}" for v, p in mix.items())
+
+def load_raw(path: Path) -> dict:
+    """A run's arrays as save_raw wrote them (numpy arrays; scalars as numbers, strings as str)."""
+    with np.load(path) as data:
+        return {k: (data[k].item() if data[k].ndim == 0 else data[k]) for k in data.files}
+
+
+def delay_rows(raw: dict, params: Path, delay_model: str, law_history: str) -> list[list]:
+    """What the plant really got over the window and the true position's std against the exact theory of it.
+
+    The plant step of each tick in the window gets its mode from the stamps (hexapole_bringup.realtime_modes: the
+    command of the frame d ticks back, the current of the tick before held, or zero); the theory is the exact
+    second moment along that sequence of modes, in its order (closed_loop_theory.measurement_frame_mode_sequence_
+    statistics), for the law that ran; the i.i.d. theory of the same shares is shown beside it (not exact when the
+    late ticks come in runs)."""
     p_sim = node_parameters(params, SIMULATOR, simulator_parameters.DEFAULTS)
     p_ctrl = node_parameters(params, CONTROLLER, controller_parameters.DEFAULTS)
-    try:  # per axis, the axis-mean model (its Kronecker system stays small for delays up to 10 ticks)
-        expected = np.full(3, random_delay_statistics(loop_model(p_sim, p_ctrl), mix, delay_model).true_std_m * 1e9)
-        theory = f"{expected[0]:.1f} (axis-mean model)"
-        ratio = " / ".join(f"{r:+.1%}" for r in true.std(axis=0) / expected - 1)
-    except ValueError as error:  # the paper's law at a mix with much d = 3 is not mean-square stable
-        theory, ratio = f"none ({error})", "-"
+    window_start, window_end = raw["window_s"]
+    ticks = np.union1d(raw["truth_stamp_ns"], raw["frame_stamp_ns"])
+    zero = raw["applied_safe_state"] | np.all(raw["applied_currents_a"] == 0.0, axis=1)
+    modes = realtime_modes.tick_modes(ticks, raw["applied_stamp_ns"], raw["applied_measurement_stamp_ns"], zero, p_sim["input_timeout_s"],
+                                      int(p_sim["measurement_delay_steps"]), int(p_ctrl["max_delay_steps"]))
+    in_window = (ticks >= window_start * 1e9) & (ticks < window_end * 1e9)
+    sequence = [m for m, inside in zip(modes, in_window) if inside]
+    truth_in = (raw["truth_receipt_s"] >= window_start) & (raw["truth_receipt_s"] < window_end)
+    true = raw["truth_position_m"][truth_in] * 1e9
+    if not sequence or true.size == 0:
+        return [["modes / true std", "-"]]
+    shares = realtime_modes.mode_shares(sequence)
+    kappa = controller_parameters.make_inverse_model(p_ctrl).anti_spring_n_per_m()
+    model = loop_model(p_sim, p_ctrl, anti_spring_n_per_m=kappa)
+    noise, std = p_sim["measurement_noise_m"], true.std(axis=0)
+
+    def theory(compute) -> tuple[str, str]:
+        try:
+            _, cov_x = compute()
+        except ValueError as error:  # the paper's law under many late ticks is not mean-square stable
+            return f"none ({error})", "-"
+        expected = np.sqrt(np.diag(cov_x)) * 1e9
+        return " / ".join(f"{v:.1f}" for v in expected), " / ".join(f"{r:+.1%}" for r in std / expected - 1)
+
+    exact, exact_ratio = theory(lambda: measurement_frame_mode_sequence_statistics(
+        model, kappa, noise, ROTATION_ACTUATION_TO_MEASUREMENT, sequence, delay_model, law_history))
+    iid, iid_ratio = theory(lambda: measurement_frame_random_delay_statistics(
+        model, kappa, noise, ROTATION_ACTUATION_TO_MEASUREMENT, shares, delay_model, law_history))
+    error = expected_loop(p_sim, p_ctrl).std_standard_error_m(len(true)) / model_std(p_sim, p_ctrl)
+    spread = sequence_spread(loop_model(p_sim, p_ctrl), sequence, delay_model, law_history)
+    longest = max((len(list(run)) for mode, run in itertools.groupby(sequence) if mode[1] != realtime_modes.COMMAND), default=0)
     return [
-        ["delays that occurred, ticks from exposure to action (share of answered frames)", shares],
-        ["true position std x / y / z over the window (nm, simulator truth)", " / ".join(f"{v:.1f}" for v in true.std(axis=0))],
-        [f"theory of the true std for that delay mix, i.i.d. ({delay_model} law; nm)", theory],
-        ["true std against that theory", ratio],
+        ["the plant's ticks in the window: command by delay (ticks from exposure to action), held, zero (simulator's clock)",
+         f"{len(sequence)} ticks; " + realtime_modes.describe(shares)],
+        ["longest run of ticks without a new command (held or zero)", longest],
+        ["true position std x / y / z over the window (nm, simulator truth)", " / ".join(f"{v:.1f}" for v in std)],
+        [f"theory of the true std along that sequence of ticks, exact ({delay_model} law, history {law_history}; nm)", exact],
+        ["true std against that theory (standard error of a std over these samples, nominal loop: "
+         f"{error:.1%})", exact_ratio],
+        [f"spread (1 sd) of one run's true std along this sequence, Monte Carlo of {SPREAD_RUNS} runs (axis-mean model)", spread],
+        ["i.i.d. theory of the same shares (nm); true std against it", f"{iid}; {iid_ratio}"],
     ]
+
+
+SPREAD_RUNS = 200
+
+
+def sequence_spread(model, sequence, delay_model: str, law_history: str) -> str:
+    """How far one run's sample std falls from the theory along its own sequence of modes by chance: the relative
+    spread (1 sd) of the sample std over SPREAD_RUNS Monte Carlo runs of the one-axis loop along that sequence
+    (closed_loop_theory.mode_sequence_monte_carlo, fixed seed). Rare long runs of faults make it much wider than
+    the nominal loop's standard error."""
+    modes = sorted(set(sequence), key=str)
+    loop = jump_linear_loop(model, {d for d, _ in modes}, delay_model, sorted({o for _, o in modes}), law_history)
+    start = max(modes, key=sequence.count)
+    a, b = loop.transitions[start], loop.inputs[start]
+    if np.max(np.abs(np.linalg.eigvals(a))) >= 1.0:
+        return "- (the most frequent mode is not stable)"
+    initial = solve_discrete_lyapunov(a, b @ loop.noise_covariance @ b.T)
+    mean_sq, mean = mode_sequence_monte_carlo(loop, sequence, initial, SPREAD_RUNS, np.random.default_rng(0))
+    stds = np.sqrt(mean_sq - mean ** 2)
+    return f"{stds.std(ddof=1) / stds.mean():.1%} (Monte Carlo mean {stds.mean() * 1e9:.1f} nm)"
+
+
+def model_std(p_sim: dict, p_ctrl: dict) -> float:
+    """The axis-mean model's stationary true std (m), the scale of expected_loop's standard error."""
+    return float(np.mean(expected_loop(p_sim, p_ctrl).true_std_m))
+
+
+def analyse(paths: list[Path]) -> str:
+    """The window rows of saved real-time runs (save_raw's .npz next to its parameters file), recomputed."""
+    out = []
+    for path in paths:
+        raw = load_raw(path)
+        # runs saved before the parameters' path was: the file beside it (realtime-logs-5ms-measured-events.npz: realtime-5ms-measured.yaml)
+        params = Path(raw.get("params_file") or path.parent / ("realtime-" + path.stem.removeprefix("realtime-logs-").rsplit("-", 1)[0] + ".yaml"))
+        p_ctrl = node_parameters(params, CONTROLLER, controller_parameters.DEFAULTS)
+        delay_model, law_history = raw.get("delay_model", p_ctrl["delay_model"]), raw.get("law_history", p_ctrl["law_history"])
+        out.append("\n".join([f"#### {path.name} ({delay_model} law, history {law_history})", "",
+                              table(["quantity", "value"], delay_rows(raw, params, delay_model, law_history))]))
+    return "\n\n".join(out)
 
 
 # --- 4. executors ---------------------------------------------------------------
@@ -525,8 +620,14 @@ def main(argv=None) -> int:
     parser.add_argument("--rate", type=float, action="append", metavar="HZ",
                         help="real time: the loop rate(s), Hz (may be repeated; default 200; --soak: 200 for 10 min then 1000 for 2 min)")
     parser.add_argument("--log-dir", type=Path, help="keep the graph's node logs here (default: a temporary directory, removed)")
+    parser.add_argument("--analyse", type=Path, nargs="+", metavar="RUN.npz",
+                        help="recompute the window rows (modes of the ticks, true std against the theory) of saved real-time runs "
+                             "(each real-time run saves its probe's messages as <log dir>.npz) and exit")
     add_realtime_arguments(parser, several_executors=True)
     args = parser.parse_args(argv)
+    if args.analyse:
+        print(analyse(args.analyse))
+        return 0
     delay_models = args.delay_models.split(",")
     for entry in delay_models:
         delay_model, law_history = law_variant(entry)
@@ -546,8 +647,12 @@ def main(argv=None) -> int:
     if args.load:
         print(f"- load: {args.load} busy processes (python -c 'while True: pass', normal priority) for every measurement", flush=True)
     with work_directory(args.log_dir, "hexapole-benchmark-", "benchmark-loop", "node logs") as work, load:
-        if realtime.fifo_priority:  # the probe too (after the load started: the busy processes stay normal), one below the nodes
-            print("- the probe (this process): " + "; ".join(realtime_scheduling.apply(realtime_scheduling.RealtimeOptions(max(1, realtime.fifo_priority - 1)))), flush=True)
+        if realtime.fifo_priority:  # the probe too (after the load started: the busy processes stay normal), one below the nodes,
+            # and on the CPUs the nodes were not pinned to, if any are left: its bursts (3 messages a tick) then never share
+            # the loop's CPU, whose real-time share the kernel caps (sched_rt_runtime_us)
+            others = tuple(sorted(os.sched_getaffinity(0) - set(realtime.cpus))) if realtime.cpus else ()
+            probe_options = realtime_scheduling.RealtimeOptions(max(1, realtime.fifo_priority - 1), cpus=others)
+            print("- the probe (this process): " + "; ".join(realtime_scheduling.apply(probe_options)), flush=True)
         if "offline" in which:
             print("\n" + bench_offline(steps, args.repeats), flush=True)
         if {"lockstep", "profile", "realtime", "soak", "executors"} & set(which):

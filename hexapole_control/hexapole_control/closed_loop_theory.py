@@ -473,6 +473,24 @@ def mode_sequence_mean_second_moment(loop: JumpLinearLoop, sequence, initial: np
     return total / len(sequence), total_read / len(sequence)
 
 
+def mode_sequence_monte_carlo(loop: JumpLinearLoop, sequence, initial: np.ndarray, realizations: int,
+                              rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Monte Carlo of the same loop along the same sequence: for each of `realizations` independent runs (start drawn
+    from N(0, initial)), the mean over the sequence's ticks of x^2 and of x (x the state's first entry, the true
+    position). The first averages to mode_sequence_mean_second_moment's P[0, 0]; mean x^2 - (mean x)^2 is each run's
+    sample variance, whose spread says how far one run's std can fall from its theory when a few long runs of faults
+    carry much of the variance."""
+    values, vectors = np.linalg.eigh(np.asarray(initial, dtype=float))
+    state = (vectors * np.sqrt(np.clip(values, 0.0, None))) @ rng.standard_normal((len(values), realizations))
+    root = _matrix_sqrt(loop.noise_covariance)
+    total, total_sq = np.zeros(realizations), np.zeros(realizations)
+    for mode in sequence:
+        state = loop.transitions[mode] @ state + loop.inputs[mode] @ (root @ rng.standard_normal((root.shape[1], realizations)))
+        total += state[0]
+        total_sq += state[0] ** 2
+    return total_sq / len(sequence), total / len(sequence)
+
+
 def measurement_frame_mode_sequence_statistics(model: LoopModel, anti_spring_a_n_per_m, noise_m, rotation: np.ndarray, sequence,
                                                delay_model: str = "measured", law_history: str = "applied",
                                                initial_mode=None) -> tuple[np.ndarray, np.ndarray]:

@@ -8,7 +8,7 @@ from hexapole_control import controller_parameters
 from hexapole_control.actuator_geometry import ROTATION_ACTUATION_TO_MEASUREMENT
 from hexapole_control.closed_loop_theory import (
     COMMAND, HOLD, ZERO, jump_linear_loop, measurement_frame_mode_sequence_statistics, measurement_frame_random_delay_statistics,
-    mode_sequence_mean_second_moment, output_fault_probabilities, random_delay_statistics,
+    mode_sequence_mean_second_moment, mode_sequence_monte_carlo, output_fault_probabilities, random_delay_statistics,
 )
 from hexapole_sim.loop_theory import defaults, expected_loop, loop_model
 
@@ -71,14 +71,7 @@ def test_the_sequence_theory_is_the_monte_carlo_of_that_sequence():
         stationary = a @ stationary @ a.T + b @ loop.noise_covariance @ b.T
     mean, _ = mode_sequence_mean_second_moment(loop, sequence, stationary)
     realizations = 4000
-    values, vectors = np.linalg.eigh(stationary)
-    state = (vectors * np.sqrt(np.clip(values, 0, None))) @ rng.standard_normal((len(values), realizations))
-    noise_root = np.linalg.cholesky(loop.noise_covariance + 1e-30 * np.eye(len(loop.noise_covariance)))
-    x_squared = np.zeros(realizations)
-    for mode in sequence:
-        state = loop.transitions[mode] @ state + loop.inputs[mode] @ (noise_root @ rng.standard_normal((noise_root.shape[0], realizations)))
-        x_squared += state[0] ** 2
-    x_squared /= len(sequence)
+    x_squared, _ = mode_sequence_monte_carlo(loop, sequence, stationary, realizations, rng)
     standard_error = x_squared.std(ddof=1) / np.sqrt(realizations)
     assert abs(x_squared.mean() - mean[0, 0]) < 4 * standard_error
     assert mean[0, 0] > stationary[0, 0] * 1.02  # the faults matter at this size: the check can fail
