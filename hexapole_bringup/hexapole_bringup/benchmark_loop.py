@@ -39,7 +39,7 @@ from hexapole_control.servo import LAW_HISTORIES
 from hexapole_control.bead import BeadProperties
 from hexapole_control.actuator_geometry import ROTATION_ACTUATION_TO_MEASUREMENT
 from hexapole_control.closed_loop_theory import (
-    jump_linear_loop, measurement_frame_mode_sequence_statistics, measurement_frame_random_delay_statistics, mode_sequence_monte_carlo,
+    jump_linear_loop, measurement_frame_mode_sequence_statistics, mode_sequence_monte_carlo, random_delay_statistics,
 )
 from hexapole_sim import simulator_parameters
 from hexapole_sim.closed_loop import run_offline_loop
@@ -368,7 +368,7 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
          f"{sim_missed} of {sim_known} ({sim_missed / max(sim_known, 1):.1%})"],
         ["safe-state messages of the coil output in the window (watchdog)", safe_events],
         ["bead position std x / y / z over the window (nm)", " / ".join(f"{v:.0f}" for v in measured.std(axis=0)) if n else "-"],
-        *delay_rows(load_raw(raw_path), params, delay_model, law_history),
+        *analysed_at_normal_priority(lambda: delay_rows(load_raw(raw_path), params, delay_model, law_history)),
     ]
     node_rows = [[name, f"{usage_start[name][0] / 2**20:.1f}", f"{usage_end[name][0] / 2**20:.1f}",
                   f"{(usage_end[name][1] - usage_start[name][1]) / (wall_end - wall_start):.1%}"] for name in usage_start]
@@ -404,6 +404,19 @@ def save_raw(path: Path, positions, applied, truth, window_start: float, window_
         applied_currents_a=np.array([list(m.currents_a) for _, m in applied]).reshape(-1, 6),
         truth_receipt_s=np.array([t for t, _ in truth]), truth_stamp_ns=np.array([msg_to_ns(m.header.stamp) for _, m in truth], dtype=np.int64),
         truth_position_m=np.array([point_to_array(m.point) for _, m in truth]).reshape(-1, 3))
+
+
+def analysed_at_normal_priority(compute):
+    """compute() with this thread at normal priority (SCHED_OTHER), then its policy restored: the theory of a long
+    run takes a minute of CPU, which at the probe's SCHED_FIFO would starve everything else on its CPU."""
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    if policy == os.SCHED_OTHER:
+        return compute()
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    try:
+        return compute()
+    finally:
+        os.sched_setscheduler(0, policy, param)
 
 
 def load_raw(path: Path) -> dict:
@@ -448,8 +461,11 @@ def delay_rows(raw: dict, params: Path, delay_model: str, law_history: str) -> l
 
     exact, exact_ratio = theory(lambda: measurement_frame_mode_sequence_statistics(
         model, kappa, noise, ROTATION_ACTUATION_TO_MEASUREMENT, sequence, delay_model, law_history))
-    iid, iid_ratio = theory(lambda: measurement_frame_random_delay_statistics(
-        model, kappa, noise, ROTATION_ACTUATION_TO_MEASUREMENT, shares, delay_model, law_history))
+    def iid_axis_mean():  # one axis, the axis-mean model: the three axes' Kronecker system is too large for delays up to 10
+        std_m = random_delay_statistics(loop_model(p_sim, p_ctrl), shares, delay_model, law_history=law_history).true_std_m
+        return None, np.eye(3) * std_m ** 2
+
+    iid, iid_ratio = theory(iid_axis_mean)
     error = expected_loop(p_sim, p_ctrl).std_standard_error_m(len(true)) / model_std(p_sim, p_ctrl)
     spread = sequence_spread(loop_model(p_sim, p_ctrl), sequence, delay_model, law_history)
     longest = max((len(list(run)) for mode, run in itertools.groupby(sequence) if mode[1] != realtime_modes.COMMAND), default=0)
@@ -462,7 +478,7 @@ def delay_rows(raw: dict, params: Path, delay_model: str, law_history: str) -> l
         ["true std against that theory (standard error of a std over these samples, nominal loop: "
          f"{error:.1%})", exact_ratio],
         [f"spread (1 sd) of one run's true std along this sequence, Monte Carlo of {SPREAD_RUNS} runs (axis-mean model)", spread],
-        ["i.i.d. theory of the same shares (nm); true std against it", f"{iid}; {iid_ratio}"],
+        ["i.i.d. theory of the same shares (axis-mean model, nm); true std against it", f"{iid}; {iid_ratio}"],
     ]
 
 
