@@ -279,6 +279,14 @@ class RunawayGuard:
         self._thread.join(timeout=5)
 
 
+def probe_options(realtime) -> realtime_scheduling.RealtimeOptions:
+    """The probe's scheduling while a real-time loop runs: one priority below the nodes, and on the CPUs the nodes were
+    not pinned to, if any are left (its bursts, 3 messages a tick, then never share the loop's CPU, whose real-time
+    share the kernel caps: sched_rt_runtime_us)."""
+    others = tuple(sorted(os.sched_getaffinity(0) - set(realtime.cpus))) if realtime.cpus else ()
+    return realtime_scheduling.RealtimeOptions(max(1, realtime.fifo_priority - 1), cpus=others)
+
+
 def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: float = 0.005, z_model: str | None = None,
                    delay_model: str = "fixed", realtime=None, executor: str | None = None) -> str:
     label = delay_model.replace(":", "-")
@@ -299,9 +307,12 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
     truth = probe.collect(PointStamped, TOPIC_TRUE_POSITION, CONTROL_QOS)
     graph = Graph(params, work / f"realtime-{'camera-' if z_model else ''}logs-{sample_time_s * 1e3:g}ms-{label}-{executor or 'default'}", time_mode="realtime",
                   realtime=realtime, executor=executor, **camera_graph(z_model))
-    guard = RunawayGuard(graph, realtime.fifo_priority, 150 + warmup_s + seconds) if realtime is not None and realtime.fifo_priority else nullcontext()
+    guarded = realtime is not None and bool(realtime.fifo_priority)
+    guard = RunawayGuard(graph, realtime.fifo_priority, 150 + warmup_s + seconds) if guarded else nullcontext()
     graph.start()
     try:
+        if guarded:  # only now: the nodes were forked at this process's normal policy (a node builds itself, then applies its own)
+            realtime_scheduling.apply(probe_options(realtime))
         with guard:
             def loop_closed() -> bool:  # some applied current answers a frame the probe saw
                 seen = {stamp_key(m.header.stamp) for m in positions[-50:]}
@@ -316,6 +327,8 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
             usage_end, wall_end = node_usage(graph), time.monotonic()
             probe.wait_for(lambda: time.time() > window_end + 0.5, 5, "the last answers")
     finally:
+        if guarded:
+            realtime_scheduling.restore_normal()
         graph.stop()
         probe.close()
     positions, applied, truth = (probe.received(topic) for topic in (TOPIC_BEAD_POSITION, TOPIC_APPLIED, TOPIC_TRUE_POSITION))
@@ -663,12 +676,9 @@ def main(argv=None) -> int:
     if args.load:
         print(f"- load: {args.load} busy processes (python -c 'while True: pass', normal priority) for every measurement", flush=True)
     with work_directory(args.log_dir, "hexapole-benchmark-", "benchmark-loop", "node logs") as work, load:
-        if realtime.fifo_priority:  # the probe too (after the load started: the busy processes stay normal), one below the nodes,
-            # and on the CPUs the nodes were not pinned to, if any are left: its bursts (3 messages a tick) then never share
-            # the loop's CPU, whose real-time share the kernel caps (sched_rt_runtime_us)
-            others = tuple(sorted(os.sched_getaffinity(0) - set(realtime.cpus))) if realtime.cpus else ()
-            probe_options = realtime_scheduling.RealtimeOptions(max(1, realtime.fifo_priority - 1), cpus=others)
-            print("- the probe (this process): " + "; ".join(realtime_scheduling.apply(probe_options)), flush=True)
+        if realtime.fifo_priority:
+            print(f"- the probe (this process): SCHED_FIFO priority {probe_options(realtime).fifo_priority} on CPUs "
+                  f"{list(probe_options(realtime).cpus) or 'any'} while a real-time graph's loop runs", flush=True)
         if "offline" in which:
             print("\n" + bench_offline(steps, args.repeats), flush=True)
         if {"lockstep", "profile", "realtime", "soak", "executors"} & set(which):

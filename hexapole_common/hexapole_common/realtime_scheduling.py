@@ -127,6 +127,20 @@ def apply(options: RealtimeOptions, pid: int = 0) -> list[str]:
     return done
 
 
+def restore_normal(pid: int = 0) -> int:
+    """Every thread of process `pid` (0: this one) back to normal scheduling (SCHED_OTHER) on every CPU the process may
+    use; the number of threads."""
+    pid = pid or os.getpid()
+    cpus = os.sched_getaffinity(pid) | set(range(os.cpu_count() or 1))
+    def normal(tid: int) -> None:
+        os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        try:
+            os.sched_setaffinity(tid, cpus)
+        except OSError:  # a CPU this process may not use (a cpuset): keep what it has
+            pass
+    return _each_thread(pid, normal)
+
+
 YOUNG_OBJECTS_BEFORE_COLLECTION = 700  # Python's default threshold of generation 0
 
 
