@@ -79,3 +79,31 @@ def test_refused_with_a_clear_message():
 def test_refused_cpu_affinity_names_the_cpus_there_are():
     result = run_child(RealtimeOptions(cpus=(4096,)))
     assert result.returncode == 3 and "CPU affinity [4096]" in result.stdout and "use CPUs of" in result.stdout
+
+
+RESTORE_CHILD = """
+import os, threading
+from hexapole_common.realtime_scheduling import RealtimeOptions, apply, restore_normal
+cpu = min(os.sched_getaffinity(0))
+apply(RealtimeOptions(10, cpus=(cpu,)))
+release = threading.Event()
+thread = threading.Thread(target=release.wait)  # started at SCHED_FIFO 10 on one CPU: inherits them
+thread.start()
+print("BEFORE", os.sched_getscheduler(thread.native_id), len(os.sched_getaffinity(thread.native_id)))
+print("THREADS", restore_normal())
+print("AFTER", os.sched_getscheduler(0), os.sched_getscheduler(thread.native_id), len(os.sched_getaffinity(0)), len(os.sched_getaffinity(thread.native_id)))
+release.set()
+thread.join()
+"""
+
+
+@pytest.mark.skipif(not fifo_permitted(), reason="this process may not use SCHED_FIFO")
+def test_restore_normal_puts_every_thread_back():
+    result = subprocess.run([sys.executable, "-c", RESTORE_CHILD], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stdout + result.stderr
+    lines = dict(line.split(" ", 1) for line in result.stdout.splitlines())
+    assert lines["BEFORE"] == f"{os.SCHED_FIFO} 1"
+    assert int(lines["THREADS"]) >= 2
+    policy, thread_policy, cpus, thread_cpus = (int(v) for v in lines["AFTER"].split())
+    assert policy == thread_policy == os.SCHED_OTHER
+    assert cpus == thread_cpus == len(os.sched_getaffinity(0))
