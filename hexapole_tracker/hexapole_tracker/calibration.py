@@ -116,10 +116,10 @@ def calibration_step(tracker: Tracker, frames: Iterable[np.ndarray], min_frames:
 
 def _moments(tracker: Tracker, image: np.ndarray | None, fit):
     """The angular moments of a frame's inner bins about a fit's centre (None without angular orders)."""
-    orders, bins = tracker.angular
+    orders, bins, radial = tracker.angular
     if image is None or not bins:
         return None
-    return tracker.profiler.angular_moments(image, fit.centre_rc, CLIP_SIGMA, tracker.config.extra_variance_e2, orders, bins)
+    return tracker.profiler.angular_moments(image, fit.centre_rc, CLIP_SIGMA, tracker.config.extra_variance_e2, orders, bins, radial)
 
 
 def _step(tracker: Tracker, frames: list, dropped: int) -> CalibrationStep:
@@ -164,7 +164,7 @@ def z_model_from_steps(tracker: Tracker, z_m: Sequence[float], steps: Sequence[C
     if not mask_sigma:
         steps = [s.unmasked or s for s in steps]
     vectors = np.array([s.vector for s in steps])
-    orders, bins = tracker.angular
+    orders, bins, radial = tracker.angular
     amplitudes = None
     if bins and all(s.angular_scatter.shape[0] == bins for s in steps):
         amplitudes = np.array([angular_amplitudes(s) for s in steps])
@@ -173,7 +173,7 @@ def z_model_from_steps(tracker: Tracker, z_m: Sequence[float], steps: Sequence[C
             # (at most half of a bin's value: a dark bin next to the centre stays positive)
             vector[:bins] = np.maximum(vector[:bins] - np.einsum("jb,jb->b", a, mean_sampling), 0.5 * vector[:bins])
     model = z_model_from_vectors(tracker, z_m, vectors, [s.counts for s in steps], orders if amplitudes is not None else (), amplitudes,
-                                 mask_sigma)
+                                 mask_sigma, radial if amplitudes is not None else 0)
     return acceptance_thresholds(model, tracker, steps)
 
 
@@ -193,16 +193,16 @@ def angular_amplitudes(step: CalibrationStep) -> np.ndarray:
 
 
 def z_model_from_vectors(tracker: Tracker, z_m: Sequence[float], vectors: Sequence[np.ndarray], counts: Sequence[np.ndarray],
-                         angular_orders: tuple = (), angular_e=None, mask_sigma: float = 0.0) -> ZModel:
+                         angular_orders: tuple = (), angular_e=None, mask_sigma: float = 0.0, radial_terms: int = 0) -> ZModel:
     """The z model from one averaged radius vector and its counts per stage position z_m (increasing), thresholds not yet measured;
-    angular_orders and angular_e: its angular structure, mask_sigma its masking (ZModel)."""
+    angular_orders, radial_terms and angular_e: its angular structure and radial sampling, mask_sigma its masking (ZModel)."""
     counts = np.array(counts)
     if len(vectors) != len(z_m):
         raise ValueError(f"calibration: {len(vectors)} frame stacks for {len(z_m)} z positions")
     valid = np.all(counts >= 1.0, axis=0)
     c = tracker.config
     return ZModel(z_m, np.array(vectors), valid, c.bin_width_px, c.pixel_size_m, c.roi_px, angular_orders=angular_orders, angular_e=angular_e,
-                  mask_sigma=mask_sigma)
+                  mask_sigma=mask_sigma, radial_terms=radial_terms)
 
 
 def _neighbourhood_max(values: np.ndarray) -> np.ndarray:
@@ -222,10 +222,18 @@ def bin_variances(model: ZModel, tracker: Tracker, steps: Sequence[CalibrationSt
     """
     extra = tracker.config.extra_variance_e2
     out = np.zeros_like(model.profiles_e)
+    bins = model.angular_bins
     for k, step in enumerate(steps):
         profiles = np.array([p for p, _, _ in step.samples], dtype=float)
         counts = np.array([n for _, n, _ in step.samples], dtype=float)
-        shot = (np.maximum(profiles, 0.0) + extra) / np.maximum(counts, 0.5)
+        if bins and len(step.samples) and step.samples[0][2].shape == model.angular_e.shape[1:]:
+            # what the model's angular structure and radial sampling do not explain: each frame's inner bins less the
+            # amplitudes times that frame's own sampling (the prediction of ZModel.match)
+            sampling = np.array([g for _, _, g in step.samples], dtype=float)
+            shot = (np.maximum(profiles, 0.0) + extra) / np.maximum(counts, 0.5)
+            profiles[:, :bins] -= np.einsum("jb,fjb->fb", model.angular_e[k], sampling)
+        else:
+            shot = (np.maximum(profiles, 0.0) + extra) / np.maximum(counts, 0.5)
         if len(step.samples) >= 3:
             excess = profiles.var(axis=0, ddof=1) - shot.mean(axis=0)
             out[k] = np.maximum(excess, 0.0)

@@ -130,6 +130,7 @@ def refine_symmetric(
     clip_sigma: float | None = CLIP_SIGMA,
     angular_orders: tuple = (),
     angular_bins: int = 0,
+    radial_terms: int = 0,
 ) -> SymmetricFit:
     """Gauss-Newton refinement of the centre; image_e is the flattened frame in photoelectrons.
 
@@ -170,7 +171,8 @@ def refine_symmetric(
     clip_sigma: the radius vector leaves out pixels beyond clip_sigma shot-noise
     stds of their bin's mean (RadialProfiler.radius_vector); None: all pixels.
     angular_orders, angular_bins: the angular sampling of the radius vector's
-    first angular_bins bins returned with it (RadialProfiler.radius_vector).
+    first angular_bins bins returned with it (RadialProfiler.radius_vector), with radial_terms rows of
+    their radial-offset sampling.
 
     The model derivative with respect to the centre is -q (pixel - centre),
     q = slope / r, so the normal equations need sums of w q^2 dy^2, w q^2 dy dx,
@@ -222,8 +224,8 @@ def refine_symmetric(
         converged = True
     if math.isfinite(centre_r) and math.isfinite(centre_c):
         profile, counts, angular = profiler.radius_vector(image_2d, (centre_r, centre_c), clip_sigma, extra_variance_e2,
-                                                          angular_orders, angular_bins)
+                                                          angular_orders, angular_bins, radial_terms)
     else:
         profile, counts = np.zeros(profiler.n_bins), np.zeros(profiler.n_bins)
-        angular = np.zeros((2 * len(angular_orders), angular_bins))
+        angular = np.zeros((2 * len(angular_orders) + radial_terms, angular_bins))
     return SymmetricFit((centre_r, centre_c), profile, counts, chi2, iterations, converged, sigma_rc, angular)

@@ -120,17 +120,20 @@ def symmetric_step(image, r0, r1, c0, c1, centre_r, centre_c, h, n_bins, extra_v
 
 
 @njit(cache=CACHE, nogil=True)
-def _angular_sums(image, index, centre_r, centre_c, h, orders, n_inner, values, limit, angular, ff, vf, moments):
+def _angular_sums(image, index, centre_r, centre_c, h, orders, radial_terms, n_inner, values, limit, angular, ff, vf, moments):
     """Adds the pixels of the first n_inner bins (those within limit of their bin's value: every pixel when limit[i] is
     inf) to the angular sums of their bins: cos n t and sin n t for every n of orders (ascending), t = atan2(dy, dx) the
     pixel's direction from the centre (and the moments when asked). The powers of (dx + i dy) / r give them, of
-    (dx + i dy)^2 / r^2 (no square root) when every order is even; a pixel on the centre adds 0. Only the disc of
+    (dx + i dy)^2 / r^2 (no square root) when every order is even; a pixel on the centre adds 0. Then radial_terms
+    (0, 1 or 2) features of the pixel's radial offset from its bin's centre, u = 2 (r / h - i) in [-1, 1]: u and
+    (3 u^2 - 1) / 2 (Legendre P1, P2: 0 on average over a uniform spread of radii within the bin). Only the disc of
     pixels about the centre that holds those bins is visited: a loop of its own, so that the pass over the whole image
     stays a plain one."""
     rows, cols = image.shape
     reach = (n_inner + 0.5) * h
     r0, r1 = max(int(centre_r - reach), 0), min(int(centre_r + reach) + 2, rows)
-    n_features = 2 * orders.size
+    n_angular = 2 * orders.size
+    n_features = n_angular + radial_terms
     feature = np.zeros(n_features)
     even = True
     for j in range(orders.size):
@@ -170,6 +173,14 @@ def _angular_sums(image, index, centre_r, centre_c, h, orders, n_inner, values, 
                 angular[2 * j + 1, i] += ps
                 feature[2 * j] = pc
                 feature[2 * j + 1] = ps
+            if radial_terms:
+                u = 2.0 * (math.sqrt(r2) / h - i)
+                angular[n_angular, i] += u
+                feature[n_angular] = u
+                if radial_terms > 1:
+                    p2 = 1.5 * u * u - 0.5
+                    angular[n_angular + 1, i] += p2
+                    feature[n_angular + 1] = p2
             if moments:
                 for j in range(n_features):
                     vf[i, j] += v * feature[j]
@@ -187,13 +198,14 @@ def _means(angular, counts):
 
 
 @njit(cache=CACHE, nogil=True)
-def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_variance_e2, orders, n_inner, moments):
+def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_variance_e2, orders, radial_terms, n_inner, moments):
     """(values, counts, angular, ff, vf) over the whole image about (centre_r, centre_c) px, each pixel in the bin round(r / h).
 
     NaN pixels are masked: in no bin. clip_sigma > 0: one pass of sigma clipping, pixels beyond clip_sigma * sqrt(max(value, 0) +
     extra_variance_e2) of their bin's mean left out and the bins recomputed (RadialProfiler.radius_vector).
-    angular (2 len(orders), n_inner): the means over each of the first n_inner bins' pixels (those kept) of
-    cos n t, sin n t for every n of orders (t: the pixel's direction from the centre; 0 in an empty bin).
+    angular (2 len(orders) + radial_terms, n_inner): the means over each of the first n_inner bins' pixels (those kept) of
+    cos n t, sin n t for every n of orders (t: the pixel's direction from the centre; 0 in an empty bin), then of the
+    radial_terms features of the pixels' radial offsets from their bin's centre (_angular_sums).
     moments: also ff (n_inner, J, J), the sums of the products of those features, and vf (n_inner, J), the
     sums of the pixel values times them (the calibration's regression); else both empty."""
     rows, cols = image.shape
@@ -202,7 +214,7 @@ def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_varian
     counts = np.zeros(n_bins)
     lowest = np.full(n_bins, np.inf)  # per bin: the extreme pixel values, so that a frame with nothing to clip needs no second pass
     highest = np.full(n_bins, -np.inf)
-    n_features = 2 * orders.size
+    n_features = 2 * orders.size + radial_terms
     angular = np.zeros((n_features, n_inner))
     m = n_inner if moments else 0
     ff = np.zeros((m, n_features, n_features))
@@ -229,7 +241,7 @@ def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_varian
             values[b] = sums[b] / counts[b]
     limit = np.full(n_bins, np.inf)
     if n_inner > 0:
-        _angular_sums(image, index, centre_r, centre_c, h, orders, n_inner, values, limit, angular, ff, vf, moments)
+        _angular_sums(image, index, centre_r, centre_c, h, orders, radial_terms, n_inner, values, limit, angular, ff, vf, moments)
     if not clip_sigma > 0:
         return values, counts, _means(angular, counts), ff, vf
     any_beyond = False
@@ -252,7 +264,7 @@ def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_varian
         angular[:] = 0.0
         ff[:] = 0.0
         vf[:] = 0.0
-        _angular_sums(image, index, centre_r, centre_c, h, orders, n_inner, values, limit, angular, ff, vf, moments)
+        _angular_sums(image, index, centre_r, centre_c, h, orders, radial_terms, n_inner, values, limit, angular, ff, vf, moments)
     kept = np.zeros(n_bins)
     for b in range(n_bins):
         if kept_counts[b] > 0:

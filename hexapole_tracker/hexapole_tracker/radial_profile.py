@@ -49,7 +49,7 @@ class RadialProfiler:
 
     def radius_vector(self, image: np.ndarray, centre_rc: tuple, clip_sigma: float | None = None,
                       extra_variance_e2: float = 0.0, angular_orders: tuple = (),
-                      angular_bins: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                      angular_bins: int = 0, radial_terms: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(values, counts, angular) per bin over the whole ROI about centre_rc, each pixel in the bin nearest to its radius.
 
         The radius vector of the z match (paper Fig. 4). Nearest-bin instead of
@@ -68,26 +68,30 @@ class RadialProfiler:
         0 for a uniform sampling of the directions, far from 0 in the inner bins, whose few pixels
         sample the directions unevenly and differently at every sub-pixel position of the bead. The
         z model corrects its prediction with it (ZModel.match, docs/tracking.md "Angular structure").
+        radial_terms (0, 1 or 2) more rows follow: the means of the first and second Legendre polynomial of
+        each pixel's radial offset from its bin's centre, 2 (r / h - b) in [-1, 1] (radial_kernels._angular_sums):
+        the nearest-bin rounding, which in a few-pixel inner bin of a steep profile moves the bin's mean with the
+        bead's sub-pixel position (docs/tracking.md "Sub-pixel radial sampling").
         """
         image = np.asarray(image).reshape(self.roi_px)
         values, counts, angular, _, _ = radial_kernels.radius_vector(
             image, float(centre_rc[0]), float(centre_rc[1]), self.bin_width_px, self.n_bins,
             0.0 if clip_sigma is None else float(clip_sigma), float(extra_variance_e2), _orders(tuple(angular_orders)),
-            int(angular_bins), False)
+            _radial_terms(radial_terms), int(angular_bins), False)
         return values, counts, angular
 
     def angular_moments(self, image: np.ndarray, centre_rc: tuple, clip_sigma: float | None, extra_variance_e2: float,
-                        angular_orders: tuple, angular_bins: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                        angular_orders: tuple, angular_bins: int, radial_terms: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(scatter, cross, angular) of the first angular_bins bins over their kept pixels (the same pixels as radius_vector):
         scatter (bins, J, J) the sums over each bin's pixels of (f - fbar)(f - fbar)^T, cross (bins, J) those of
-        (v - vbar)(f - fbar), f the J = 2 len(angular_orders) angular features of a pixel (radius_vector's), v its value,
+        (v - vbar)(f - fbar), f the J = 2 len(angular_orders) + radial_terms angular (and radial-offset) features of a pixel (radius_vector's), v its value,
         bars the bin's means; angular the means fbar. The normal equations of the least-squares fit, within each bin, of
         the pixels' values by their bin's mean plus a sum of angular harmonics (the calibration's, calibration.py)."""
         image = np.asarray(image).reshape(self.roi_px)
         values, counts, angular, ff, vf = radial_kernels.radius_vector(
             image, float(centre_rc[0]), float(centre_rc[1]), self.bin_width_px, self.n_bins,
             0.0 if clip_sigma is None else float(clip_sigma), float(extra_variance_e2), _orders(tuple(angular_orders)),
-            int(angular_bins), True)
+            _radial_terms(radial_terms), int(angular_bins), True)
         n, mean_f = counts[:angular_bins], angular
         scatter = ff - n[:, None, None] * mean_f.T[:, :, None] * mean_f.T[:, None, :]
         cross = vf - (n * values[:angular_bins])[:, None] * mean_f.T
@@ -101,3 +105,10 @@ def _orders(angular_orders: tuple) -> np.ndarray:
     if np.any(orders < 1):
         raise ValueError(f"angular orders must be positive integers, got {angular_orders!r}")
     return orders
+
+
+def _radial_terms(radial_terms: int) -> int:
+    """The number of radial-offset features (0, 1 or 2), checked."""
+    if int(radial_terms) != radial_terms or not 0 <= radial_terms <= 2:
+        raise ValueError(f"radial_terms must be 0, 1 or 2, got {radial_terms!r}")
+    return int(radial_terms)

@@ -61,6 +61,9 @@ class TrackerConfig:
     # of the directions. Used when calibrating; a tracker with a z model uses the model's. (): none.
     angular_orders: tuple = (2, 4, 8)
     angular_radius_px: float = 10.0
+    # Sub-pixel radial sampling (docs/tracking.md): the same for the pixels' radial offsets from their bin's centre, this
+    # many Legendre terms (0: none; 2: the slope and the curvature of the profile across a bin). Used when calibrating.
+    radial_offset_terms: int = 2
     # Masking what is not the bead (docs/tracking.md; non_radial_mask.py): pixels where the departure from the symmetric
     # bead, averaged over mask_box_px x mask_box_px, exceeds mask_sigma stds of that average are left out and the frame
     # refitted. None: the z model's (its calibration's choice: 6 where most calibration frames needed it, else 0); 0: never.
@@ -89,6 +92,8 @@ class TrackerConfig:
         if any(int(n) != n or n < 1 for n in orders) or len(set(orders)) != len(orders):
             raise ValueError(f"TrackerConfig.angular_orders must be distinct positive integers, got {self.angular_orders!r}")
         object.__setattr__(self, "angular_orders", tuple(sorted(int(n) for n in orders)))
+        if int(self.radial_offset_terms) != self.radial_offset_terms or not 0 <= self.radial_offset_terms <= 2:
+            raise ValueError(f"TrackerConfig.radial_offset_terms must be 0, 1 or 2, got {self.radial_offset_terms!r}")
         if not (np.isfinite(self.angular_radius_px) and self.angular_radius_px >= 0):
             raise ValueError(f"TrackerConfig.angular_radius_px must be finite and non-negative, got {self.angular_radius_px!r}")
         if self.mask_sigma is not None and not (np.isfinite(self.mask_sigma) and self.mask_sigma >= 0):
@@ -182,10 +187,13 @@ class Tracker:
             if problems:
                 raise ValueError("z model does not match the tracker: " + "; ".join(problems))
         self.z_model = z_model
-        if z_model is None:  # calibrating: the config's angular orders within its radius (bins up to radius / bin width)
-            self.angular = (config.angular_orders, int(config.angular_radius_px / config.bin_width_px) + 1 if config.angular_orders else 0)
+        # (orders, inner bins, radial-offset terms) of the angular sampling the fits return with the radius vector
+        if z_model is None:  # calibrating: the config's angular orders and radial terms within its radius (bins up to radius / bin width)
+            structured = bool(config.angular_orders or config.radial_offset_terms)
+            self.angular = (config.angular_orders, int(config.angular_radius_px / config.bin_width_px) + 1 if structured else 0,
+                            int(config.radial_offset_terms) if structured else 0)
         else:  # the model's (none for a model without angular structure)
-            self.angular = (z_model.angular_orders, z_model.angular_bins)
+            self.angular = (z_model.angular_orders, z_model.angular_bins, z_model.radial_terms)
         if config.mask_sigma is not None:
             self.mask_sigma = float(config.mask_sigma)
         else:  # calibrating: the default threshold; tracking: the calibration's choice
@@ -227,7 +235,7 @@ class Tracker:
             return lost("no bead")
         fit = refine_symmetric(image.ravel(), self.profiler, start, c.extra_variance_e2, c.max_iterations,
                                first_window_px=c.first_step_half_width_px, window_px=c.lateral_half_width_px,
-                               angular_orders=self.angular[0], angular_bins=self.angular[1])
+                               angular_orders=self.angular[0], angular_bins=self.angular[1], radial_terms=self.angular[2])
         row, col = fit.centre_rc
         m = c.edge_margin_px
         values = dict(lateral_chi2=fit.chi2, centre_rc=fit.centre_rc)
@@ -244,7 +252,8 @@ class Tracker:
                 image[mask] = np.nan  # left out of the refit and the radius vector (radial_kernels)
                 unmasked = fit
                 fit = refine_symmetric(image.ravel(), self.profiler, fit.centre_rc, c.extra_variance_e2, c.max_iterations,
-                                       window_px=c.lateral_half_width_px, angular_orders=self.angular[0], angular_bins=self.angular[1])
+                                       window_px=c.lateral_half_width_px, angular_orders=self.angular[0], angular_bins=self.angular[1],
+                                       radial_terms=self.angular[2])
                 row, col = fit.centre_rc
                 values.update(lateral_chi2=fit.chi2, centre_rc=fit.centre_rc)
                 if not fit.converged or not (math.isfinite(row) and math.isfinite(col)):

@@ -62,6 +62,10 @@ SPREAD_WEIGHT_RATIO = 3.0
 """A bin whose calibrated spread exceeds this many times a frame's shot-noise variance gets weight 1 / (shot + spread) in the
 z fit (structure that is not radial: rings modulated in angle, astigmatism, dust); below, 1 / shot (the plain bead's
 sub-pixel-phase spread stays weighted by the shot noise alone, which keeps its precision at the Cramer-Rao bound)."""
+ROBUST_K = 4.0
+"""The z match's Huber limit: a bin whose residual after the fit exceeds this many stds of its shot noise is down-weighted to count as this many and the fit repeated (at most ROBUST_PASSES times); 4 stds leave
+a frame that the model fits alone (6e-5 of Gaussian residuals are beyond), like the lateral fit's robust_k."""
+ROBUST_PASSES = 2
 EDGE_SIGMAS = 3.0
 """A match within this many of its own z standard deviations of either end of the calibrated range is OUT_OF_RANGE."""
 RESIDUAL_STATISTICS = ("lateral_chi2_median", "lateral_chi2_max", "z_chi2_median", "z_chi2_max", "frames")
@@ -99,6 +103,7 @@ class ZModel:
         angular_orders: tuple = (),
         angular_e=None,
         mask_sigma: float = 0.0,
+        radial_terms: int = 0,
     ) -> None:
         """max_lateral_chi2, max_z_chi2: acceptance thresholds per knot (arrays like z_m) or one number for
         all; None: the fixed limits of format 1. residual_statistics: RESIDUAL_STATISTICS arrays measured by the
@@ -109,7 +114,9 @@ class ZModel:
         image in the first inner bins, the amplitudes (e-) of cos n t and sin n t per order n (calibration.py,
         docs/tracking.md "Angular structure"); profiles_e are then the radius vectors of a uniform sampling of the
         directions, and a frame's match adds the amplitudes times its own sampling of them. None: no angular structure.
-        mask_sigma: the threshold of non_radial_mask the calibration chose (0: its frames did not need it)."""
+        mask_sigma: the threshold of non_radial_mask the calibration chose (0: its frames did not need it).
+        radial_terms: angular_e's last radial_terms rows are the amplitudes of the pixels' radial offsets from their bin's
+        centre (RadialProfiler.radius_vector; docs/tracking.md "Sub-pixel radial sampling"), after the angular orders'."""
         z = np.asarray(z_m, dtype=float)
         profiles = np.asarray(profiles_e, dtype=float)
         valid = np.asarray(valid, dtype=bool)
@@ -148,17 +155,21 @@ class ZModel:
             raise ValueError(f"z model: mask_sigma must be finite and >= 0, got {mask_sigma!r}")
         self.mask_sigma = float(mask_sigma)
         self.angular_orders = tuple(int(n) for n in angular_orders)
-        if angular_e is None or not self.angular_orders:
-            self.angular_orders, self.angular_e = (), None
+        if int(radial_terms) != radial_terms or not 0 <= radial_terms <= 2:
+            raise ValueError(f"z model: radial_terms must be 0, 1 or 2, got {radial_terms!r}")
+        self.radial_terms = int(radial_terms)
+        if angular_e is None or not (self.angular_orders or self.radial_terms):
+            self.angular_orders, self.angular_e, self.radial_terms = (), None, 0
             inner = np.zeros(0, dtype=np.intp)
             angular_knots = np.zeros((z.size, 0, 0))
         else:
             ae = np.asarray(angular_e, dtype=float)
-            if (ae.ndim != 3 or ae.shape[0] != z.size or ae.shape[1] != 2 * len(self.angular_orders)
+            features = 2 * len(self.angular_orders) + self.radial_terms
+            if (ae.ndim != 3 or ae.shape[0] != z.size or ae.shape[1] != features
                     or not 0 < ae.shape[2] <= valid.size or not np.all(np.isfinite(ae))):
-                raise ValueError(f"z model: angular_e must be finite, of shape ({z.size}, {2 * len(self.angular_orders)}, inner bins), "
+                raise ValueError(f"z model: angular_e must be finite, of shape ({z.size}, {features}, inner bins), "
                                  f"got {ae.shape}")
-            if sorted(set(self.angular_orders)) != list(self.angular_orders) or self.angular_orders[0] < 1:
+            if sorted(set(self.angular_orders)) != list(self.angular_orders) or (self.angular_orders and self.angular_orders[0] < 1):
                 raise ValueError(f"z model: angular_orders must be increasing positive integers, got {angular_orders!r}")
             self.angular_e = ae
             inner = np.flatnonzero(valid[: ae.shape[2]])  # the valid inner bins: the first inner.size of the valid bins
@@ -215,7 +226,7 @@ class ZModel:
         return np.ascontiguousarray(angular[:, self._inner])
 
     def match(self, profile_e: np.ndarray, counts: np.ndarray, extra_variance_e2: float, weight_spread: bool = False,
-              angular: np.ndarray | None = None) -> ZMatch:
+              angular: np.ndarray | None = None, robust_k: float | None = ROBUST_K) -> ZMatch:
         """Weighted least-squares z of one radius vector (same bins as the model).
 
         angular: the frame's angular sampling of the inner bins (SymmetricFit.angular); with a model that has
@@ -252,9 +263,21 @@ class ZModel:
         z, scale, sigma_z = _newton_z(p, w, self._coefficients, self._angular_coefficients, g, self.z_m, z, scale, lo, hi,
                                       self._spacing, self.newton_iterations, self.tolerance_m)
         residual = p - scale * _model_at(self._coefficients, self._angular_coefficients, g, self.z_m, z)[0]
-        if self._bin_variance is not None:  # misfit against the shot noise plus the spread the calibration measured at this z
-            w = np.where(use, 1.0 / (shot + self._bin_variance[self.knot_index(z)]), 0.0)
-        chi2 = float(residual * w @ residual / max(n - 2, 1))
+        # misfit against the shot noise plus the spread the calibration measured at this z
+        misfit_w = w if self._bin_variance is None else np.where(use, 1.0 / (shot + self._bin_variance[self.knot_index(z)]), 0.0)
+        for _ in range(ROBUST_PASSES if robust_k else 0):
+            # Huber: a bin whose residual exceeds robust_k stds of its shot noise counts as if it were robust_k stds off
+            # (refit from this z; docs/tracking.md "Robust z match")
+            deviation = np.abs(residual) * np.sqrt(w)
+            if not np.any(deviation > robust_k):
+                break
+            z, scale, sigma_z = _newton_z(p, w * np.minimum(1.0, robust_k / np.maximum(deviation, 1e-300)), self._coefficients,
+                                          self._angular_coefficients, g, self.z_m, z, scale, lo, hi, self._spacing,
+                                          self.newton_iterations, self.tolerance_m)
+            residual = p - scale * _model_at(self._coefficients, self._angular_coefficients, g, self.z_m, z)[0]
+            if self._bin_variance is not None:
+                misfit_w = np.where(use, 1.0 / (shot + self._bin_variance[self.knot_index(z)]), 0.0)
+        chi2 = float(residual * misfit_w @ residual / max(n - 2, 1))
         # A z within EDGE_SIGMAS standard deviations of the range's end cannot be told from one just beyond it (whose
         # match can end there, inside by a nm): out of range too.
         edge = max(1e-3 * self._spacing, EDGE_SIGMAS * sigma_z if np.isfinite(sigma_z) else 0.0)
@@ -277,7 +300,8 @@ class ZModel:
             max_lateral_chi2=self.max_lateral_chi2,
             max_z_chi2=self.max_z_chi2,
             **({} if self.bin_variance_e2 is None else {"bin_variance_e2": self.bin_variance_e2}),
-            **({} if self.angular_e is None else {"angular_orders": np.array(self.angular_orders), "angular_e": self.angular_e}),
+            **({} if self.angular_e is None else {"angular_orders": np.array(self.angular_orders, dtype=np.int64), "angular_e": self.angular_e,
+                                                  "radial_terms": self.radial_terms}),
             mask_sigma=self.mask_sigma,
             **{f"residual_{key}": values for key, values in self.residual_statistics.items()},
         )
@@ -289,7 +313,7 @@ class ZModel:
         return ZModel(self.z_m, self.profiles_e, self.valid, self.bin_width_px, self.pixel_size_m, self.roi_px,
                       self.newton_iterations, self.tolerance_m, pick(max_lateral_chi2, self.max_lateral_chi2),
                       pick(max_z_chi2, self.max_z_chi2), pick(residual_statistics, self.residual_statistics),
-                      pick(bin_variance_e2, self.bin_variance_e2), self.angular_orders, self.angular_e, self.mask_sigma)
+                      pick(bin_variance_e2, self.bin_variance_e2), self.angular_orders, self.angular_e, self.mask_sigma, self.radial_terms)
 
     @classmethod
     def load(cls, path) -> "ZModel":
@@ -321,7 +345,7 @@ class ZModel:
                           residual_statistics={key[len("residual_"):]: fields[key] for key in fields if key.startswith("residual_")},
                           bin_variance_e2=fields.get("bin_variance_e2"),
                           angular_orders=tuple(int(n) for n in fields.get("angular_orders", ())), angular_e=fields.get("angular_e"),
-                          mask_sigma=float(fields.get("mask_sigma", 0.0)))
+                          mask_sigma=float(fields.get("mask_sigma", 0.0)), radial_terms=int(fields.get("radial_terms", 0)))
         try:
             return cls(fields["z_m"], fields["profiles_e"], fields["valid"], float(fields["bin_width_px"]),
                        float(fields["pixel_size_m"]), (int(roi[0]), int(roi[1])), **thresholds)
