@@ -63,8 +63,9 @@ SPREAD_WEIGHT_RATIO = 3.0
 z fit (structure that is not radial: rings modulated in angle, astigmatism, dust); below, 1 / shot (the plain bead's
 sub-pixel-phase spread stays weighted by the shot noise alone, which keeps its precision at the Cramer-Rao bound)."""
 ROBUST_K = 4.0
-"""The z match's Huber limit: a bin whose residual after the fit exceeds this many stds of its shot noise is down-weighted to count as this many and the fit repeated (at most ROBUST_PASSES times); 4 stds leave
-a frame that the model fits alone (6e-5 of Gaussian residuals are beyond), like the lateral fit's robust_k."""
+"""The z match's Huber limit: a bin whose residual after the fit exceeds this many stds of its shot noise is down-weighted
+to count as this many, and the fit repeated from there (at most ROBUST_PASSES times). 4 stds leave a frame that the model
+fits alone (6e-5 of Gaussian residuals are beyond), like the lateral fit's robust_k."""
 ROBUST_PASSES = 2
 EDGE_SIGMAS = 3.0
 """A match within this many of its own z standard deviations of either end of the calibrated range is OUT_OF_RANGE."""
