@@ -40,5 +40,12 @@ def z_model(camera):
 
 
 @pytest.fixture(scope="session")
+def z_model_without_radial_terms(camera):
+    """The same calibration frames without the radial-offset terms (TrackerConfig.radial_offset_terms = 0)."""
+    tracker = Tracker(TrackerConfig(radial_offset_terms=0))
+    return build_z_model(tracker, CALIBRATION_Z_M, calibration_stacks(camera, np.random.default_rng(20130402)))
+
+
+@pytest.fixture(scope="session")
 def tracker(z_model):
     return Tracker(TrackerConfig(), z_model)
