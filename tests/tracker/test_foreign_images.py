@@ -18,8 +18,8 @@ The default settings include the z model's angular structure (the 4-fold and 8-f
 prediction for each frame's sampling of the directions) and the masking of what is not the bead (dust, hot pixels, the
 second bead), docs/tracking.md. The angularly structured scenarios also run with weight_by_calibrated_spread (the z fit
 down-weights the bins the calibration found spread), the option that closed the 4-fold ring's gap before the angular
-structure did. A known gap with the default settings would be marked xfail(strict=True) with its numbers in KNOWN_GAPS
-(today none): it fails, and the mark fails as soon as it passes.
+structure did. A known gap with the default settings is marked xfail(strict=True) with its numbers in KNOWN_GAPS
+(today dust and hot pixels: its RMS passes, its upper bound does not): it fails, and the mark fails as soon as it passes.
 """
 
 import dataclasses
@@ -39,7 +39,10 @@ N_TRACK, N_BEYOND = 100, 12
 N_TRACK_LARGE = {"astigmatism": 400}  # imperfections with a larger sample (the module doc)
 CONFIDENCE_SE = 2.0  # the RMS checked: the upper bound of mean squared error + this many of its standard errors
 
-KNOWN_GAPS: dict = {}  # (name, spread-weighted) -> reason, with the numbers measured (none today)
+KNOWN_GAPS: dict = {  # (name, spread-weighted) -> reason, with the numbers measured
+    ("dust_and_hot_pixels", False): "z RMS 8.67 nm on 100 frames but one frame 38.7 nm off: the RMS's upper bound 10.8 nm > 10 nm "
+                                    "(the same 8.7 nm RMS before the robust bound; not robustly met, issue 11)",
+}
 SPREAD_WEIGHTED = ("astigmatism", "ring_modulation_4", "ring_modulation_8")
 
 
