@@ -91,16 +91,26 @@ def test_model_file_keeps_the_angular_structure_and_the_mask(z_model, tmp_path):
     back = ZModel.load(tmp_path / "m.npz")
     assert back.angular_orders == (2, 4, 8) and back.angular_bins == 41 and back.mask_sigma == 6.0
     np.testing.assert_array_equal(back.angular_e, amplitudes)
-    assert Tracker(TrackerConfig(), back).angular == ((2, 4, 8), 41)
+    assert Tracker(TrackerConfig(), back).angular == ((2, 4, 8), 41, 0)  # a file without radial terms: none
     with pytest.raises(ValueError, match="angular_e"):
         ZModel(z_model.z_m, z_model.profiles_e, z_model.valid, z_model.bin_width_px, z_model.pixel_size_m, z_model.roi_px,
                angular_orders=(2, 4), angular_e=amplitudes)
+    # with the two radial-offset rows after the angular ones (docs/tracking.md "Sub-pixel radial sampling")
+    radial = np.random.default_rng(5).normal(0, 20, (z_model.z_m.size, 8, 41))
+    ZModel(z_model.z_m, z_model.profiles_e, z_model.valid, z_model.bin_width_px, z_model.pixel_size_m, z_model.roi_px,
+           angular_orders=(2, 4, 8), angular_e=radial, radial_terms=2).save(tmp_path / "r.npz")
+    back = ZModel.load(tmp_path / "r.npz")
+    assert back.radial_terms == 2 and Tracker(TrackerConfig(), back).angular == ((2, 4, 8), 41, 2)
+    np.testing.assert_array_equal(back.angular_e, radial)
+    with pytest.raises(ValueError, match="angular_e"):
+        ZModel(z_model.z_m, z_model.profiles_e, z_model.valid, z_model.bin_width_px, z_model.pixel_size_m, z_model.roi_px,
+               angular_orders=(2, 4, 8), angular_e=radial)
 
 
 def test_the_project_s_calibration_stores_angular_structure_and_no_mask(z_model):
     """The default calibration measures the angular orders (2, 4, 8) within 10 px, and on the project's radially symmetric
     renderer it finds no structure to mask: its trackers do not pay for the mask."""
-    assert z_model.angular_orders == (2, 4, 8) and z_model.angular_bins == int(10.0 / H) + 1
+    assert z_model.angular_orders == (2, 4, 8) and z_model.angular_bins == int(10.0 / H) + 1 and z_model.radial_terms == 2
     assert z_model.mask_sigma == 0.0 and Tracker(TrackerConfig(), z_model).mask_sigma == 0.0
 
 
