@@ -106,20 +106,32 @@ def bench_offline(steps: int, repeats: int, batches=(1, 16, 128)) -> str:
 MAX_TICKS_LINE = re.compile(r"max_ticks reached: (\d+) ticks, (\d+) missed deadlines")
 
 
-def camera_graph(z_model: str | None) -> dict:
-    """Graph keyword arguments: with a z model, the simulator's camera backend and the tracker node."""
+PIPELINES = {
+    "after": {},
+    "before": {SIMULATOR: {"camera_render_ahead": "false"}, TRACKER: {"use_sim_time": "true"}},
+}
+"""--pipeline: node overrides of the lock-step graph through images. 'before' is the graph before the pipelined frame
+(each image rendered at its own tick, the tracker reading /clock); 'after' the nodes' defaults."""
+
+
+def camera_graph(z_model: str | None, pipeline: str = "after") -> dict:
+    """Graph keyword arguments: with a z model, the simulator's camera backend and the tracker node (with the
+    overrides of PIPELINES[pipeline])."""
     if not z_model:
         return {}
-    return {"overrides": {TRACKER: {"z_model_file": str(Path(z_model).resolve())}}, "with_tracker": True}
+    overrides = {name: dict(values) for name, values in PIPELINES[pipeline].items()}
+    overrides.setdefault(TRACKER, {})["z_model_file"] = str(Path(z_model).resolve())
+    return {"overrides": overrides, "with_tracker": True}
 
 
-def bench_lockstep(frames: int, work: Path, z_model: str | None = None, renderer: str = "table", executor: str | None = None) -> str:
+def bench_lockstep(frames: int, work: Path, z_model: str | None = None, renderer: str = "table", executor: str | None = None,
+                   pipeline: str = "after") -> str:
     overrides = {"max_ticks": frames, "min_position_subscribers": 3, **({"camera_renderer": renderer} if z_model else {})}
     params = write_params(work / "lockstep.yaml", overrides)
-    log_dir = work / (f"lockstep-camera-{renderer}-{executor or 'default'}-logs" if z_model else f"lockstep-{executor or 'default'}-logs")
+    log_dir = work / (f"lockstep-camera-{renderer}-{executor or 'default'}-{pipeline}-logs" if z_model else f"lockstep-{executor or 'default'}-logs")
     probe = TopicCollector("benchmark_lockstep_probe")
     positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
-    graph = Graph(params, log_dir, time_mode="lockstep", executor=executor, **camera_graph(z_model))
+    graph = Graph(params, log_dir, time_mode="lockstep", executor=executor, **camera_graph(z_model, pipeline))
     started = time.time()
     graph.start()
     sim_log = graph.nodes[SIMULATOR].log_path
@@ -152,7 +164,7 @@ def bench_lockstep(frames: int, work: Path, z_model: str | None = None, renderer
     rate = (got - 1) / (last - first)
     row = [f"{got} of {frames}", f"{first - started:.2f}", f"{last - first:.3f}", f"{rate:,.0f}", f"{rate * 0.005:.2f}",
            f"{match.group(2)} (of {match.group(1)} ticks)"]
-    what = (f"through images, {renderer} renderer: simulator camera, tracker, controller, coil output" if z_model
+    what = (f"through images, {renderer} renderer, pipeline {pipeline}: simulator camera, tracker, controller, coil output" if z_model
             else "3 node processes")
     return "\n".join([
         f"#### 2. Lock-step graph ({what} + probe; executor {executor or 'default (events)'}; config/graph.yaml, max_ticks = {frames}; "
@@ -173,14 +185,14 @@ def bench_lockstep(frames: int, work: Path, z_model: str | None = None, renderer
 PROFILE_COLUMNS = ("executor", "rcl wait", "take", "publish", "node's own Python (callbacks, messages)")
 
 
-def bench_profile(frames: int, work: Path, z_model: str | None = None, executor: str | None = None) -> str:
+def bench_profile(frames: int, work: Path, z_model: str | None = None, executor: str | None = None, pipeline: str = "after") -> str:
     """The lock-step graph with every node run under hexapole_bringup.loop_profile: CPU ms per frame of each node in its
     executor, DDS calls, own Python and pure core, and the rest (threads and code not wrapped: DDS's own threads, the
     simulator's loop thread outside its calls, garbage collection) from the process's CPU time."""
     overrides = {"max_ticks": frames, "min_position_subscribers": 3}
-    label = f"{'camera' if z_model else 'position'}-{executor or 'default'}"
+    label = f"{f'camera-{pipeline}' if z_model else 'position'}-{executor or 'default'}"
     params = write_params(work / f"profile-{label}.yaml", overrides)
-    graph = Graph(params, work / f"profile-{label}-logs", time_mode="lockstep", executor=executor, **camera_graph(z_model))
+    graph = Graph(params, work / f"profile-{label}-logs", time_mode="lockstep", executor=executor, **camera_graph(z_model, pipeline))
     accounts = {}
     for name, node in graph.nodes.items():
         accounts[name] = work / f"profile-{label}-{name}.json"
@@ -213,7 +225,7 @@ def bench_profile(frames: int, work: Path, z_model: str | None = None, executor:
     rows.append(["sum", *(f"{v:.2f}" for v in sums[:-2]), f"{sums[-2]:.2f}", f"{sums[-1]:.2f}"])
     rate = (frames_last - frames_first) / max(wall_last - wall_first, 1e-9)
     return "\n".join([
-        f"#### 2b. Where a lock-step frame's CPU time goes ({'through images' if z_model else 'position backend'}; executor "
+        f"#### 2b. Where a lock-step frame's CPU time goes ({f'through images, pipeline {pipeline}' if z_model else 'position backend'}; executor "
         f"{executor or 'default (events)'}; {frames} frames, {rate:,.0f} frames/s under the profiler; load average at end "
         f"{' / '.join(f'{x:.2f}' for x in os.getloadavg())})",
         "",
@@ -517,6 +529,9 @@ def main(argv=None) -> int:
                         "and the tracker node with this z model (scripts/calibrate-z); default: the position backend")
     parser.add_argument("--renderers", default="reference,table", help="with --camera: the simulator's camera_renderer values the "
                         "lock-step graph runs with, in this order (default reference,table: before and after issue 10)")
+    parser.add_argument("--pipeline", default="after", help="with --camera, lock-step and profile: 'before' (each image rendered "
+                        "at its own tick, the tracker reading /clock: the graph before the pipelined frame) and/or 'after' (the "
+                        "defaults), comma-separated, run in this order within each renderer and executor (default after)")
     parser.add_argument("--load", type=int, default=0, metavar="N",
                         help="run N CPU-bound busy processes (normal priority) beside the graph for every measurement (default 0)")
     parser.add_argument("--delay-models", default="fixed", help="real time and soak: the controller's delay_model(s), comma-separated, "
@@ -533,6 +548,10 @@ def main(argv=None) -> int:
         if delay_model not in DELAY_MODELS or law_history not in LAW_HISTORIES:
             parser.error(f"--delay-models: {entry!r} is not fixed, measured or measured:commanded")
     realtime = realtime_options(args)
+    pipelines = args.pipeline.split(",")
+    if not set(pipelines) <= set(PIPELINES):
+        parser.error(f"--pipeline: {args.pipeline!r}: use {' and/or '.join(PIPELINES)}, comma-separated")
+    pipelines = pipelines if args.camera else ["after"]
     steps = args.steps or (300 if args.quick else 2000)
     seconds = args.realtime_seconds or (5.0 if args.quick else 60.0)
     which = ["soak"] if args.soak else (args.only or ["offline", "lockstep", "realtime"])
@@ -566,10 +585,12 @@ def main(argv=None) -> int:
                 if "lockstep" in which:
                     for renderer in (args.renderers.split(",") if args.camera else ("table",)):  # through images: before and after issue 10
                         for executor in executors:
-                            print("\n" + bench_lockstep(steps, work, args.camera, renderer, executor), flush=True)
+                            for pipeline in pipelines:
+                                print("\n" + bench_lockstep(steps, work, args.camera, renderer, executor, pipeline), flush=True)
                 if "profile" in which:
                     for executor in executors:
-                        print("\n" + bench_profile(steps, work, args.camera, executor), flush=True)
+                        for pipeline in pipelines:
+                            print("\n" + bench_profile(steps, work, args.camera, executor, pipeline), flush=True)
                 if "realtime" in which:
                     for rate in args.rate or [200.0]:
                         for delay_model in delay_models:

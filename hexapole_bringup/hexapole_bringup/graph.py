@@ -2,7 +2,7 @@
 
 Launch files are not available with the PyPI ROS stack, so this is the
 launcher. Each node runs as `python -m <module> --ros-args --params-file F`;
-in lock-step every node but the simulator gets use_sim_time (and the
+in lock-step every node but the simulator and the tracker gets use_sim_time (and the
 tracker image_reliability 'reliable': no frame lost to discovery). Children die
 with the launcher (Linux parent-death signal), so Ctrl-C or a crash leaves
 no orphans.
@@ -52,6 +52,9 @@ CAMERA = "hexapole_camera"
 CAMERA_MODULE = "hexapole_camera.camera_node"
 """A real image source (camera or file) instead of the simulator: name it in `nodes`, e.g. (CAMERA, CONTROLLER, COIL_OUTPUT)
 with with_tracker=True, its parameters (backend, path, ...) in the params file or overrides."""
+OWN_TIME_NODES = (SIMULATOR, TRACKER)
+"""No use_sim_time in lock-step: the simulator owns /clock; the tracker copies each image's stamp to its position and
+runs its timers on the steady clock, so /clock would only cost it one more event per frame."""
 NODE_ENV = {TRACKER: {"OPENBLAS_NUM_THREADS": "1"}}  # BLAS threads double the tracker core's CPU time
 REALTIME_ENV, EXECUTOR_ENV = "HEXAPOLE_REALTIME", "HEXAPOLE_EXECUTOR"  # read by hexapole_common.node_runner
 
@@ -115,7 +118,7 @@ class Graph:
         modules = {**NODE_MODULES, CAMERA: CAMERA_MODULE, **({TRACKER: TRACKER_MODULE} if with_tracker else {})}
         nodes = tuple(nodes) + ((TRACKER,) if with_tracker and TRACKER not in nodes else ())
         for name in nodes:
-            extra = {"use_sim_time": "true" if (time_mode == "lockstep" and name != SIMULATOR) else "false"}
+            extra = {"use_sim_time": "true" if (time_mode == "lockstep" and name not in OWN_TIME_NODES) else "false"}
             if name == SIMULATOR:
                 extra["time_mode"] = time_mode
                 if with_tracker:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from builtin_interfaces.msg import Time
 from hexapole_msgs.msg import BeadPosition, CoilCurrents
 from rclpy.duration import Duration
 from rclpy.node import Node
@@ -82,6 +83,7 @@ READ_ONLY = set(DEFAULTS)  # nothing is re-read after start: every parameter is 
 
 
 PUBLISHER_CHECK_PERIOD_S = 1.0
+NO_STAMP = Time()  # measurement_stamp of an applied message that answers no frame (never modified)
 
 
 class CoilOutputNode(Node):
@@ -94,6 +96,7 @@ class CoilOutputNode(Node):
         self._answer_stamp = AnswerStamp() if self.get_parameter("use_sim_time").value else None
         self._lost_answer_stamp = AnswerStamp() if self.get_parameter("use_sim_time").value else None  # frames lag their tick by d t_s
         self.held_frames = 0  # unusable frames answered with the last command (within tracking_lost_timeout_s)
+        self._applied_msg = CoilCurrents()  # refilled for every publish (publish serialises it; a fresh one costs 20-40 us)
         self.applied_pub = self.create_publisher(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
         self.create_subscription(CoilCurrents, TOPIC_COMMAND, self._on_command, loop_reader_qos(self._answer_stamp is not None))
         self.create_subscription(BeadPosition, TOPIC_BEAD_POSITION, self._on_position, CONTROL_QOS)
@@ -121,13 +124,14 @@ class CoilOutputNode(Node):
         """Apply and publish a decision; answered: the command it answers; lost: or the unusable frame it answers."""
         if self.backend is not None:
             self.backend.apply(decision.currents_a)
-        msg = CoilCurrents()
+        msg = self._applied_msg
         now_ns = self.get_clock().now().nanoseconds
         if answered is not None and self._answer_stamp is not None:  # lock-step: the command's tick, whatever /clock shows yet
             now_ns = self._answer_stamp(now_ns, msg_to_ns(answered.header.stamp))
         if lost is not None and self._lost_answer_stamp is not None:  # the frame's tick: the controller's answer would have had it
             now_ns = self._lost_answer_stamp(now_ns, msg_to_ns(lost.header.stamp))
         msg.header.stamp = ns_to_msg(now_ns)
+        msg.header.frame_id, msg.measurement_stamp = "", NO_STAMP  # answers nothing (the safe state, a ramp step)
         if answered is not None:
             msg.header.frame_id, msg.measurement_stamp = answered.header.frame_id, answered.measurement_stamp
         if lost is not None:

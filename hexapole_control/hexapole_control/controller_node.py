@@ -52,6 +52,9 @@ class ControllerNode(Node):
         self.inverse_fallbacks = 0
         self.applied_reports = {"as commanded": 0, "held": 0, "other": 0, "refused": 0}  # the output's reports, by what they were
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        # one message each, refilled every tick and published at once (publish serialises it; a fresh ControllerStatus
+        # costs about 40-90 us of Python, a fresh CoilCurrents 20-40 us)
+        self._command_msg, self._status_msg = CoilCurrents(), ControllerStatus()
         self.command_pub = self.create_publisher(CoilCurrents, TOPIC_COMMAND, CONTROL_QOS)
         self.status_pub = self.create_publisher(ControllerStatus, TOPIC_CONTROLLER_STATUS, CONTROL_QOS)
         self.active_setpoint_pub = self.create_publisher(PointStamped, TOPIC_ACTIVE_SETPOINT, LATCHED_QOS)
@@ -148,12 +151,12 @@ class ControllerNode(Node):
         command = self.servo.update(measured, reference, timing.tick, timing.delay_steps)
         self.diagnostics.tick()
         now = ns_to_msg(now_ns)
-        out = CoilCurrents()
+        out = self._command_msg
         out.header.stamp, out.header.frame_id = now, msg.header.frame_id
         out.measurement_stamp = msg.header.stamp
         out.currents_a = command.allocation.currents_a.tolist()
         self.command_pub.publish(out)
-        status = ControllerStatus()
+        status = self._status_msg  # every field is set below
         status.header.stamp, status.header.frame_id = now, msg.header.frame_id
         status.mode = self.servo.mode
         status.gain_n_per_m = float(np.ravel(self.servo.controller.gain_n_per_m)[0]) if self.servo.controller is not None else 0.0  # same on every axis

@@ -21,7 +21,10 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
+from numba import njit
 
 from hexapole_common.sensor_geometry import SensorGeometry
 
@@ -127,6 +130,46 @@ def interpolate_uniform(values: np.ndarray, index: np.ndarray) -> np.ndarray:
     return result
 
 
+@njit(cache=True, nogil=True)
+def _add_profile_image(total, dy, dx, offset, padded, slope, first) -> None:
+    """total[i, j] (+)= the profile at radius sqrt(dy[i]^2 + dx[j]^2) + offset (radial steps, offset >= 0 keeps the
+    index >= 0), linear between padded's samples (slope = their differences); first: assign instead of add.
+
+    One loop over the pixels doing, in the same order and in float64, the arithmetic of the numpy passes it
+    replaced (outer sum, sqrt, offset, integer part, fraction times slope, plus the sample), so the image is the
+    same to the last bit (tests/sim/test_fast_renderer.py) at a quarter of the time."""
+    rows, cols = total.shape
+    for i in range(rows):
+        dy2 = dy[i] * dy[i]
+        for j in range(cols):
+            r = math.sqrt(dy2 + dx[j] * dx[j])
+            r += offset
+            k = int(r)
+            value = padded[k] + (r - k) * slope[k]
+            if first:
+                total[i, j] = value
+            else:
+                total[i, j] += value
+
+
+@njit(cache=True, nogil=True)
+def _electrons_to_adu(mu, noise, low, poisson, read_noise_e, full_well_e, inverse_gain, offset_adu, max_adu, out) -> None:
+    """out (flat, the frame's dtype) = ADU of each pixel (sample_frame's formula): mu + noise sqrt(mu + read^2) where
+    not low, poisson[m] + noise read at the m-th low pixel; then the full well, gain, offset, rounding half to even and
+    the bit depth's range. The arithmetic of the numpy passes it replaced, in their order: the same frame to the bit."""
+    read2 = read_noise_e**2
+    m = 0
+    for i in range(mu.size):
+        if low[i]:
+            e = poisson[m] + noise[i] * read_noise_e
+            m += 1
+        else:
+            e = mu[i] + noise[i] * math.sqrt(mu[i] + read2)
+        e = min(e, full_well_e) * inverse_gain + offset_adu
+        e = np.rint(e)
+        out[i] = min(max(e, 0.0), max_adu)
+
+
 class BeadCamera:
     """Expected images and noisy frames of one bead in a ROI.
 
@@ -190,8 +233,9 @@ class BeadCamera:
         pixel_steps = self.config.pixel_size_m / step
         y_steps = (np.arange(rows) - (rows - 1) / 2) * pixel_steps
         x_steps = (np.arange(cols) - (cols - 1) / 2) * pixel_steps
-        total = None
-        for x, y, z in positions:
+        total = np.empty((rows, cols))
+        offset = 1.0 - self._first_radius_steps
+        for s, (x, y, z) in enumerate(positions):
             dy, dx = y_steps - y / step, x_steps - x / step
             reach = np.sqrt(max(dy[0] ** 2, dy[-1] ** 2) + max(dx[0] ** 2, dx[-1] ** 2))  # the farthest corner, radial steps
             n = int(reach - self._first_radius_steps) + 3
@@ -200,19 +244,7 @@ class BeadCamera:
                 profile = np.concatenate((profile, np.full(n - profile.size, profile[-1])))
             # One sample before the first radius so that index = r - first + 1 >= 0 needs no clipping.
             padded = np.concatenate((profile[:1], profile, profile[-1:]))
-            slope = np.diff(padded)
-            index = np.add.outer(dy * dy, dx * dx)
-            np.sqrt(index, out=index)
-            index += 1.0 - self._first_radius_steps
-            lower = index.astype(np.intp)  # floor: index >= 0
-            index -= lower
-            value = padded.take(lower)
-            index *= slope.take(lower)
-            value += index
-            if total is None:
-                total = value
-            else:
-                total += value
+            _add_profile_image(total, dy, dx, offset, padded, np.diff(padded), s == 0)
         total *= self.config.background_e * illumination_scale / len(positions)
         return total
 
@@ -268,18 +300,11 @@ class BeadCamera:
         mu = np.maximum(mu_e, 0.0)
         noise = rng.standard_normal(mu.shape)
         low = mu < c.poisson_below_e
-        if low.all():
-            electrons = rng.poisson(mu) + noise * c.read_noise_e
-        else:
-            electrons = mu + noise * np.sqrt(mu + c.read_noise_e**2)
-            if low.any():
-                electrons[low] = rng.poisson(mu[low]) + noise[low] * c.read_noise_e
-        np.minimum(electrons, c.full_well_e, out=electrons)
-        electrons *= 1.0 / c.gain_e_per_adu
-        electrons += c.offset_adu
-        np.rint(electrons, out=electrons)
-        np.clip(electrons, 0, c.max_adu, out=electrons)
-        return electrons.astype(c.dtype)
+        poisson = rng.poisson(mu[low]).astype(float) if low.any() else np.zeros(0)  # the draws in pixel order
+        out = np.empty(mu.shape, dtype=c.dtype)
+        _electrons_to_adu(mu.ravel(), noise.ravel(), low.ravel(), poisson, float(c.read_noise_e), float(c.full_well_e),
+                          1.0 / c.gain_e_per_adu, float(c.offset_adu), float(c.max_adu), out.reshape(-1))
+        return out
 
     def sample_frames(self, mu_e: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
         """count independent frames of a static expected image, shape (count, rows, cols)."""

@@ -156,6 +156,20 @@ class BeadPlant:
         """The frame delivered at the current tick (frame tick - d)."""
         return self._measurement
 
+    def upcoming_exposure(self) -> Measurement | None:
+        """The frame the plant will deliver at the next tick (frame tick + 1 - d), when it is already exposed, else None.
+
+        Frame n's exposure ends at tick n + E/2 <= n + 1/2 (module doc, Timing), so at tick k frame k + 1 - d is
+        complete when d >= 2: its substep means, stage offset, index and exposure centre are those the next tick's
+        `measurement` will carry (the same arrays), whatever currents are applied meanwhile. Its position_m is the
+        exposure average without the measurement noise (drawn only when it is delivered). The camera backend renders
+        it ahead (hexapole_sim.simulator_node)."""
+        d = self.config.measurement_delay_steps
+        if d < 2:
+            return None
+        n = self.tick + 1 - d
+        return Measurement(self._frames[1], n, n * self.config.sample_time_s, self._frame_means[1], self._frame_offsets[1])
+
     def _deliver(self) -> Measurement:
         noise = self.rng.standard_normal((self.batch, 3)) * self._noise_std
         n = self.tick - self.config.measurement_delay_steps

@@ -23,7 +23,12 @@ most hold_timeout_s of wall time, then the hold is dropped and counted as a
 missed action), publishes frame k - d, waits (up to answer_timeout_s of wall
 time) for the applied current that answers that frame, then advances the
 plant one sample. Every input of the loop then arrives at a fixed tick, so a
-seeded run is the same message for message at any machine load. Real time: a
+seeded run is the same message for message at any machine load. With the camera
+backend (camera_render_ahead, default true) the image of frame k + 1 - d is
+rendered during tick k, once the tracker has answered frame k - d (which places
+its ROI), while the controller and the output work: its exposure is complete a
+tick ahead when d >= 2, so the images are those rendered at their own tick,
+only sooner (BeadPlant.upcoming_exposure). Real time: a
 wall-clock timer at t_s advances the plant with the newest applied current and publishes the
 next frame; an answer that has not arrived by then is a missed deadline.
 Either way, applied currents older than input_timeout_s count as zero, as an
@@ -65,6 +70,13 @@ STAGE_RANGE_M = 10e-6  # the piezo stage moves +-10 um (20 um range)
 CONTROLLER_NODE_NAME = "hexapole_controller"  # the controller node's name: it reads the applied currents too
 
 
+def publish_if_read(publisher, msg) -> None:
+    """Publish msg when the topic has a matched reader (a volatile topic: a reader matched later gets none of the
+    earlier messages either way); without one, rclpy's conversion and DDS's serialisation of it are saved."""
+    if publisher.get_subscription_count():
+        publisher.publish(msg)
+
+
 class SimulatorNode(Node):
     def __init__(self) -> None:
         super().__init__("hexapole_simulator")
@@ -86,6 +98,10 @@ class SimulatorNode(Node):
         self._frame = self.plant.measurement
         self.camera = make_camera_backend(p) if p["measurement_backend"] == CAMERA_BACKEND else None
         self.roi_follower = make_roi_follower(p) if self.camera is not None and p["camera_roi_follows_bead"] else None
+        # lock-step, camera: the next frame is rendered while the others work on this one (_render_next; module doc)
+        self._render_ahead = (self.camera is not None and p["time_mode"] == LOCKSTEP and bool(p["camera_render_ahead"])
+                              and not self.late_frames.active and self.plant.upcoming_exposure() is not None)
+        self._rendered = None  # (frame key, CameraInfo, Image) of the next frame, rendered ahead
         self.ts = p["sample_time_s"]
         self.missed_deadlines = 0
         self._lock = threading.Condition()
@@ -212,13 +228,15 @@ class SimulatorNode(Node):
         fill_xyz(truth.point, self.plant.position_m[0])
         stage.header.stamp = frame_stamp
         fill_xyz(stage.point, m.stage_offset_m)
-        self.stage_pub.publish(stage)  # before the frame: a reader has the offset when the frame arrives
+        publish_if_read(self.stage_pub, stage)  # before the frame: a reader has the offset when the frame arrives
         if self.camera is not None:
-            roi = self._next_roi(stamp_key(frame_stamp))
-            frame = self.camera.frame(m.substep_means_m[:, 0], m.exposure_centre_s, roi)
-            self.truth_pub.publish(truth)
-            self.info_pub.publish(self._camera_info.message(frame_stamp, roi))
-            self.image_pub.publish(image_message(frame, self.camera.config.encoding, frame_stamp, self.params["camera_frame_id"]))
+            rendered, self._rendered = self._rendered, None
+            if rendered is None or rendered[0] != stamp_key(frame_stamp):
+                rendered = self._render(m, frame_stamp)
+            _, info, image = rendered
+            publish_if_read(self.truth_pub, truth)
+            self.info_pub.publish(info)
+            self.image_pub.publish(image)
             return
         msg = BeadPosition()
         msg.header.stamp, msg.header.frame_id = frame_stamp, self.params["frame_id"]
@@ -226,8 +244,28 @@ class SimulatorNode(Node):
         fill_xyz(msg.position_std_m, self.params["measurement_noise_m"])
         msg.status = BeadPosition.STATUS_LOST if self.plant.tick in self._lost_ticks else BeadPosition.STATUS_TRACKING
         msg.frame_index = max(m.frame_index, 0)
-        self.truth_pub.publish(truth)
+        publish_if_read(self.truth_pub, truth)
         self.position_pub.publish(msg)
+
+    def _render(self, m, frame_stamp) -> tuple:
+        """(frame key, CameraInfo, Image) of frame m (a Measurement) in its ROI, noise drawn from the camera's stream."""
+        key = stamp_key(frame_stamp)
+        roi = self._next_roi(key)
+        frame = self.camera.frame(m.substep_means_m[:, 0], m.exposure_centre_s, roi)
+        info = self._camera_info.message(frame_stamp, roi)  # the one CameraInfo, refilled: the previous one is published
+        return key, info, image_message(frame, self.camera.config.encoding, frame_stamp, self.params["camera_frame_id"])
+
+    def _render_next(self) -> None:
+        """Lock-step: render the frame of the next tick now, while the tracker, controller and output work on this one.
+
+        Its exposure is complete a tick ahead (BeadPlant.upcoming_exposure, d >= 2) and its ROI is placed by the
+        tracker's answer to this frame (_next_roi waits for it, as it would at the next tick): the same inputs, the
+        same order of the camera's noise draws, so the same image as rendered at its own tick, only sooner. Holds,
+        setpoints and parameters acting at the next tick cannot change it (the stage offset is the one added when
+        the frame was exposed)."""
+        upcoming = self.plant.upcoming_exposure()
+        stamp = time_to_msg(self.params["start_time_s"] + upcoming.frame_index * self.ts)
+        self._rendered = self._render(upcoming, stamp)
 
     def _done(self) -> bool:
         return self.params["max_ticks"] > 0 and self.plant.tick >= self.params["max_ticks"]
@@ -273,7 +311,9 @@ class SimulatorNode(Node):
             self._wait_for_holds(now)
             try:
                 self._publish_frame(frame_stamp, time_to_msg(now))
-            except Exception:  # shut down while publishing (the camera backend renders for tens of ms): stop quietly
+                if self._render_ahead and not (self.params["max_ticks"] > 0 and self.plant.tick + 1 >= self.params["max_ticks"]):
+                    self._render_next()
+            except Exception:  # shut down while publishing or rendering: stop quietly
                 if self._stopping.is_set() or not rclpy.ok():
                     return
                 raise

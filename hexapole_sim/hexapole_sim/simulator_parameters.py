@@ -59,6 +59,7 @@ DEFAULTS = {
     "camera_search_roi_px": (384, 384),
     "camera_search_after_lost_frames": 2,
     "camera_renderer": "table",
+    "camera_render_ahead": True,
     "late_frame_pattern": (0,),
     "late_frame_probabilities": (0.0, 0.0),
     "lost_frames_start_tick": 0,
@@ -113,6 +114,9 @@ DESCRIPTIONS = {
     "camera_roi_follows_bead": "camera backend: centre each frame's ROI on the tracker's last position (false: fixed about the origin)",
     "camera_search_roi_px": "camera backend: rows, columns of the wider ROI that searches for a lost bead",
     "camera_search_after_lost_frames": "camera backend: frames in a row without a tracked position before the search starts",
+    "camera_render_ahead": "camera backend, lock-step: render the next frame while the tracker, controller and output work on this one "
+                           "(as soon as the tracker's answer places its ROI; needs measurement_delay_steps >= 2 and no late frames); "
+                           "the same images either way, false renders each frame at its own tick",
     "camera_renderer": "camera backend: 'table' (precomputed pixel profiles, about 0.6 ms per frame) or 'reference' "
                        "(the optics at every frame with Poisson noise at every pixel, about 4 ms: the earlier renderer, for comparisons)",
 }

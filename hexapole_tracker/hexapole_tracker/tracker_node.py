@@ -199,6 +199,7 @@ class TrackerNode(Node):
         self.search_frames = 0  # frames larger than the tracking ROI (a search for a lost bead)
         self.frames_seen = 0
         self.track_ms = 0.0
+        self._position_msg = BeadPosition()  # refilled for every frame (publish serialises it; a fresh one costs 25-50 us)
         self.position_pub = self.create_publisher(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
         self._subscription = None
         if p["image_reliability"] not in IMAGE_SUBSCRIPTION_QOS:
@@ -304,7 +305,7 @@ class TrackerNode(Node):
 
     def _process(self, msg: Image, info: CameraInfo | None) -> None:
         started = time.perf_counter()
-        out = BeadPosition()
+        out = self._position_msg  # every field is set below
         out.header.stamp, out.header.frame_id = msg.header.stamp, self.params["frame_id"]
         status, position, residual = self._measure(msg, info)
         fill_xyz(out.position, position)

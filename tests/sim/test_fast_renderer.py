@@ -70,3 +70,61 @@ def test_a_wide_roi_far_from_the_bead_is_background(camera):
     mu = camera.expected_image_e([15e-6, 0.0, 0.0], shape_px=(64, 384))  # columns 0-39: 30-34 um from the bead
     assert np.all(np.abs(mu[:, :40] / camera.config.background_e - 1) < 0.02)
     assert np.abs(mu / camera.config.background_e - 1).max() > 0.2  # and the bead is there
+
+
+def _numpy_frame(camera, mu_e, rng):
+    """sample_frame as numpy passes (its formula, the implementation before the compiled loop): the oracle below."""
+    c = camera.config
+    mu = np.maximum(mu_e, 0.0)
+    noise = rng.standard_normal(mu.shape)
+    low = mu < c.poisson_below_e
+    electrons = mu + noise * np.sqrt(mu + c.read_noise_e**2)
+    if low.any():
+        electrons[low] = rng.poisson(mu[low]) + noise[low] * c.read_noise_e
+    np.minimum(electrons, c.full_well_e, out=electrons)
+    electrons *= 1.0 / c.gain_e_per_adu
+    electrons += c.offset_adu
+    np.rint(electrons, out=electrons)
+    np.clip(electrons, 0, c.max_adu, out=electrons)
+    return electrons.astype(c.dtype)
+
+
+def _numpy_expected_image(camera, positions, shape_px):
+    """expected_image_e's table path as numpy passes (outer sum, sqrt, offset, integer part, fraction times slope)."""
+    rows, cols = shape_px
+    step = camera._radial_step_m
+    pixel_steps = camera.config.pixel_size_m / step
+    y_steps = (np.arange(rows) - (rows - 1) / 2) * pixel_steps
+    x_steps = (np.arange(cols) - (cols - 1) / 2) * pixel_steps
+    total = 0.0
+    for x, y, z in positions:
+        dy, dx = y_steps - y / step, x_steps - x / step
+        reach = np.sqrt(max(dy[0] ** 2, dy[-1] ** 2) + max(dx[0] ** 2, dx[-1] ** 2))
+        n = int(reach - camera._first_radius_steps) + 3
+        profile = camera.table.profile(float(z), n)
+        if profile.size < n:
+            profile = np.concatenate((profile, np.full(n - profile.size, profile[-1])))
+        padded = np.concatenate((profile[:1], profile, profile[-1:]))
+        index = np.sqrt(np.add.outer(dy * dy, dx * dx)) + (1.0 - camera._first_radius_steps)
+        lower = index.astype(np.intp)
+        total = total + (padded.take(lower) + (index - lower) * np.diff(padded).take(lower))
+    return total * (camera.config.background_e / len(positions))
+
+
+@pytest.mark.parametrize("bit_depth, gain", [(16, 0.5), (8, 118.0)])
+def test_compiled_loops_give_the_numpy_formulas_to_the_bit(bit_depth, gain):
+    """The table renderer and the noise are per-pixel compiled loops (camera.py): the same arithmetic in the same order
+    as the numpy passes they replaced, so a seeded run's images are those of before to the last bit (beads in and out
+    of focus, off centre, a wide ROI beyond the optics' reach, a saturated full well, pixels below the Poisson limit and
+    below zero)."""
+    from hexapole_sim.camera import camera_config
+
+    camera = BeadCamera(config=camera_config(bit_depth=bit_depth, gain_e_per_adu=gain))
+    draw = np.random.default_rng(21)
+    for case in range(12):
+        shape = [(128, 128), (64, 64), (96, 112), (384, 384)][case % 4]
+        positions = np.column_stack([draw.uniform(-3e-6, 3e-6, 2), draw.uniform(-3e-6, 3e-6, 2), draw.uniform(-9e-6, 9e-6, 2)])
+        mu = camera.expected_image_e(positions, shape_px=shape)
+        assert np.array_equal(mu, _numpy_expected_image(camera, positions, shape))
+        mu = mu * [1.0, 12.0, 1.0][case % 3] - [0.0, 0.0, 6500.0][case % 3]  # plain, beyond the full well, low and negative
+        assert np.array_equal(camera.sample_frame(mu, np.random.default_rng(case)), _numpy_frame(camera, mu, np.random.default_rng(case)))

@@ -139,3 +139,27 @@ def test_measurement_carries_the_stage_offset_of_its_frame():
         offsets.append(plant.stage_offset_m)
         plant.step(np.zeros(6))
     assert np.array_equal(plant.measurement.stage_offset_m, offsets[3])  # frame 3 (tick 5 - 2), completed by the step from tick 3
+
+
+@pytest.mark.parametrize("delay", [2, 3])
+def test_upcoming_exposure_is_the_next_ticks_frame_whatever_the_currents(delay):
+    """The camera backend renders the next tick's frame a tick ahead: at tick k, upcoming_exposure() must be what
+    `measurement` carries at tick k + 1 (same substep means, stage offset, index, exposure centre), for any currents
+    applied over [k, k + 1] and a stage move meanwhile."""
+    rng = np.random.default_rng(5)
+    plant = BeadPlant(PlantConfig(measurement_delay_steps=delay), seed=9)
+    for tick in range(12):
+        upcoming = plant.upcoming_exposure()
+        if tick == 6:
+            plant.stage_offset_m = np.array([0.0, 0.0, 1e-6])
+        plant.step(rng.uniform(-1.5, 1.5, 6))
+        delivered = plant.measurement
+        assert upcoming.frame_index == delivered.frame_index == tick + 1 - delay
+        assert upcoming.exposure_centre_s == delivered.exposure_centre_s
+        np.testing.assert_array_equal(upcoming.substep_means_m, delivered.substep_means_m)
+        np.testing.assert_array_equal(upcoming.stage_offset_m, delivered.stage_offset_m)
+        assert np.all(np.abs(delivered.position_m - upcoming.position_m) < 6 * np.array(PlantConfig().measurement_noise_m))  # only the noise
+
+
+def test_upcoming_exposure_is_unknown_with_a_one_frame_delay():
+    assert BeadPlant(PlantConfig(measurement_delay_steps=1)).upcoming_exposure() is None
