@@ -198,18 +198,21 @@ class Tracker:
             self._max_lateral_chi2_any = float("inf")  # no model: a calibration judges its frames itself (calibration.py)
         # A pixel at or above this is saturated; an integer of the frame's dtype, so that the comparison needs no cast.
         self._saturated_adu = config.dtype(min(math.ceil(config.saturation_adu), 2**config.bit_depth - 1))
+        # The camera's values every frame reads, read once (the config's sensor properties cost about 0.5 us each)
+        self._dtype, self._roi_shape, self._pixel_size_m = config.dtype, (int(config.roi_px[0]), int(config.roi_px[1])), config.pixel_size_m
+        self._gain, self._offset_e = config.gain_e_per_adu, config.offset_adu * config.gain_e_per_adu
+        self._extra_variance_e2 = config.extra_variance_e2
 
     def photoelectrons(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
         """(image, binned, saturated) of a frame of the right encoding and size: radial_kernels.photoelectrons with this camera."""
-        c = self.config
-        return radial_kernels.photoelectrons(frame, c.gain_e_per_adu, c.offset_adu * c.gain_e_per_adu, self._saturated_adu)
+        return radial_kernels.photoelectrons(frame, self._gain, self._offset_e, self._saturated_adu)
 
     def lateral(self, frame) -> LateralResult | TrackResult:
         """Checks and the lateral centre; a TrackResult (LOST) when the frame is unusable."""
         c = self.config
-        if not isinstance(frame, np.ndarray) or frame.dtype != c.dtype:
+        if not isinstance(frame, np.ndarray) or frame.dtype != self._dtype:
             return lost(f"wrong encoding: expected {c.encoding} ({np.dtype(c.dtype).name})")
-        if frame.shape != (int(c.roi_px[0]), int(c.roi_px[1])):
+        if frame.shape != self._roi_shape:
             return lost(f"wrong size {getattr(frame, 'shape', None)}, expected {tuple(c.roi_px)}")
         image, binned, saturated = self.photoelectrons(frame)
         if saturated > c.max_saturated_fraction * frame.size:
@@ -218,14 +221,15 @@ class Tracker:
         background = median(binned)
         if not background >= c.min_background_e:
             return lost(f"too dark (background {background:.0f} e-)")
-        pixel_std = math.sqrt(background + c.extra_variance_e2)
+        extra_variance_e2 = self._extra_variance_e2
+        pixel_std = math.sqrt(background + extra_variance_e2)
         significant = np.count_nonzero(np.abs(binned - background) > c.detection_sigma * pixel_std / 4)
         if significant < c.min_bead_bins:
             return lost("no bead")
         start = coarse_centre(binned - background)
         if start is None:
             return lost("no bead")
-        fit = refine_symmetric(image.ravel(), self.profiler, start, c.extra_variance_e2, c.max_iterations,
+        fit = refine_symmetric(image.ravel(), self.profiler, start, extra_variance_e2, c.max_iterations,
                                first_window_px=c.first_step_half_width_px, window_px=c.lateral_half_width_px,
                                angular_orders=self.angular[0], angular_bins=self.angular[1])
         row, col = fit.centre_rc
@@ -235,7 +239,7 @@ class Tracker:
             return lost("lateral fit did not converge", **values)
         masked_px, mask, unmasked = 0, None, None
         if self.mask_sigma > 0:
-            mask = non_radial_mask(image, fit, c.bin_width_px, c.extra_variance_e2, self.mask_sigma, int(c.mask_box_px))
+            mask = non_radial_mask(image, fit, c.bin_width_px, extra_variance_e2, self.mask_sigma, int(c.mask_box_px))
             if mask is not None:
                 masked_px = int(np.count_nonzero(mask))
                 values["masked_px"] = masked_px
@@ -243,7 +247,7 @@ class Tracker:
                     return lost(f"not one symmetric bead ({masked_px} of {mask.size} pixels masked)", **values)
                 image[mask] = np.nan  # left out of the refit and the radius vector (radial_kernels)
                 unmasked = fit
-                fit = refine_symmetric(image.ravel(), self.profiler, fit.centre_rc, c.extra_variance_e2, c.max_iterations,
+                fit = refine_symmetric(image.ravel(), self.profiler, fit.centre_rc, extra_variance_e2, c.max_iterations,
                                        window_px=c.lateral_half_width_px, angular_orders=self.angular[0], angular_bins=self.angular[1])
                 row, col = fit.centre_rc
                 values.update(lateral_chi2=fit.chi2, centre_rc=fit.centre_rc)
@@ -253,8 +257,8 @@ class Tracker:
             return lost("bead at the edge of the ROI", **values)
         if not fit.chi2 <= self._max_lateral_chi2_any:
             return lost(f"not one symmetric bead (lateral chi2 {fit.chi2:.2f} > {self._max_lateral_chi2_any:.2f})", **values)
-        x = (col - (cols - 1) / 2) * c.pixel_size_m
-        y = (row - (rows - 1) / 2) * c.pixel_size_m
+        x = (col - (cols - 1) / 2) * self._pixel_size_m
+        y = (row - (rows - 1) / 2) * self._pixel_size_m
         return LateralResult(fit, x, y, masked_px, mask, unmasked)
 
     def thresholds_at(self, z_m: float) -> tuple[float, float]:
@@ -272,9 +276,9 @@ class Tracker:
         if self.z_model is None:
             raise RuntimeError("Tracker.track needs a z model (Tracker.lateral works without)")
         fit = lateral.fit
-        match = self.z_model.match(fit.profile, fit.counts, self.config.extra_variance_e2, self.config.weight_by_calibrated_spread,
+        match = self.z_model.match(fit.profile, fit.counts, self._extra_variance_e2, self.config.weight_by_calibrated_spread,
                                    fit.angular)
-        p = self.config.pixel_size_m
+        p = self._pixel_size_m
         values = dict(lateral_chi2=fit.chi2, z_chi2=match.chi2, brightness=match.scale, centre_rc=fit.centre_rc,
                       sigma_x_m=fit.sigma_rc[1] * p, sigma_y_m=fit.sigma_rc[0] * p, masked_px=lateral.masked_px)
         if not match.in_range:
@@ -284,6 +288,6 @@ class Tracker:
             return lost(f"not one symmetric bead (lateral chi2 {fit.chi2:.2f} > {max_lateral:.2f} at this z)", **values)
         if not match.chi2 <= max_z:
             return lost(f"radius vector does not match the z model (chi2 {match.chi2:.2f} > {max_z:.2f})", **values)
-        if not np.all(np.isfinite([lateral.x_m, lateral.y_m, match.z_m])):
+        if not (math.isfinite(lateral.x_m) and math.isfinite(lateral.y_m) and math.isfinite(match.z_m)):
             return lost("non-finite result", **values)
         return TrackResult(TrackStatus.TRACKING, lateral.x_m, lateral.y_m, match.z_m, sigma_z_m=match.sigma_z_m, **values)
