@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import pytest
+from published_messages import keep_published
 
 from hexapole_control import controller_parameters as cp
 from hexapole_control.bead import BeadProperties
@@ -111,7 +112,7 @@ def test_controller_acts_on_lateral_only_positions_only_in_lateral_mode(ros_args
     ros_args(f"mode:='{mode}'")  # quoted: YAML reads a bare off as false
     node = ControllerNode()
     sent = []
-    node.command_pub.publish = sent.append
+    node.command_pub.publish = keep_published(sent)
     node.status_pub.publish = lambda msg: None
     try:
         node._on_position(position(BeadPosition.STATUS_LATERAL_ONLY))
@@ -160,8 +161,8 @@ def test_controller_drops_a_stale_backlog_and_counts_it(ros_args):
     ros_args("max_measurement_age_s:=0.05")
     node = ControllerNode()
     sent, statuses = [], []
-    node.command_pub.publish = sent.append
-    node.status_pub.publish = statuses.append
+    node.command_pub.publish = keep_published(sent)
+    node.status_pub.publish = keep_published(statuses)
     try:
         old = position(BeadPosition.STATUS_TRACKING)
         old.header.stamp.sec -= 1  # a second old

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from published_messages import keep_published
 
 
 def frame(status, t_s: float):
@@ -28,7 +29,7 @@ def test_unusable_frames_are_answered_with_the_held_command_then_the_safe_state(
     rclpy.init(args=["--ros-args", "-p", "command_timeout_s:=1000.0", "-p", f"tracking_lost_timeout_s:={timeout_s}"])
     node = CoilOutputNode()
     sent = []
-    node.applied_pub.publish = sent.append
+    node.applied_pub.publish = keep_published(sent)
     clock = [1000.0]
     node._now = lambda: clock[0]  # the node's clock, stepped by the test: one frame each 4 ms
     try:
@@ -52,8 +53,9 @@ def test_unusable_frames_are_answered_with_the_held_command_then_the_safe_state(
         for a in answers[held:]:
             assert np.all(np.array(a.currents_a) == 0.0) and "tracking" in a.reason
         assert node.held_frames == held and node.safety.counters.tracking_lost_trips == 1
+        count = len(sent)
         node._on_position(frame(BeadPosition.STATUS_TRACKING, 50.03))  # a usable frame: the controller answers it, not this node
-        assert sent[-1] is answers[-1]
+        assert len(sent) == count
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

@@ -10,6 +10,7 @@ import threading
 import time
 
 import pytest
+from published_messages import keep_published
 from hexapole_msgs.msg import CoilCurrents
 from rcl_interfaces.srv import DescribeParameters
 from rclpy.node import Node
@@ -119,7 +120,7 @@ def test_output_node_reports_other_command_publishers_and_can_refuse_them(probe)
 
     node = CoilOutputNode()  # in this process (rclpy initialised by the probe), not spun: its checks are called here
     published = []
-    node.applied_pub.publish = published.append
+    node.applied_pub.publish = keep_published(published)
     try:
         publisher = probe.node.create_publisher(CoilCurrents, TOPIC_COMMAND, CONTROL_QOS)
 

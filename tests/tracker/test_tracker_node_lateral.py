@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from published_messages import keep_published
 from builtin_interfaces.msg import Time
 
 from hexapole_sim.simulator_node import image_message
@@ -31,7 +32,7 @@ def lateral_node():
     rclpy.init(args=["--ros-args", "-p", "lateral_only:=true"])
     node = TrackerNode()
     published = []
-    node.position_pub.publish = published.append
+    node.position_pub.publish = keep_published(published)
     yield node, published
     node.destroy_node()
     rclpy.try_shutdown()

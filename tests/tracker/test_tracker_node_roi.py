@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from published_messages import keep_published
 from builtin_interfaces.msg import Time
 
 from hexapole_sim.camera import CameraConfig
@@ -33,7 +34,7 @@ def node(model_file, request):
     rclpy.init(args=["--ros-args", "-p", f"z_model_file:={model_file}", "-p", f"image_reliability:={request.param}"])
     tracker_node = TrackerNode()
     published = []
-    tracker_node.position_pub.publish = published.append
+    tracker_node.position_pub.publish = keep_published(published)
     yield tracker_node, published
     tracker_node.destroy_node()
     rclpy.try_shutdown()
