@@ -11,9 +11,10 @@ from pathlib import Path
 import pytest
 import rclpy
 
-from hexapole_common.parameters_file import write_with_overrides
+from hexapole_common.parameters_file import node_parameters, write_with_overrides
 from hexapole_sim.camera import BeadCamera
-from hexapole_bringup.graph import graph_params_file
+from hexapole_sim.simulator_parameters import DEFAULTS as SIMULATOR_DEFAULTS
+from hexapole_bringup.graph import SIMULATOR, graph_params_file
 from hexapole_bringup.topic_collector import TopicCollector
 from hexapole_bringup.z_calibration_run import calibrate_offline, stage_steps_m
 
@@ -62,6 +63,11 @@ def lockstep_answers(probe, tmp_path):
     from hexapole_bringup.graph import Graph
 
     def run(path: Path, ticks: int, executor: str | None = None):
+        # the simulator also waits for this probe's reader of the applied currents (beside its own): the output node's
+        # writer must know it before the first answer, or a reliable volatile writer never sends it that answer (seen on
+        # a loaded machine: the first frame's answer missing)
+        wanted = node_parameters(path, SIMULATOR, SIMULATOR_DEFAULTS)["min_applied_subscribers"]
+        path = write_with_overrides(path, {SIMULATOR: {"min_applied_subscribers": max(wanted, 2)}}, tmp_path / "lockstep_answers.yaml")
         applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
         with Graph(path, tmp_path / "logs", executor=executor):
             # The simulator starts once its readers see the positions. Subscribing to them only after our subscription
