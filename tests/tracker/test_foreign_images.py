@@ -41,7 +41,10 @@ CONFIDENCE_SE = 2.0  # the RMS checked: the upper bound of mean squared error + 
 
 KNOWN_GAPS: dict = {  # (name, spread-weighted) -> reason, with the numbers measured
     ("dust_and_hot_pixels", False): "z RMS 8.67 nm on 100 frames but one frame 38.7 nm off: the RMS's upper bound 10.8 nm > 10 nm "
-                                    "(the same 8.7 nm RMS before the robust bound; not robustly met, issue 11)",
+                                    "(the same 8.7 nm RMS before the robust bound; not robustly met, issue 11). Mechanism (docs/tracking.md, the dust tail):"
+                                    " mostly the calibration, whose z model absorbs the unmasked part of a 3 % speck "
+                                    "2.1 um from the calibration position (the dusty model gives 10.1 nm z RMS on clean noise-free frames, a "
+                                    "clean model 1.9 nm), worst at |z| 6-9 um where the speck drags the lateral fit and the mask misses it",
 }
 SPREAD_WEIGHTED = ("astigmatism", "ring_modulation_4", "ring_modulation_8")
 
