@@ -7,7 +7,9 @@ delivers a writer's samples in order), and that decides when an image's CameraIn
 
 - the CameraInfo of the image's stamp arrives: the pair is ready (whichever came first waited for the other);
 - a CameraInfo of a *later* stamp arrives first: the image's own was lost (best effort) or never sent, so the image
-  is given up (the caller marks it LOST, never tracking without knowing its ROI);
+  is given up (the caller marks it LOST, never tracking without knowing its ROI). With reliable delivery a CameraInfo
+  lost on the wire is not skipped: it holds back every later one until the writer repairs the gap, while the images
+  keep coming, so many images may wait at once (`max_pending` must cover the wait);
 - it has waited `wait_s` of wall time (its CameraInfo may never come: the last frame of a stream, a publisher without
   CameraInfo), or more than `max_pending` images wait: the oldest are given up.
 

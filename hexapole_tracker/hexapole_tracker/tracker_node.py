@@ -70,6 +70,9 @@ IMAGE_TO_MEASUREMENT = np.eye(3)  # the camera's x (columns), y (rows), z (above
 STATUS = {TrackStatus.TRACKING: BeadPosition.STATUS_TRACKING, TrackStatus.LOST: BeadPosition.STATUS_LOST,
           TrackStatus.OUT_OF_RANGE: BeadPosition.STATUS_OUT_OF_RANGE}
 IMAGE_SUBSCRIPTION_QOS = {"best_effort": SENSOR_QOS, "reliable": IMAGE_RELIABLE_QOS}
+PENDING_IMAGES = {"best_effort": 64, "reliable": 1024}
+"""Images that may wait for their CameraInfo at once (the oldest is LOST beyond): best effort 50 ms at 1 kHz; reliable
+5 s at 200 Hz (a 128 px mono16 image is 32 KiB: 32 MiB at most)."""
 ENCODINGS = {"mono16": np.dtype("<u2"), "mono8": np.dtype("u1")}
 
 SENSOR_DEFAULTS, SENSOR_DESCRIPTIONS = sensor_parameter_defaults()
@@ -206,7 +209,9 @@ class TrackerNode(Node):
             raise ValueError(f"image_reliability must be one of {sorted(IMAGE_SUBSCRIPTION_QOS)}, got {p['image_reliability']!r}")
         self._image_qos = IMAGE_SUBSCRIPTION_QOS[p["image_reliability"]]
         wait_s = float(p["camera_info_wait_s"] if p["image_reliability"] == "best_effort" else p["reliable_camera_info_wait_s"])
-        self.pairing = CameraInfoPairing(wait_s)  # images and their CameraInfo, matched by stamp
+        # images and their CameraInfo, matched by stamp. Reliable: a lost CameraInfo holds back every later one until the
+        # writer repairs the gap (ordered delivery), while images keep coming: up to the wait's worth of them may wait
+        self.pairing = CameraInfoPairing(wait_s, max_pending=PENDING_IMAGES[p["image_reliability"]])
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._ready_timer = self.create_timer(0.05, self._subscribe_when_connected, clock=steady)
         self._pending_timer = self.create_timer(min(max(wait_s / 2, 0.005), 0.1), self._flush_pending, clock=steady)

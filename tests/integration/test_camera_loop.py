@@ -61,7 +61,8 @@ def test_camera_loop_traps_the_bead(probe, params_file, tmp_path, z_model_file):
     assert np.all(rms < 30e-9)
 
     answered = {stamp_key(m.measurement_stamp) for m in applied}
-    assert all(stamp_key(m.header.stamp) in answered for m in positions[:FRAMES])  # lock-step matching through the tracker
+    unanswered = [i for i, m in enumerate(positions[:FRAMES]) if stamp_key(m.header.stamp) not in answered]
+    assert not unanswered, f"frames without an answer at the probe: {unanswered[:10]} ({len(unanswered)})"  # lock-step matching
     currents = np.array([list(m.currents_a) for m in applied])
     assert currents.size and np.all(np.isfinite(currents)) and np.abs(currents).max() <= 1.2
 
@@ -156,6 +157,8 @@ def test_replayed_images_reproduce_the_recorded_positions(probe, params_file, tm
 
     replay_topics = {TOPIC_IMAGE: "/replay/image_raw", TOPIC_CAMERA_INFO: "/replay/camera_info"}
 
+    tracker_logs: list[str] = []
+
     def replay_through(model_file) -> list:
         mark = len(positions)
         tracker = subprocess.Popen([sys.executable, "-m", "hexapole_tracker.tracker_node", "--ros-args", "-p", f"z_model_file:={model_file}",
@@ -170,7 +173,7 @@ def test_replayed_images_reproduce_the_recorded_positions(probe, params_file, tm
             probe.wait_for(lambda: len(positions) - mark >= frames, 60, "every replayed frame tracked")
         finally:
             tracker.terminate()
-            tracker.communicate(timeout=10)
+            tracker_logs.append(tracker.communicate(timeout=10)[0][-3000:])  # shown when an assertion below fails
         return positions[mark:]
 
     replayed = replay_through(z_model_file)
@@ -188,7 +191,8 @@ def test_replayed_images_reproduce_the_recorded_positions(probe, params_file, tm
         other_model, {"source": "test_camera_loop.py: a second calibration"})
     reanalysed = replay_through(other_model)
     assert len(reanalysed) == frames
-    assert np.all([m.status == BeadPosition.STATUS_TRACKING for m in reanalysed])
+    statuses = [m.status for m in reanalysed]
+    assert all(status == BeadPosition.STATUS_TRACKING for status in statuses), (statuses, tracker_logs[-1])
     known = [m for m in reanalysed if stamp_key(m.header.stamp) in true_at]  # the truth topic is not waited for: its first few may be missed
     assert len(known) >= 0.8 * frames
     new = np.array([point_to_array(m.position) for m in known])
