@@ -23,10 +23,12 @@ def test_nodes_publish_diagnostics(probe, params_file, tmp_path):
         probe.wait_for(lambda: sum(s.name == SIMULATOR for a in list(arrays) for s in a.status) >= 3, 60, "simulator diagnostics")
         probe.wait_for(lambda: sum(s.name == CONTROLLER for a in list(arrays) for s in a.status) >= 3, 60, "controller diagnostics")
         probe.wait_for(lambda: sum(s.name == COIL_OUTPUT for a in list(arrays) for s in a.status) >= 3, 60, "output diagnostics")
-    sim, ctrl, out = latest(SIMULATOR), latest(CONTROLLER), latest(COIL_OUTPUT)
+        # read while the loop runs: a report a node sends as the graph stops covers a period with no ticks (rate 0)
+        sim, ctrl, out = latest(SIMULATOR), latest(CONTROLLER), latest(COIL_OUTPUT)
+        sim_level = latest_status(SIMULATOR).level
     assert float(out["loop_rate_hz"]) > 50 and out["safe_state"] == "False" and int(out["rejected_non_finite"]) == 0
     assert int(out["accepted"]) > 100 and out["backend"] == "sim"
     assert float(sim["loop_rate_hz"]) > 50 and sim["time_mode"] == "lockstep"
     # a missed deadline (rare: the lock-step start can race discovery under load) must show as WARN, and only then
-    assert (latest_status(SIMULATOR).level == WARN) == (int(sim["missed_deadlines"]) > 0)
+    assert (sim_level == WARN) == (int(sim["missed_deadlines"]) > 0)
     assert float(ctrl["loop_rate_hz"]) > 50 and ctrl["mode"] == "minimum_variance" and int(ctrl["rejected_setpoints"]) == 0
