@@ -14,7 +14,7 @@ import numpy as np
 from scipy import optimize
 
 from hexapole_bringup.graph import CONTROLLER
-from hexapole_sim.loop_theory import expected_loop
+from hexapole_sim.loop_theory import expected_loop, expected_loops
 
 from hexapole_bringup.experiment import Result, Row, node_params, within
 from hexapole_experiments.figures import std_against_gain
@@ -69,6 +69,6 @@ def analyse(runs, out: Path) -> Result:
 
 def _figure(out: Path, table, p_sim, p_ctrl, design, theory_opt, g_opt) -> Path:
     fine = np.linspace(0.8e-6, 3.4e-6, 100)
-    curve = [expected_loop(p_sim, p_ctrl, MODE, x).measured_std_m.mean() for x in fine]
+    curve = [e.measured_std_m.mean() for e in expected_loops(p_sim, p_ctrl, MODE, fine)]
     return std_against_gain(out / "fig10_mv_gain_std.png", table, fine, curve, theory_opt, g_opt, "K (uN/m)",
                             "Fig. 10: minimum-variance law, detuned gain", {"gamma/(3 t_s) =": design})

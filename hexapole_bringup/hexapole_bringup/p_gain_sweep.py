@@ -18,7 +18,7 @@ from scipy import optimize
 
 from hexapole_control.stability import stability_bound_n_per_m
 from hexapole_bringup.graph import CONTROLLER
-from hexapole_sim.loop_theory import expected_loop
+from hexapole_sim.loop_theory import expected_loop, expected_loops
 
 from hexapole_bringup.experiment import Result, Row, node_params, within
 from hexapole_experiments.figures import pyplot, save, std_against_gain
@@ -82,7 +82,7 @@ def analyse(runs, out: Path) -> Result:
     segs = steady_segments(run, SETTLE_S)
     result = Result()
     gains = sorted({s.gain_n_per_m for s in segs if s.mode == "proportional"})
-    theory_min = min(expected_loop(p_sim, p_ctrl, "proportional", g).measured_std_m.mean() for g in PAPER_GAINS_N_PER_M)
+    theory_min = min(e.measured_std_m.mean() for e in expected_loops(p_sim, p_ctrl, "proportional", PAPER_GAINS_N_PER_M))
     table, psds, lost_at = [], [], None
     for gain in gains:
         seg = by_gain(segs, "proportional", gain)
@@ -112,7 +112,7 @@ def analyse(runs, out: Path) -> Result:
     e = np.array([r[4] for r in table]) / np.sqrt(3)
     g_opt, g_opt_se = quadratic_minimum(g, s, e) if len(g) >= 3 else (float("nan"), float("nan"))
     fine = np.linspace(0.3e-6, 0.98 * loop_bound(p_sim, p_ctrl), 120)
-    curve = np.array([expected_loop(p_sim, p_ctrl, "proportional", x).measured_std_m.mean() for x in fine])
+    curve = np.array([e.measured_std_m.mean() for e in expected_loops(p_sim, p_ctrl, "proportional", fine)])
     theory_opt = float(optimize.minimize_scalar(lambda x: expected_loop(p_sim, p_ctrl, "proportional", x * 1e-6).measured_std_m.mean(),
                                                 bounds=(0.8, 2.5), method="bounded").x) * 1e-6
     result.values.update(optimal_gain_n_per_m=g_opt, optimal_gain_se_n_per_m=g_opt_se, theory_optimal_gain_n_per_m=theory_opt)

@@ -37,7 +37,8 @@ of controllers.py) and the time it takes to go.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from functools import lru_cache
 
 import numpy as np
 from scipy.linalg import block_diag, solve_discrete_lyapunov
@@ -91,15 +92,33 @@ class LoopModel:
 
 
 def impulse_responses(model: LoopModel, n_lags: int) -> tuple[np.ndarray, np.ndarray]:
-    """Responses (n_lags, 6) of the measured m(k) and the true x(k) to a unit impulse in each channel at k = 0."""
-    return _responses(model, n_lags, np.eye(len(CHANNELS)), 0.0)
+    """Responses (n_lags, 6) of the measured m(k) and the true x(k) to a unit impulse in each channel at k = 0.
+
+    They do not depend on the noise (diffusion, measurement noise), so models that differ in noise only share one
+    recursion: the arrays are cached and read-only."""
+    return _cached_impulse_responses(replace(model, diffusion_m2_per_s=0.0, measurement_noise_m=0.0), int(n_lags))
+
+
+@lru_cache(maxsize=16)  # a few MB each at most (psd_fit asks up to 65536 lags near the bound)
+def _cached_impulse_responses(model: LoopModel, n_lags: int) -> tuple[np.ndarray, np.ndarray]:
+    measured, true = impulse_responses_of_models([model], n_lags)[0]
+    measured.flags.writeable = False
+    true.flags.writeable = False
+    return measured, true
+
+
+def impulse_responses_of_models(models, n_lags: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """impulse_responses of several models at once (one recursion over all their columns, so a curve over gains or
+    the three actuation axes costs about one model's time). The models may differ in gain and anti-spring only."""
+    measured, true = _responses(models, n_lags, np.eye(len(CHANNELS)), 0.0)
+    return list(zip(measured, true))
 
 
 def force_step_response(model: LoopModel, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
     """Mean measured and true position (n_steps,), metres per newton, for a constant force of 1 N
     on the bead from tick 0 on (along the axis, no noise): the plain laws settle at 1 / K."""
-    measured, true = _responses(model, n_steps, np.zeros((len(CHANNELS), 1)), 1.0)
-    return measured[:, 0], true[:, 0]
+    measured, true = _responses([model], n_steps, np.zeros((len(CHANNELS), 1)), 1.0)
+    return measured[0, :, 0], true[0, :, 0]
 
 
 def constant_force_offset_m(model: LoopModel, force_n: float, n_steps: int = 8192) -> float:
@@ -130,13 +149,36 @@ def measurement_frame_step_response(model: LoopModel, anti_spring_a_n_per_m, rot
     return per_axis @ rotation.T
 
 
-def _responses(model: LoopModel, n_lags: int, impulse: np.ndarray, step_force_n: float) -> tuple[np.ndarray, np.ndarray]:
-    """The loop's recursion, one column per input: channel impulses at k = 0 (impulse[channel, column])
-    and a constant external force step_force_n from k = 0 on in every column."""
-    if not model.is_stable():
-        raise ValueError(f"the loop is unstable at gain {model.gain_n_per_m!r} N/m; no stationary statistics")
-    ts, drag, e, d = model.sample_time_s, model.drag_n_s_per_m, model.exposure_time_s, model.delay_steps
-    controller = model.controller()
+SHARED_FIELDS = ("law", "drag_n_s_per_m", "sample_time_s", "delay_steps", "exposure_time_s", "observer_time_constant_s")
+"""What the models of one batched recursion must share (gain and anti-spring may differ; noise does not enter it)."""
+MAX_BATCH_COLUMNS = 1024  # columns per recursion: beyond this the arrays, not Python, set the time (and the memory)
+
+
+def _responses(models, n_lags: int, impulse: np.ndarray, step_force_n: float) -> tuple[np.ndarray, np.ndarray]:
+    """The loop's recursion (models, n_lags, columns), one column per input: channel impulses at k = 0
+    (impulse[channel, column]) and a constant external force step_force_n from k = 0 on in every column.
+
+    Every model's columns run side by side in one recursion through the project's controller, which takes a gain per
+    column; each model's results equal those of a recursion of its own (the same operations per element)."""
+    models = list(models)
+    if not models:
+        return np.zeros((0, n_lags, impulse.shape[1])), np.zeros((0, n_lags, impulse.shape[1]))
+    first = models[0]
+    for model in models:
+        if any(getattr(model, name) != getattr(first, name) for name in SHARED_FIELDS):
+            raise ValueError(f"a batched recursion needs the same {', '.join(SHARED_FIELDS)}: {model} against {first}")
+        if not model.is_stable():
+            raise ValueError(f"the loop is unstable at gain {model.gain_n_per_m!r} N/m; no stationary statistics")
+    per_batch = max(1, MAX_BATCH_COLUMNS // impulse.shape[1])
+    if len(models) > per_batch:
+        parts = [_responses(models[i:i + per_batch], n_lags, impulse, step_force_n) for i in range(0, len(models), per_batch)]
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+    ts, drag, e, d = first.sample_time_s, first.drag_n_s_per_m, first.exposure_time_s, first.delay_steps
+    columns = impulse.shape[1]
+    gain = np.repeat([m.gain_n_per_m for m in models], columns)  # model-major, as np.tile below
+    anti_spring = np.repeat([m.anti_spring_n_per_m for m in models], columns)
+    impulse = np.tile(impulse, (1, len(models)))
+    controller = make_controller(first.law, gain, d, first.observer_time_constant_s, drag, ts)
     n = impulse.shape[1]
     x = np.zeros(n)  # one column per input, run side by side
     force_prev = np.zeros(n)
@@ -150,7 +192,7 @@ def _responses(model: LoopModel, n_lags: int, impulse: np.ndarray, step_force_n:
         m = frames[0] + noise[5]
         applied = controller.desired_force(-m, m)
         controller.commit(applied)
-        force = applied + model.anti_spring_n_per_m * (x - m) + step_force_n
+        force = applied + anti_spring * (x - m) + step_force_n
         if e > 0:
             frame = x + (e / (8.0 * drag)) * (force - force_prev) + (noise[1] - g_c_prev) / e
         else:
@@ -159,7 +201,8 @@ def _responses(model: LoopModel, n_lags: int, impulse: np.ndarray, step_force_n:
         frames = frames[1:] + [frame]
         x = x + (ts / drag) * force + noise[0] + noise[2] + noise[3]
         force_prev, g_c_prev = force, noise[4]
-    return measured, true
+    shape = (n_lags, len(models), columns)
+    return measured.reshape(shape).transpose(1, 0, 2), true.reshape(shape).transpose(1, 0, 2)
 
 
 @dataclass(frozen=True)
@@ -212,18 +255,30 @@ def measurement_frame_statistics(model: LoopModel, anti_spring_a_n_per_m, noise_
     anti_spring_a_n_per_m: kappa per actuation axis (3,); noise_m: measurement-noise std
     per measurement axis (3,); rotation: R with p_m = R p_a.
     """
-    thermal_m, thermal_x, nu_response = [], [], []
-    for kappa in np.asarray(anti_spring_a_n_per_m, dtype=float):
-        axis = LoopModel(**{**model.__dict__, "measurement_noise_m": 0.0, "anti_spring_n_per_m": float(kappa)})
-        measured, true = impulse_responses(axis, n_lags)
-        q = axis.noise_covariance()
-        thermal_m.append(np.einsum("ki,ij,kj->", measured, q, measured))
-        thermal_x.append(np.einsum("ki,ij,kj->", true, q, true))
-        nu_response.append((measured[:, 5], true[:, 5]))
+    return measurement_frame_statistics_of_models([model], anti_spring_a_n_per_m, noise_m, rotation, n_lags)[0]
+
+
+def measurement_frame_statistics_of_models(models, anti_spring_a_n_per_m, noise_m, rotation: np.ndarray,
+                                           n_lags: int = 4096) -> list[tuple[np.ndarray, np.ndarray]]:
+    """measurement_frame_statistics for several models that differ in gain only (a theory curve over gains),
+    with every model's three actuation axes in one batched recursion."""
+    kappas = np.asarray(anti_spring_a_n_per_m, dtype=float)
+    axes = [LoopModel(**{**model.__dict__, "measurement_noise_m": 0.0, "anti_spring_n_per_m": float(kappa)})
+            for model in models for kappa in kappas]
+    responses = impulse_responses_of_models(axes, n_lags)
     noise_a = rotation.T @ np.diag(np.asarray(noise_m, dtype=float) ** 2) @ rotation
-    cov_m_a = np.diag(thermal_m) + noise_a * np.array([[a[0] @ b[0] for b in nu_response] for a in nu_response])
-    cov_x_a = np.diag(thermal_x) + noise_a * np.array([[a[1] @ b[1] for b in nu_response] for a in nu_response])
-    return rotation @ cov_m_a @ rotation.T, rotation @ cov_x_a @ rotation.T
+    out = []
+    for i in range(len(models)):
+        thermal_m, thermal_x, nu_response = [], [], []
+        for axis, (measured, true) in zip(axes[i * kappas.size:(i + 1) * kappas.size], responses[i * kappas.size:(i + 1) * kappas.size]):
+            q = axis.noise_covariance()
+            thermal_m.append(np.einsum("ki,ij,kj->", measured, q, measured))
+            thermal_x.append(np.einsum("ki,ij,kj->", true, q, true))
+            nu_response.append((measured[:, 5], true[:, 5]))
+        cov_m_a = np.diag(thermal_m) + noise_a * np.array([[a[0] @ b[0] for b in nu_response] for a in nu_response])
+        cov_x_a = np.diag(thermal_x) + noise_a * np.array([[a[1] @ b[1] for b in nu_response] for a in nu_response])
+        out.append((rotation @ cov_m_a @ rotation.T, rotation @ cov_x_a @ rotation.T))
+    return out
 
 
 def _matrix_sqrt(q: np.ndarray) -> np.ndarray:

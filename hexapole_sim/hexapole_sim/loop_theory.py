@@ -15,7 +15,7 @@ import numpy as np
 from hexapole_control import controller_parameters
 from hexapole_control.actuator_geometry import ROTATION_ACTUATION_TO_MEASUREMENT
 from hexapole_control.closed_loop_theory import (
-    LoopModel, loop_statistics, measurement_frame_random_delay_statistics, measurement_frame_statistics, random_delay_statistics,
+    LoopModel, loop_statistics, measurement_frame_random_delay_statistics, measurement_frame_statistics_of_models, random_delay_statistics,
 )
 from hexapole_control.stability import PROPORTIONAL
 
@@ -48,10 +48,15 @@ def loop_model(p_sim: dict, p_ctrl: dict, law: str | None = None, gain_n_per_m: 
 
 def expected_loop(p_sim: dict, p_ctrl: dict, law: str | None = None, gain_n_per_m: float | None = None) -> LoopExpectation:
     """Exact stationary std per measurement axis (and the axis-mean model for standard errors)."""
+    return expected_loops(p_sim, p_ctrl, law, [gain_n_per_m])[0]
+
+
+def expected_loops(p_sim: dict, p_ctrl: dict, law: str | None, gains_n_per_m) -> list[LoopExpectation]:
+    """expected_loop at each gain (N/m; None: the controller's), in one batched recursion: a theory curve."""
     kappa = controller_parameters.make_inverse_model(p_ctrl).anti_spring_n_per_m()
-    model = loop_model(p_sim, p_ctrl, law, gain_n_per_m, kappa)
-    cov_m, cov_x = measurement_frame_statistics(model, kappa, p_sim["measurement_noise_m"], ROTATION_ACTUATION_TO_MEASUREMENT)
-    return LoopExpectation(model, np.sqrt(np.diag(cov_m)), np.sqrt(np.diag(cov_x)))
+    models = [loop_model(p_sim, p_ctrl, law, gain, kappa) for gain in gains_n_per_m]
+    statistics = measurement_frame_statistics_of_models(models, kappa, p_sim["measurement_noise_m"], ROTATION_ACTUATION_TO_MEASUREMENT)
+    return [LoopExpectation(model, np.sqrt(np.diag(cov_m)), np.sqrt(np.diag(cov_x))) for model, (cov_m, cov_x) in zip(models, statistics)]
 
 
 def expected_random_delay_loop(p_sim: dict, p_ctrl: dict, delay_probabilities: dict, delay_model: str | None = None,

@@ -9,7 +9,11 @@ from hexapole_common.ros_conventions import CONTROL_QOS, TOPIC_APPLIED, TOPIC_BE
 from hexapole_bringup.graph import CONTROLLER, SIMULATOR, Graph
 
 FRAMES = 600  # 3 s at 200 Hz
-SETTLE = 200  # frames after the loop closes: before the controller is up the bead diffuses freely
+SETTLE = 200  # frames after the bead is back in the trap, before the window starts
+RECENT = 50  # frames that show the loop running: most answered, and the bead near the origin
+# Before the controller is up the bead diffuses freely (about 1.8 um per axis in 10 s of a slow start-up), and a
+# loop whose first frames are answered late pulls it back more slowly; the window starts once the loop is really
+# running, not a fixed number of frames after its first answer (which once left the bead 1.8 um out at CI).
 SIGMA = 80e-9  # the spread per axis under P at 1 uN/m (exact theory 80 nm, docs/theory.md)
 # The P law, not minimum variance: in real time a missed deadline adds a sample of delay, and the minimum-variance
 # law designed for d = 2 is unstable at d = 3 (pole radius 1.18), while P at 1 uN/m keeps radius 0.84 (docs/graph.md).
@@ -20,12 +24,17 @@ def test_realtime_graph_traps_and_answers_frames(probe, params_file, tmp_path):
     positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
     applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
 
-    def loop_closed() -> bool:  # an applied current answers a frame the probe has seen
-        seen = {stamp_key(m.header.stamp) for m in positions[-50:]}
-        return any(stamp_key(m.measurement_stamp) in seen for m in applied[-50:])
+    def trapped() -> bool:  # most recent frames answered, and the bead laterally within 4 sigma of the origin (all 100 values: 99 % for a trapped bead)
+        recent = list(positions[-RECENT - 20:-20])  # 20 frames (0.1 s) back, so that their answers have arrived
+        if len(recent) < RECENT:
+            return False
+        answers = {stamp_key(m.measurement_stamp) for m in list(applied)[-4 * RECENT:]}
+        answered = sum(stamp_key(m.header.stamp) in answers for m in recent)
+        lateral = np.array([point_to_array(m.position)[:2] for m in recent])
+        return answered >= 0.9 * RECENT and bool(np.all(np.abs(lateral) < 4 * SIGMA))
 
     with Graph(path, tmp_path / "logs", time_mode="realtime"):
-        probe.wait_for(loop_closed, 120, "the real-time loop to close")
+        probe.wait_for(trapped, 120, "the real-time loop to close and trap the bead")
         start = len(positions) + SETTLE
         # 20 frames (0.1 s) beyond the window, so that the answers to its last frames have arrived
         probe.wait_for(lambda: len(positions) >= start + FRAMES + 20, 120, f"{FRAMES} frames after settling")
