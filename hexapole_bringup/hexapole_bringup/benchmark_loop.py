@@ -44,7 +44,7 @@ from hexapole_control.closed_loop_theory import (
 from hexapole_sim import simulator_parameters
 from hexapole_sim.closed_loop import run_offline_loop
 from hexapole_sim.loop_theory import expected_loop, loop_model
-from hexapole_bringup import loop_profile, realtime_modes
+from hexapole_bringup import hypervisor_steal, loop_profile, realtime_modes
 from hexapole_bringup.benchmark_common import print_header, table, work_directory
 from hexapole_bringup.topic_collector import TopicCollector
 from hexapole_bringup.graph import (
@@ -321,6 +321,7 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
                   realtime=realtime, executor=executor, **camera_graph(z_model))
     guarded = realtime is not None and bool(realtime.fifo_priority)
     guard = RunawayGuard(graph, realtime.fifo_priority, 150 + warmup_s + seconds) if guarded else nullcontext()
+    steal = hypervisor_steal.StealSampler().start()  # the host's share of each CPU (a VM's late frames may be its)
     graph.start()
     try:
         if guarded:  # only now: the nodes were forked at this process's normal policy (a node builds itself, then applies its own)
@@ -343,6 +344,7 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
             realtime_scheduling.restore_normal()
         graph.stop()
         probe.close()
+        steal.stop()
     positions, applied, truth = (probe.received(topic) for topic in (TOPIC_BEAD_POSITION, TOPIC_APPLIED, TOPIC_TRUE_POSITION))
     raw_path = graph.log_dir.with_suffix(".npz")
     save_raw(raw_path, positions, applied, truth, window_start, window_end, ts, delay, params, delay_model, law_history)
@@ -354,16 +356,19 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
     # Frame n's stamp is the simulator's wall time at tick n (time.time() in its timer callback).
     tick_time = {m.frame_index: msg_to_time(m.header.stamp) for _, m in positions}
 
-    rx_latency, stamp_latency, unanswered, late, sim_missed, sim_known = [], [], 0, 0, 0, 0
+    rx_latency, stamp_latency, unanswered, late, sim_missed, sim_known, late_times = [], [], 0, 0, 0, 0, []
     for t, m in frames:
         key = stamp_key(m.header.stamp)
         if key not in answers:
             unanswered += 1
+            late_times.append(t)
         else:
             t_rx, t_stamp = answers[key]
             rx_latency.append(t_rx - t)
             stamp_latency.append(t_stamp - t)
             late += (t_rx - t) > ts
+            if (t_rx - t) > ts:
+                late_times.append(t)
         # The simulator's deadline: frame n goes out at tick n + d and must be answered by tick n + d + 1. Through
         # images frame_index counts the tracker's images, so the tick is estimated from the stamp (d + 1 periods later).
         deadline = (msg_to_time(m.header.stamp) + (delay + 1) * ts) if z_model else tick_time.get(m.frame_index + delay + 1)
@@ -392,6 +397,7 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
         ["missed deadlines by the simulator's clock: answer stamped at or after its next tick",
          f"{sim_missed} of {sim_known} ({sim_missed / max(sim_known, 1):.1%})"],
         ["safe-state messages of the coil output in the window (watchdog)", safe_events],
+        *steal_rows(steal, window_start, window_end, late_times, realtime),
         ["bead position std x / y / z over the window (nm)", " / ".join(f"{v:.0f}" for v in measured.std(axis=0)) if n else "-"],
         *analysed_at_normal_priority(lambda: delay_rows(load_raw(raw_path), params, delay_model, law_history)),
     ]
@@ -410,6 +416,23 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
         "",
         table(["node", "resident memory at window start (MiB)", "at window end (MiB)", "CPU over the window (one core = 100 %)"], node_rows),
     ])
+
+
+STEAL_NEAR_S = 0.1  # a late frame within this of a steal sample on the loop's CPUs is counted as near it
+
+
+def steal_rows(steal: hypervisor_steal.StealSampler, window_start: float, window_end: float, late_times: list[float], realtime) -> list[list]:
+    """Rows: the host's steal time per CPU over the window, and how many late frames lie near a steal sample on the
+    CPUs the nodes run on (all CPUs when they are not pinned)."""
+    if not steal.available:
+        return [["time the VM's host took (steal, /proc/stat)", "not reported by this kernel"]]
+    events = steal.in_window(window_start, window_end)
+    cpus = sorted(set(range(os.cpu_count() or 1)) | {e.cpu for e in events})
+    loop_cpus = set(realtime.cpus) if realtime is not None and realtime.cpus else set(cpus)
+    near = hypervisor_steal.late_near_steal(late_times, events, loop_cpus, STEAL_NEAR_S)
+    return [["time the VM's host took (steal, /proc/stat; 10 ms resolution)", hypervisor_steal.summary(events, cpus, window_end - window_start, steal.period_s)],
+            [f"late or unanswered frames within {STEAL_NEAR_S * 1e3:g} ms of a steal sample on cpu {', '.join(map(str, sorted(loop_cpus)))}",
+             f"{near} of {len(late_times)}"]]
 
 
 def save_raw(path: Path, positions, applied, truth, window_start: float, window_end: float, ts: float, delay: int, params: Path,
