@@ -25,6 +25,9 @@ def main(argv=None) -> int:
     parser.add_argument("-o", "--output-file", dest="output_option", default=None, help="z model file to write (.npz)")
     parser.add_argument("--frames", type=int, default=100, help="frames averaged per stage step (paper: 100)")
     parser.add_argument("--positions", type=int, default=4, help="offline: lateral positions of the bead per step (each rendered once)")
+    parser.add_argument("--lateral-range-m", type=float, default=0.0,
+                        help="offline: step the bead laterally to positions within +-this, m, and measure the sensor's flat field "
+                             "(dust, illumination; 1e-6 recommended; 0: the bead wanders within +-50 nm, no flat field)")
     parser.add_argument("--step", type=float, default=200e-9, help="stage step, m")
     parser.add_argument("--range", type=float, default=9.4e-6, help="half range of the stage sweep, m")
     parser.add_argument("--seed", type=int, default=0, help="random seed (--graph: the simulator's)")
@@ -56,11 +59,12 @@ def main(argv=None) -> int:
             print(f"step {i + 1}/{len(stage)}: stage {dz * 1e6:+.2f} um ({time.perf_counter() - started:.0f} s)", flush=True)
 
     try:
-        model = calibrate_offline(camera, stage, args.frames, args.positions, seed=args.seed, progress=progress)
+        model = calibrate_offline(camera, stage, args.frames, args.positions, seed=args.seed, progress=progress,
+                                  lateral_range_m=args.lateral_range_m)
     except ValueError as error:
         print(f"calibration failed: {error}", file=sys.stderr)
         return 1
-    model.save(args.output, metadata(camera, stage, args.frames, args.positions, args.seed))
+    model.save(args.output, metadata(camera, stage, args.frames, args.positions, args.seed, args.lateral_range_m))
     ZModel.load(args.output)  # what the tracker node will read
     print(f"wrote {args.output}: {stage.size} knots {stage[0] * 1e6:+.1f} .. {stage[-1] * 1e6:+.1f} um, "
           f"{int(model.valid.sum())} valid bins, {time.perf_counter() - started:.1f} s")

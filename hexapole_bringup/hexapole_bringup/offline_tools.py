@@ -12,6 +12,10 @@ as the simulator and the graph calibration publish it; --settle-s of frame
 time after each change of offset is left out). Frames larger than --roi-px
 are cut to an ROI centred on the bead (found in the middle step's first
 frame, hexapole_camera's roi_centred_on_bead), the same for every frame.
+A stack whose bead was moved laterally between frames (centres spread by 3 px
+or more) gives the model the sensor's flat field (hexapole_tracker.flat_field,
+in the recorded frames' pixels: track-stack divides each frame's ROI by the part
+it overlaps); a stack at one lateral position gives none (a flat field of 1).
 
 FRAMES: a TIFF stack, a video file or a bag (its /hexapole/camera/image_raw).
 Frames of the model's ROI size are tracked as they are; larger ones in an ROI
@@ -135,7 +139,9 @@ def calibrate_from_stack(args) -> int:
         z = [g[0] for g in groups]
         need = max(1, min(args.min_frames, min(len(f) for _, f in groups)))
         try:
-            model = build_z_model(Tracker(config), z, (frames for _, frames in groups), min_frames=need)
+            # the flat field where the stack allows it: a stack at one lateral position gives none (1)
+            model = build_z_model(Tracker(config), z, [frames for _, frames in groups], min_frames=need,
+                                  flat_field_origin_px=(0, 0) if roi is None else (roi.y_px, roi.x_px))
         except ValueError as error:
             raise RecordedDataError(f"{stack}: {error}") from None
     except RecordedDataError as error:
@@ -184,7 +190,8 @@ def track_frames(tracker: Tracker, frames, path: Path, progress: bool = True):
     p = tracker.config.pixel_size_m
     for index, frame in enumerate(tqdm(frames, desc="track-stack", unit="frame", disable=not progress)):
         roi = _roi_for(path, frame, rows_px) if frame.shape != (rows_px, cols_px) else None
-        result = tracker.track(roi.crop(frame) if roi is not None else frame)
+        # the ROI's place in the recorded frame: the flat field's coordinates (calibrate_from_stack's crop)
+        result = tracker.track(roi.crop(frame) if roi is not None else frame, (0, 0) if roi is None else (roi.y_px, roi.x_px))
         dx = dy = 0.0
         if roi is not None:  # the ROI's centre relative to the frame's centre
             dx = (roi.x_px + (cols_px - 1) / 2 - (frame.shape[1] - 1) / 2) * p

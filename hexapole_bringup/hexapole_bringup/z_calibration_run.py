@@ -17,7 +17,10 @@ pixel size, ROI, step, range, frames, date, camera and optics models.
 The bead is not perfectly still: each step's frames are spread over a few
 sub-pixel lateral positions (`positions`, Brownian wander of a bead on the
 surface of about +-50 nm), each rendered once (the expected image) and sampled
-frames / positions times. No ROS needed.
+frames / positions times. With `lateral_range_m` (`--lateral-range-m`, e.g.
+1e-6) the stage also steps the bead laterally, to positions within +-that, and
+the calibration measures the sensor's flat field (dust, illumination) from
+them (hexapole_tracker.flat_field). No ROS needed.
 """
 
 from __future__ import annotations
@@ -45,33 +48,41 @@ def tracker_config_for(camera_config) -> TrackerConfig:
 
 def calibrate_offline(camera, stage_m, frames_per_step: int = 100, positions: int = 4, wander_m: float = 50e-9,
                       surface_z_m: float = 0.0, seed: int = 0, min_frames: int | None = None, progress=None,
-                      blur_m: float = 0.0):
+                      blur_m: float = 0.0, lateral_range_m: float = 0.0):
     """The z model of a bead resting at surface_z_m, imaged at each stage offset in stage_m (increasing).
 
     blur_m: motion blur of each exposure, the std per axis of the displacement between its two substeps
-    (0: a still bead; the Brownian bead of a 5 ms exposure moves about 30 nm)."""
-    rng = np.random.default_rng(seed)
+    (0: a still bead; the Brownian bead of a 5 ms exposure moves about 30 nm). lateral_range_m: 0, the bead wanders
+    within +-wander_m (the paper's calibration, no flat field); positive: the stage steps it laterally to each of
+    `positions` positions per step drawn within +-lateral_range_m (1 um: the calibration measures the sensor's flat
+    field, hexapole_tracker.flat_field). The frames are rendered again for the second pass the flat field needs (the same
+    seed), not held in memory; progress is then called in both passes."""
     positions = max(1, min(int(positions), int(frames_per_step)))
     per_position = np.diff(np.linspace(0, frames_per_step, positions + 1).round().astype(int))
+    if not (np.isfinite(lateral_range_m) and lateral_range_m >= 0):
+        raise ValueError(f"lateral_range_m must be finite and >= 0, got {lateral_range_m!r}")
+    spread_m = lateral_range_m if lateral_range_m > 0 else wander_m
 
-    def stacks():
-        for i, dz in enumerate(stage_m):
-            frames = []
-            for count in per_position:
-                x, y = rng.uniform(-wander_m, wander_m, 2)
-                position = np.array([x, y, surface_z_m + dz])
-                mu = camera.expected_image_e(position if blur_m == 0 else np.array([position, position + rng.normal(0.0, blur_m, 3)]))
-                frames.extend(camera.sample_frames(mu, int(count), rng))
-            if progress:
-                progress(i, dz)
-            yield frames
+    class Stacks:  # re-iterable: every pass renders the same frames (its own generator from seed)
+        def __iter__(self):
+            rng = np.random.default_rng(seed)
+            for i, dz in enumerate(stage_m):
+                frames = []
+                for count in per_position:
+                    x, y = rng.uniform(-spread_m, spread_m, 2)
+                    position = np.array([x, y, surface_z_m + dz])
+                    mu = camera.expected_image_e(position if blur_m == 0 else np.array([position, position + rng.normal(0.0, blur_m, 3)]))
+                    frames.extend(camera.sample_frames(mu, int(count), rng))
+                if progress:
+                    progress(i, dz)
+                yield frames
 
     tracker = Tracker(tracker_config_for(camera.config))
     need = min_frames if min_frames is not None else min(10, int(frames_per_step))
-    return build_z_model(tracker, surface_z_m + np.asarray(stage_m), stacks(), min_frames=need)
+    return build_z_model(tracker, surface_z_m + np.asarray(stage_m), Stacks(), min_frames=need, flat_field=lateral_range_m > 0)
 
 
-def metadata(camera, stage_m, frames_per_step: int, positions: int, seed: int) -> dict:
+def metadata(camera, stage_m, frames_per_step: int, positions: int, seed: int, lateral_range_m: float = 0.0) -> dict:
     c = camera.config
     return {
         "source": "offline calibration on the simulated camera (hexapole_bringup.z_calibration_run)",
@@ -79,5 +90,6 @@ def metadata(camera, stage_m, frames_per_step: int, positions: int, seed: int) -
         "pixel_size_m": c.pixel_size_m, "roi_px": list(c.roi_px),
         "step_m": round(float(np.diff(stage_m).min()), 12), "range_m": [float(stage_m[0]), float(stage_m[-1])],
         "frames_per_step": int(frames_per_step), "lateral_positions_per_step": int(positions), "seed": int(seed),
+        "lateral_range_m": float(lateral_range_m),
         "image_model": {"camera": c.as_dict(), "optics": dataclasses.asdict(camera.optics.config)},
     }

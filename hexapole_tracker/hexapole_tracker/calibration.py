@@ -27,7 +27,9 @@ misfits by far more (docs/tracking.md, "Acceptance thresholds").
 It also measures the angular structure of the bead's inner rings per step
 (angular_amplitudes; docs/tracking.md "Angular structure") and whether its
 frames need masking (at least non_radial_mask.MASK_FRAME_FRACTION of them
-had pixels masked: the z model then keeps the threshold, else 0).
+had pixels masked: the z model then keeps the threshold, else 0), and, when its frames were taken at several lateral
+positions of the bead, the sensor's flat field (measure_flat_field; flat_field.py), which it divides its frames by and
+stores in the model.
 """
 
 from __future__ import annotations
@@ -38,7 +40,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.ndimage import uniform_filter1d
 
+from . import flat_field as ff
+from . import radial_kernels
 from .centroid import CLIP_SIGMA
+from .flat_field import FlatField
 from .non_radial_mask import MASK_FRAME_FRACTION
 from .tracker import LateralResult, Tracker
 from .z_model import ZModel
@@ -149,10 +154,61 @@ def average_radius_vector(tracker: Tracker, frames: Iterable[np.ndarray], min_fr
     return step.vector, step.counts
 
 
-def build_z_model(tracker: Tracker, z_m: Sequence[float], frame_stacks: Iterable[Iterable[np.ndarray]], min_frames: int = 10) -> ZModel:
-    """The z model, with its measured acceptance thresholds, from one stack of frames per stage position z_m (increasing)."""
+def build_z_model(tracker: Tracker, z_m: Sequence[float], frame_stacks: Iterable[Iterable[np.ndarray]], min_frames: int = 10,
+                  flat_field: bool = True, flat_field_origin_px=None) -> ZModel:
+    """The z model, with its measured acceptance thresholds, from one stack of frames per stage position z_m (increasing).
+
+    flat_field: measure the sensor's flat field first (measure_flat_field on up to flat_field.FRAMES_PER_STEP frames of
+    each step) and build the model from the frames divided by it, when the frames' centres spread enough for it (the bead
+    at several lateral positions). The stacks are then iterated twice: a re-iterable frame_stacks (a list, or an object
+    whose __iter__ gives the same frames again) as it is, a one-shot iterator's stacks held in memory. False: the tracker's flat field
+    (1 unless it has one), one pass. flat_field_origin_px: the sensor row, col of the ROI's pixel (0, 0) (None: the
+    tracker's sensor's centred ROI, the simulated camera's)."""
+    if flat_field:
+        if iter(frame_stacks) is frame_stacks:  # a one-shot iterator: held for the second pass
+            frame_stacks = [list(frames) for frames in frame_stacks]
+        sample = []
+        for frames in frame_stacks:
+            frames = frames if isinstance(frames, Sequence) else list(frames)
+            sample.extend(frames[::max(1, len(frames) // ff.FRAMES_PER_STEP)][:ff.FRAMES_PER_STEP])
+        measured = measure_flat_field(tracker, sample, flat_field_origin_px)
+        if measured is not None:
+            tracker = tracker.with_flat_field(measured)
     steps = [calibration_step(tracker, frames, min_frames) for frames in frame_stacks]
     return z_model_from_steps(tracker, z_m, steps)
+
+
+def measure_flat_field(tracker: Tracker, frames: Sequence[np.ndarray], origin_px=None) -> FlatField | None:
+    """The flat field of these frames (flat_field.py, eq. 2), by flat_field.ITERATIONS passes of alternating least squares
+    starting from F = 1 (each pass: every frame / F gets the tracker's symmetric fit with its mask, then F is updated from
+    the frames and their fitted symmetric beads); None when the frames' centres have a standard deviation below
+    flat_field.MIN_CENTRE_SPREAD_PX along either axis (the bead did not move enough to tell the sensor from the bead).
+    origin_px: the sensor row, col of the ROI's pixel (0, 0) (None: the tracker's sensor's centred ROI)."""
+    if origin_px is None:
+        roi = tracker.config.sensor.centred_roi()
+        origin_px = (roi.y_px, roi.x_px)
+    rows, cols = tracker.config.roi_px
+    gain, flat = np.ones((rows, cols)), None
+    h = float(tracker.config.bin_width_px)
+    for iteration in range(ff.ITERATIONS):
+        current = tracker.with_flat_field(flat)
+        data, model, centres = np.zeros((rows, cols)), np.zeros((rows, cols)), []
+        for frame in frames:
+            lateral = current.lateral(frame)
+            if not isinstance(lateral, LateralResult):
+                continue
+            fit = lateral.fit
+            image = current.photoelectrons(frame)[0]
+            bead = radial_kernels.symmetric_image(rows, cols, float(fit.centre_rc[0]), float(fit.centre_rc[1]), h, fit.profile, fit.counts)
+            use = np.isfinite(image) if lateral.mask is None else ~lateral.mask
+            data[use] += image[use]
+            model[use] += bead[use]
+            centres.append(fit.centre_rc)
+        if iteration == 0 and (len(centres) < 3 or np.min(np.std(centres, axis=0)) < ff.MIN_CENTRE_SPREAD_PX):
+            return None
+        gain = ff.flat_field_update(gain, data, model)
+        flat = FlatField(gain, origin_px, len(centres))
+    return flat
 
 
 def z_model_from_steps(tracker: Tracker, z_m: Sequence[float], steps: Sequence[CalibrationStep]) -> ZModel:
@@ -202,7 +258,7 @@ def z_model_from_vectors(tracker: Tracker, z_m: Sequence[float], vectors: Sequen
     valid = np.all(counts >= 1.0, axis=0)
     c = tracker.config
     return ZModel(z_m, np.array(vectors), valid, c.bin_width_px, c.pixel_size_m, c.roi_px, angular_orders=angular_orders, angular_e=angular_e,
-                  mask_sigma=mask_sigma, radial_terms=radial_terms)
+                  mask_sigma=mask_sigma, radial_terms=radial_terms, flat_field=tracker.flat_field)
 
 
 def _neighbourhood_max(values: np.ndarray) -> np.ndarray:

@@ -273,6 +273,18 @@ def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_varian
 
 
 @njit(cache=CACHE, nogil=True)
+def _symmetric_value(values, counts, s, top):
+    """The radius vector (values, counts) at s bins from the centre, linearly between its bin centres (an empty bin
+    takes its neighbour's value; s clamped to the last pair of bins)."""
+    s = min(s, top)
+    i = int(s)
+    f = s - i
+    low = values[i] if counts[i] > 0 else values[i + 1]
+    high = values[i + 1] if counts[i + 1] > 0 else low
+    return low + f * (high - low)
+
+
+@njit(cache=CACHE, nogil=True)
 def normalised_residual(image, centre_r, centre_c, h, values, counts, extra_variance_e2):
     """(image - model) / sqrt(max(model, 0) + extra_variance_e2) per pixel (float32), the model the radius vector
     (values, counts) about (centre_r, centre_c) px interpolated linearly between its bin centres (an empty bin
@@ -285,21 +297,31 @@ def normalised_residual(image, centre_r, centre_c, h, values, counts, extra_vari
         dy = (row - centre_r) * inv_h
         for col in range(cols):
             dx = (col - centre_c) * inv_h
-            s = min(math.sqrt(dy * dy + dx * dx), top)
-            i = int(s)
-            f = s - i
-            low = values[i] if counts[i] > 0 else values[i + 1]
-            high = values[i + 1] if counts[i + 1] > 0 else low
-            model = low + f * (high - low)
+            model = _symmetric_value(values, counts, math.sqrt(dy * dy + dx * dx), top)
             out[row, col] = (float(image[row, col]) - model) / math.sqrt(max(model, 0.0) + extra_variance_e2)
     return out
 
 
 @njit(cache=CACHE, nogil=True)
-def photoelectrons(frame, gain_e_per_adu, offset_e, saturated_adu):
-    """(image, binned, saturated) of a raw frame in one pass: image = frame * gain - offset_e (float32,
-    photoelectrons), binned the means of its 4 x 4 pixel blocks (a remainder of rows or columns left
-    out), saturated the number of pixels at or above saturated_adu."""
+def symmetric_image(rows, cols, centre_r, centre_c, h, values, counts):
+    """(rows, cols) float64 image of one radially symmetric bead: the radius vector (values, counts) about
+    (centre_r, centre_c) px, interpolated as in normalised_residual (the model it compares the image with)."""
+    out = np.empty((rows, cols))
+    top = values.size - 2
+    inv_h = 1.0 / h
+    for row in range(rows):
+        dy = (row - centre_r) * inv_h
+        for col in range(cols):
+            dx = (col - centre_c) * inv_h
+            out[row, col] = _symmetric_value(values, counts, math.sqrt(dy * dy + dx * dx), top)
+    return out
+
+
+@njit(cache=CACHE, nogil=True)
+def photoelectrons(frame, gain_e_per_adu, offset_e, saturated_adu, inverse_flat):
+    """(image, binned, saturated) of a raw frame in one pass: image = (frame * gain - offset_e) * inverse_flat
+    (float32, photoelectrons divided by the flat field, flat_field.py; an array of ones without one), binned the
+    means of its 4 x 4 pixel blocks (a remainder of rows or columns left out), saturated the number of pixels at or above saturated_adu."""
     rows, cols = frame.shape
     image = np.empty((rows, cols), dtype=np.float32)
     binned = np.zeros((rows // 4, cols // 4), dtype=np.float32)
@@ -312,7 +334,7 @@ def photoelectrons(frame, gain_e_per_adu, offset_e, saturated_adu):
             raw = frame[row, col]
             if raw >= saturated_adu:
                 saturated += 1
-            e = np.float32(raw) * gain - offset
+            e = (np.float32(raw) * gain - offset) * inverse_flat[row, col]
             image[row, col] = e
             if use and col < cols // 4 * 4:
                 block_row[col // 4] += e

@@ -21,6 +21,7 @@ import numpy as np
 from .centroid import SymmetricFit, coarse_centre, refine_symmetric
 from hexapole_common.sensor_geometry import SensorGeometry
 from . import radial_kernels
+from .flat_field import FlatField
 from .non_radial_mask import DEFAULT_MASK_SIGMA, MAX_MASKED_FRACTION, non_radial_mask
 from .radial_profile import RadialProfiler
 from .z_model import ZModel
@@ -169,9 +170,12 @@ def median(values: np.ndarray) -> float:
 
 
 class Tracker:
-    """Tracks one bead per frame; holds only precomputed geometry (no state between frames)."""
+    """Tracks one bead per frame; holds only precomputed geometry (no state between frames).
 
-    def __init__(self, config: TrackerConfig = TrackerConfig(), z_model: ZModel | None = None) -> None:
+    flat_field: the sensor's flat field that a calibration divides its frames by (flat_field.py); a tracker with a z model
+    uses the model's (ZModel.flat_field; None: 1)."""
+
+    def __init__(self, config: TrackerConfig = TrackerConfig(), z_model: ZModel | None = None, flat_field: FlatField | None = None) -> None:
         self.config = config
         self.profiler = RadialProfiler(config.roi_px, config.bin_width_px)
         if z_model is not None:
@@ -187,6 +191,17 @@ class Tracker:
             if problems:
                 raise ValueError("z model does not match the tracker: " + "; ".join(problems))
         self.z_model = z_model
+        if z_model is not None and flat_field is not None:
+            raise ValueError("a tracker with a z model uses the model's flat field (ZModel.flat_field), not another one")
+        self.flat_field = z_model.flat_field if z_model is not None else flat_field
+        roi_shape = (int(config.roi_px[0]), int(config.roi_px[1]))
+        if self.flat_field is not None and self.flat_field.gain.shape != roi_shape:
+            raise ValueError(f"flat field of {self.flat_field.gain.shape} px, but the ROI is {roi_shape}")
+        # 1 / F of the calibration's ROI (ones without a flat field), and of the last other ROI origin a frame came with
+        self._flat_origin = self.flat_field.origin_px if self.flat_field is not None else None
+        self._inverse_flat = (self.flat_field.inverse_for(self._flat_origin, roi_shape) if self.flat_field is not None
+                              else np.ones(roi_shape, dtype=np.float32))
+        self._other_flat = (None, None)
         # (orders, inner bins, radial-offset terms) of the angular sampling the fits return with the radius vector
         if z_model is None:  # calibrating: the config's angular orders and radial terms within its radius (bins up to radius / bin width)
             structured = bool(config.angular_orders or config.radial_offset_terms)
@@ -211,18 +226,38 @@ class Tracker:
         self._gain, self._offset_e = config.gain_e_per_adu, config.offset_adu * config.gain_e_per_adu
         self._extra_variance_e2 = config.extra_variance_e2
 
-    def photoelectrons(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-        """(image, binned, saturated) of a frame of the right encoding and size: radial_kernels.photoelectrons with this camera."""
-        return radial_kernels.photoelectrons(frame, self._gain, self._offset_e, self._saturated_adu)
+    def with_flat_field(self, flat_field: FlatField | None) -> "Tracker":
+        """A calibrating tracker (no z model) of the same config that divides its frames by flat_field."""
+        if self.z_model is not None:
+            raise ValueError("with_flat_field is for a calibration (a tracker without a z model)")
+        return Tracker(self.config, None, flat_field)
 
-    def lateral(self, frame) -> LateralResult | TrackResult:
-        """Checks and the lateral centre; a TrackResult (LOST) when the frame is unusable."""
+    def _inverse_flat_for(self, roi_origin_px) -> np.ndarray:
+        """1 / F for a frame whose ROI has its pixel (0, 0) at roi_origin_px on the sensor (None: the calibration's ROI)."""
+        if self.flat_field is None or roi_origin_px is None:
+            return self._inverse_flat
+        origin = (int(roi_origin_px[0]), int(roi_origin_px[1]))
+        if origin == self._flat_origin:
+            return self._inverse_flat
+        if self._other_flat[0] != origin:
+            self._other_flat = (origin, self.flat_field.inverse_for(origin, self._roi_shape))
+        return self._other_flat[1]
+
+    def photoelectrons(self, frame: np.ndarray, roi_origin_px=None) -> tuple[np.ndarray, np.ndarray, int]:
+        """(image, binned, saturated) of a frame of the right encoding and size: radial_kernels.photoelectrons with this camera,
+        divided by the flat field (flat_field.py) of a ROI at roi_origin_px (sensor row, col of its pixel (0, 0); None: the
+        calibration's ROI)."""
+        return radial_kernels.photoelectrons(frame, self._gain, self._offset_e, self._saturated_adu, self._inverse_flat_for(roi_origin_px))
+
+    def lateral(self, frame, roi_origin_px=None) -> LateralResult | TrackResult:
+        """Checks and the lateral centre; a TrackResult (LOST) when the frame is unusable. roi_origin_px: the frame's ROI on
+        the sensor (row, col of its pixel (0, 0), CameraInfo.roi), for the flat field; None: the calibration's ROI."""
         c = self.config
         if not isinstance(frame, np.ndarray) or frame.dtype != self._dtype:
             return lost(f"wrong encoding: expected {c.encoding} ({np.dtype(c.dtype).name})")
         if frame.shape != self._roi_shape:
             return lost(f"wrong size {getattr(frame, 'shape', None)}, expected {tuple(c.roi_px)}")
-        image, binned, saturated = self.photoelectrons(frame)
+        image, binned, saturated = self.photoelectrons(frame, roi_origin_px)
         if saturated > c.max_saturated_fraction * frame.size:
             return lost("saturated pixels")
         rows, cols = frame.shape
@@ -277,9 +312,9 @@ class Tracker:
         return (float(c.max_lateral_chi2) if c.max_lateral_chi2 is not None else lateral * c.threshold_scale,
                 float(c.max_z_chi2) if c.max_z_chi2 is not None else axial * c.threshold_scale)
 
-    def track(self, frame) -> TrackResult:
-        """x, y, z and status of the bead in one frame."""
-        lateral = self.lateral(frame)
+    def track(self, frame, roi_origin_px=None) -> TrackResult:
+        """x, y, z and status of the bead in one frame (roi_origin_px: its ROI on the sensor, for the flat field; lateral)."""
+        lateral = self.lateral(frame, roi_origin_px)
         if isinstance(lateral, TrackResult):
             return lateral
         if self.z_model is None:

@@ -230,7 +230,9 @@ class TrackerNode(Node):
             axial = [self.tracker.thresholds_at(z)[1] for z in model.z_m]
             self.get_logger().info(f"z model {p['z_model_file']}: {model.z_m.size} knots, "
                                    f"{lo * 1e6:+.2f} .. {hi * 1e6:+.2f} um, ROI {model.roi_px}; LOST above lateral chi2 "
-                                   f"{min(lateral):.2f}-{max(lateral):.2f}, z chi2 {min(axial):.2f}-{max(axial):.2f}")
+                                   f"{min(lateral):.2f}-{max(lateral):.2f}, z chi2 {min(axial):.2f}-{max(axial):.2f}; "
+                                   + ("no flat field" if model.flat_field is None else
+                                      f"flat field of {model.flat_field.frames} frames at sensor row, col {model.flat_field.origin_px}"))
 
     def _subscribe_when_connected(self) -> None:
         if self._subscription is None and self.position_pub.get_subscription_count() >= self.params["min_position_subscribers"]:
@@ -276,7 +278,7 @@ class TrackerNode(Node):
         return BeadPosition.STATUS_LOST, self.last_valid_m, 0.0
 
     def _tracked(self, frame: np.ndarray, window: ImageWindow) -> tuple[int, np.ndarray, float]:
-        result = self.tracker.track(frame)
+        result = self.tracker.track(frame, (window.roi.y_px, window.roi.x_px))  # the ROI's place on the sensor: the flat field's
         self.counts[result.status] += 1
         status, residual = STATUS[result.status], result.z_chi2 if np.isfinite(result.z_chi2) else 0.0
         if result.status == TrackStatus.TRACKING:

@@ -37,7 +37,9 @@ angular structure of the inner bins (`angular_orders`, `angular_e`: the
 profiles are then those of a uniform sampling of the directions and a
 frame's match adds the amplitudes times its own sampling of them,
 calibration.angular_amplitudes) and the masking threshold the calibration
-chose (`mask_sigma`, non_radial_mask); a file without them has none. Version
+chose (`mask_sigma`, non_radial_mask), and the sensor's flat field the calibration measured
+(`flat_field_gain`, `flat_field_origin_px`, `flat_field_frames`, flat_field.py); a file without them has none (a flat
+field of 1). Version
 1 files (no thresholds, and radius vectors by linear splat) are refused with
 the reason; recalibrate.
 """
@@ -52,6 +54,8 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 from scipy.interpolate import CubicSpline
+
+from .flat_field import FlatField
 
 FORMAT_VERSION = 2
 LEGACY_MAX_LATERAL_CHI2 = 2.0
@@ -105,6 +109,7 @@ class ZModel:
         angular_e=None,
         mask_sigma: float = 0.0,
         radial_terms: int = 0,
+        flat_field: FlatField | None = None,
     ) -> None:
         """max_lateral_chi2, max_z_chi2: acceptance thresholds per knot (arrays like z_m) or one number for
         all; None: the fixed limits of format 1. residual_statistics: RESIDUAL_STATISTICS arrays measured by the
@@ -117,7 +122,9 @@ class ZModel:
         directions, and a frame's match adds the amplitudes times its own sampling of them. None: no angular structure.
         mask_sigma: the threshold of non_radial_mask the calibration chose (0: its frames did not need it).
         radial_terms: angular_e's last radial_terms rows are the amplitudes of the pixels' radial offsets from their bin's
-        centre (RadialProfiler.radius_vector; docs/tracking.md "Sub-pixel radial sampling"), after the angular orders'."""
+        centre (RadialProfiler.radius_vector; docs/tracking.md "Sub-pixel radial sampling"), after the angular orders'.
+        flat_field: the sensor's flat field the calibration measured and divided its frames by (flat_field.py), which the
+        tracker divides every frame by; None: 1 (a calibration whose bead did not move laterally, files before it)."""
         z = np.asarray(z_m, dtype=float)
         profiles = np.asarray(profiles_e, dtype=float)
         valid = np.asarray(valid, dtype=bool)
@@ -155,6 +162,9 @@ class ZModel:
         if not (np.isfinite(mask_sigma) and mask_sigma >= 0):
             raise ValueError(f"z model: mask_sigma must be finite and >= 0, got {mask_sigma!r}")
         self.mask_sigma = float(mask_sigma)
+        if flat_field is not None and flat_field.gain.shape != self.roi_px:
+            raise ValueError(f"z model: flat field of {flat_field.gain.shape} px for a {self.roi_px} px ROI")
+        self.flat_field = flat_field
         self.angular_orders = tuple(int(n) for n in angular_orders)
         if int(radial_terms) != radial_terms or not 0 <= radial_terms <= 2:
             raise ValueError(f"z model: radial_terms must be 0, 1 or 2, got {radial_terms!r}")
@@ -304,6 +314,9 @@ class ZModel:
             **({} if self.angular_e is None else {"angular_orders": np.array(self.angular_orders, dtype=np.int64), "angular_e": self.angular_e,
                                                   "radial_terms": self.radial_terms}),
             mask_sigma=self.mask_sigma,
+            **({} if self.flat_field is None else {"flat_field_gain": self.flat_field.gain,
+                                                   "flat_field_origin_px": np.array(self.flat_field.origin_px, dtype=np.int64),
+                                                   "flat_field_frames": self.flat_field.frames}),
             **{f"residual_{key}": values for key, values in self.residual_statistics.items()},
         )
 
@@ -314,7 +327,8 @@ class ZModel:
         return ZModel(self.z_m, self.profiles_e, self.valid, self.bin_width_px, self.pixel_size_m, self.roi_px,
                       self.newton_iterations, self.tolerance_m, pick(max_lateral_chi2, self.max_lateral_chi2),
                       pick(max_z_chi2, self.max_z_chi2), pick(residual_statistics, self.residual_statistics),
-                      pick(bin_variance_e2, self.bin_variance_e2), self.angular_orders, self.angular_e, self.mask_sigma, self.radial_terms)
+                      pick(bin_variance_e2, self.bin_variance_e2), self.angular_orders, self.angular_e, self.mask_sigma, self.radial_terms,
+                      self.flat_field)
 
     @classmethod
     def load(cls, path) -> "ZModel":
@@ -348,6 +362,9 @@ class ZModel:
                           angular_orders=tuple(int(n) for n in fields.get("angular_orders", ())), angular_e=fields.get("angular_e"),
                           mask_sigma=float(fields.get("mask_sigma", 0.0)), radial_terms=int(fields.get("radial_terms", 0)))
         try:
+            if "flat_field_gain" in fields:  # optional (files before it: no flat field, 1)
+                thresholds["flat_field"] = FlatField(fields["flat_field_gain"], fields.get("flat_field_origin_px", (0, 0)),
+                                                     int(fields.get("flat_field_frames", 0)))
             return cls(fields["z_m"], fields["profiles_e"], fields["valid"], float(fields["bin_width_px"]),
                        float(fields["pixel_size_m"]), (int(roi[0]), int(roi[1])), **thresholds)
         except ValueError as exc:

@@ -2,7 +2,9 @@
 (hexapole_sim.microscope_imperfections, each at its documented strength; issue 11, items 1 and 3).
 
 Per imperfection: a calibration like the paper's (stage -9.4 .. +9.4 um in 200 nm steps) with 8 frames per step
-at 4 lateral positions within +-50 nm (a bead wandering under 2-D control); then N_TRACK frames at random
+at 4 lateral positions, each drawn uniformly within +-1 um (the bead stepped laterally between them, so that the
+calibration measures the sensor's flat field: dust and illumination that stay put while the bead moves,
+hexapole_tracker.flat_field); then N_TRACK frames at random
 positions (x, y uniform within +-1 um: random sub-pixel phases and lateral offsets; z uniform within +-9 um)
 and N_BEYOND frames 0.1-3 um beyond the calibrated range. Acceptance (the issue's): calibration succeeds;
 at least 99 % of the frames TRACKING (with N_TRACK = 100: at most 1 frame not TRACKING); RMS error at most
@@ -19,7 +21,8 @@ prediction for each frame's sampling of the directions) and the masking of what 
 second bead), docs/tracking.md. The angularly structured scenarios also run with weight_by_calibrated_spread (the z fit
 down-weights the bins the calibration found spread), the option that closed the 4-fold ring's gap before the angular
 structure did. A known gap with the default settings is marked xfail(strict=True) with its numbers in KNOWN_GAPS
-(today dust and hot pixels: its RMS passes, its upper bound does not): it fails, and the mark fails as soon as it passes.
+(none today; dust and hot pixels was one until the calibration measured the flat field: its bound was 10.8 nm z with a
+calibration at one lateral position): it fails, and the mark fails as soon as it passes.
 """
 
 import dataclasses
@@ -35,17 +38,12 @@ from hexapole_bringup.z_calibration_run import tracker_config_for
 
 CALIBRATION_Z_M = np.round(np.arange(-9.4, 9.4001, 0.2), 4) * 1e-6
 POSITIONS_PER_STEP, FRAMES_PER_POSITION = 4, 2
+CALIBRATION_LATERAL_M = 1e-6  # the calibration's lateral positions within +-this (the flat field needs the bead to move)
 N_TRACK, N_BEYOND = 100, 12
 N_TRACK_LARGE = {"astigmatism": 400}  # imperfections with a larger sample (the module doc)
 CONFIDENCE_SE = 2.0  # the RMS checked: the upper bound of mean squared error + this many of its standard errors
 
-KNOWN_GAPS: dict = {  # (name, spread-weighted) -> reason, with the numbers measured
-    ("dust_and_hot_pixels", False): "z RMS 8.67 nm on 100 frames but one frame 38.7 nm off: the RMS's upper bound 10.8 nm > 10 nm "
-                                    "(the same 8.7 nm RMS before the robust bound; not robustly met, issue 11). Mechanism (docs/tracking.md, the dust tail):"
-                                    " mostly the calibration, whose z model absorbs the unmasked part of a 3 % speck "
-                                    "2.1 um from the calibration position (the dusty model gives 10.1 nm z RMS on clean noise-free frames, a "
-                                    "clean model 1.9 nm), worst at |z| 6-9 um where the speck drags the lateral fit and the mask misses it",
-}
+KNOWN_GAPS: dict = {}  # (name, spread-weighted) -> reason, with the numbers measured (none today; the module doc)
 SPREAD_WEIGHTED = ("astigmatism", "ring_modulation_4", "ring_modulation_8")
 
 
@@ -62,7 +60,7 @@ def scenario_data(name):
     scene = documented_scene(name)
     rng = np.random.default_rng(sorted(DOCUMENTED).index(name) + 100)
     config = tracker_config_for(scene.camera_config)
-    stacks = scene.calibration_stacks(CALIBRATION_Z_M, POSITIONS_PER_STEP, FRAMES_PER_POSITION, rng)
+    stacks = scene.calibration_stacks(CALIBRATION_Z_M, POSITIONS_PER_STEP, FRAMES_PER_POSITION, rng, wander_m=CALIBRATION_LATERAL_M)
     # raises (the test fails) if the calibration refuses the frames
     model = build_z_model(Tracker(config), CALIBRATION_Z_M, stacks, min_frames=POSITIONS_PER_STEP * FRAMES_PER_POSITION - 2)
     n = N_TRACK_LARGE.get(name, N_TRACK)
