@@ -515,7 +515,8 @@ def imperfection_tables(args, baseline, magtrack, trackpy, rng) -> None:
 
 
     print("\n### Per imperfection (hexapole_sim.microscope_imperfections, documented strengths)\n")
-    print(f"Calibration {CALIBRATION_Z_M.size} z steps x {args.calibration_frames} frames (4 positions within +-50 nm); "
+    print(f"Calibration {CALIBRATION_Z_M.size} z steps x {args.calibration_frames} frames (4 positions within +-1 um: the flat "
+          "field; the peers calibrate on the same frames); "
           f"{args.imperfection_frames} frames at random positions (x, y within +-1 um, z within +-9 um). RMS over the frames "
           "each tracker gives a value for; a failed calibration is reported as such.\n")
     print("| imperfection | tracker | statuses | RMS error x, y (nm) | RMS error z (nm) |")
@@ -524,7 +525,8 @@ def imperfection_tables(args, baseline, magtrack, trackpy, rng) -> None:
         print(f"[benchmark] imperfection {name} ...", file=sys.stderr)
         scene = documented_scene(name)
         config = tracker_config_for(scene.camera_config)
-        stacks = [np.array(f) for f in scene.calibration_stacks(CALIBRATION_Z_M, 4, args.calibration_frames // 4, rng)]
+        # the bead stepped laterally within +-1 um, as in tests/tracker/test_foreign_images.py: the calibration measures the flat field
+        stacks = [np.array(f) for f in scene.calibration_stacks(CALIBRATION_Z_M, 4, args.calibration_frames // 4, rng, wander_m=1e-6)]
         peers = []
         try:
             model = build_z_model(Tracker(config), CALIBRATION_Z_M, stacks, min_frames=min(10, args.calibration_frames - 2))

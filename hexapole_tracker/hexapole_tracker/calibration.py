@@ -181,7 +181,8 @@ def build_z_model(tracker: Tracker, z_m: Sequence[float], frame_stacks: Iterable
 def measure_flat_field(tracker: Tracker, frames: Sequence[np.ndarray], origin_px=None) -> FlatField | None:
     """The flat field of these frames (flat_field.py, eq. 2), by flat_field.ITERATIONS passes of alternating least squares
     starting from F = 1 (each pass: every frame / F gets the tracker's symmetric fit with its mask, then F is updated from
-    the frames and their fitted symmetric beads); None when the frames' centres have a standard deviation below
+    the frames and their fitted symmetric beads, without the pixels masked or within flat_field.INNER_RADIUS_PX of the
+    centre); None when the frames' centres have a standard deviation below
     flat_field.MIN_CENTRE_SPREAD_PX along either axis (the bead did not move enough to tell the sensor from the bead).
     origin_px: the sensor row, col of the ROI's pixel (0, 0) (None: the tracker's sensor's centred ROI)."""
     if origin_px is None:
@@ -190,6 +191,7 @@ def measure_flat_field(tracker: Tracker, frames: Sequence[np.ndarray], origin_px
     rows, cols = tracker.config.roi_px
     gain, flat = np.ones((rows, cols)), None
     h = float(tracker.config.bin_width_px)
+    row_px, col_px = np.mgrid[0:rows, 0:cols]
     for iteration in range(ff.ITERATIONS):
         current = tracker.with_flat_field(flat)
         data, model, centres = np.zeros((rows, cols)), np.zeros((rows, cols)), []
@@ -201,6 +203,7 @@ def measure_flat_field(tracker: Tracker, frames: Sequence[np.ndarray], origin_px
             image = current.photoelectrons(frame)[0]
             bead = radial_kernels.symmetric_image(rows, cols, float(fit.centre_rc[0]), float(fit.centre_rc[1]), h, fit.profile, fit.counts)
             use = np.isfinite(image) if lateral.mask is None else ~lateral.mask
+            use &= np.hypot(row_px - fit.centre_rc[0], col_px - fit.centre_rc[1]) >= ff.INNER_RADIUS_PX
             data[use] += image[use]
             model[use] += bead[use]
             centres.append(fit.centre_rc)

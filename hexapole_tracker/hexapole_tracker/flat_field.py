@@ -12,7 +12,7 @@ maximises the Poisson likelihood of the frames is
 
     F(p) = sum_i d_i(p) / sum_i m_i(p)                                                    (eq. 2)
 
-over the frames where p is not masked (non_radial_mask); then F is scaled to median 1 (the brightness of the bead
+over the frames where p is not masked (non_radial_mask) and not within INNER_RADIUS_PX of the centre; then F is scaled to median 1 (the brightness of the bead
 is free in the z match, so the scale of F is not observable). F and m are identifiable only if the bead moves:
 F g and m_i / g fit the frames as well for any g(p) = h_i(|p - c_i|) for every frame i, which for centres c_i
 that are not all one point leaves only g constant. With the bead within +-50 nm (the paper's calibration) the
@@ -35,6 +35,11 @@ MIN_CENTRE_SPREAD_PX = 3.0
 axes (the paper's +-50 nm wander: 0.3 px; a bead stepped over +-1 um: about 6 px)."""
 ITERATIONS = 3
 """Passes of the alternating least squares (the first with F = 1); the third changes F by under 1e-3 on the dust scenario."""
+INNER_RADIUS_PX = 3.0
+"""Pixels within this of a frame's centre are left out of eq. 2 for that frame: their radius-vector bins hold under 5
+pixels (0.25 px bins), so the fitted symmetric bead there is mostly the pixels' own value (their ratio is the F they
+were divided by, no information), and the linear interpolation of a steep centre (the ball-lens focus) is coarsest
+(the project's bead: a pixel next to the focus peak off by 9 % in one frame)."""
 FRAMES_PER_STEP = 8
 """Calibration frames per step that the measurement uses at most (evenly spaced through the step's frames)."""
 
