@@ -285,27 +285,10 @@ def _symmetric_value(values, counts, s, top):
 
 
 @njit(cache=CACHE, nogil=True)
-def normalised_residual(image, centre_r, centre_c, h, values, counts, extra_variance_e2):
-    """(image - model) / sqrt(max(model, 0) + extra_variance_e2) per pixel (float32), the model the radius vector
-    (values, counts) about (centre_r, centre_c) px interpolated linearly between its bin centres (an empty bin
-    takes its neighbour's value): the image's departure from one radially symmetric bead in shot-noise stds."""
-    rows, cols = image.shape
-    out = np.empty((rows, cols), dtype=np.float32)
-    top = values.size - 2
-    inv_h = 1.0 / h
-    for row in range(rows):
-        dy = (row - centre_r) * inv_h
-        for col in range(cols):
-            dx = (col - centre_c) * inv_h
-            model = _symmetric_value(values, counts, math.sqrt(dy * dy + dx * dx), top)
-            out[row, col] = (float(image[row, col]) - model) / math.sqrt(max(model, 0.0) + extra_variance_e2)
-    return out
-
-
-@njit(cache=CACHE, nogil=True)
 def symmetric_image(rows, cols, centre_r, centre_c, h, values, counts):
     """(rows, cols) float64 image of one radially symmetric bead: the radius vector (values, counts) about
-    (centre_r, centre_c) px, interpolated as in normalised_residual (the model it compares the image with)."""
+    (centre_r, centre_c) px interpolated linearly between its bin centres (an empty bin takes its neighbour's value;
+    beyond the last pair of bins, their line at its end)."""
     out = np.empty((rows, cols))
     top = values.size - 2
     inv_h = 1.0 / h
@@ -313,7 +296,27 @@ def symmetric_image(rows, cols, centre_r, centre_c, h, values, counts):
         dy = (row - centre_r) * inv_h
         for col in range(cols):
             dx = (col - centre_c) * inv_h
-            out[row, col] = _symmetric_value(values, counts, math.sqrt(dy * dy + dx * dx), top)
+            s = min(math.sqrt(dy * dy + dx * dx), top)
+            i = int(s)
+            f = s - i
+            low = values[i] if counts[i] > 0 else values[i + 1]
+            high = values[i + 1] if counts[i + 1] > 0 else low
+            out[row, col] = low + f * (high - low)
+    return out
+
+
+@njit(cache=CACHE, nogil=True)
+def normalised_residual(image, centre_r, centre_c, h, values, counts, extra_variance_e2):
+    """(image - model) / sqrt(max(model, 0) + extra_variance_e2) per pixel (float32), the model the radius vector
+    (values, counts) about (centre_r, centre_c) px (symmetric_image): the image's departure from one radially
+    symmetric bead in shot-noise stds."""
+    rows, cols = image.shape
+    model = symmetric_image(rows, cols, centre_r, centre_c, h, values, counts)
+    out = np.empty((rows, cols), dtype=np.float32)
+    for row in range(rows):
+        for col in range(cols):
+            m = model[row, col]
+            out[row, col] = (float(image[row, col]) - m) / math.sqrt(max(m, 0.0) + extra_variance_e2)
     return out
 
 

@@ -87,6 +87,7 @@ def test_calibrate_and_track_a_tiff_stack(tmp_path, sensor, calibration_pages):
                            "--pages-per-step", str(PAGES_PER_STEP), "-o", str(model)]) == 0
     loaded = ZModel.load(model)
     np.testing.assert_allclose(loaded.z_m, z, atol=1e-15)
+    assert loaded.flat_field is None  # a stack at one lateral position (+-50 nm): no flat field, F = 1
     # the same stack with its positions in a file, one per group of pages
     positions = tmp_path / "z.txt"
     positions.write_text("# stage z per step, m\n" + "\n".join(f"{v:.12g}" for v in z) + "\n")
