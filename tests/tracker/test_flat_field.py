@@ -67,6 +67,13 @@ def test_the_model_file_keeps_the_flat_field_and_older_files_have_none(z_model, 
     with pytest.raises(ValueError, match="flat field"):
         ZModel(z_model.z_m, z_model.profiles_e, z_model.valid, z_model.bin_width_px, z_model.pixel_size_m, z_model.roi_px,
                flat_field=FlatField(np.ones((64, 64))))
+    with pytest.raises(ValueError, match="flat field"):
+        Tracker(TrackerConfig(), flat_field=FlatField(np.ones((64, 64))))
+    fields = dict(np.load(tmp_path / "flat.npz"))
+    fields["flat_field_gain"] = np.zeros(ROI)  # a damaged file
+    np.savez(tmp_path / "damaged.npz", **fields)
+    with pytest.raises(ValueError, match="damaged.npz: flat field"):
+        ZModel.load(tmp_path / "damaged.npz")
 
 
 def test_the_calibration_separates_a_speck_from_the_bead_when_the_bead_moves(camera):
