@@ -158,3 +158,24 @@ def test_an_unknown_image_reliability_is_refused_at_start(model_file):
 def test_a_z_model_of_another_roi_is_refused_at_start(model_file):
     with pytest.raises(ValueError, match="ROI"):
         load_tracker(dict(DEFAULTS, z_model_file=str(model_file), roi_px=[96, 96]))
+
+
+def test_the_node_gives_the_tracker_each_frame_s_roi_on_the_sensor_for_the_flat_field(node):
+    """Tracker.track gets the sensor row, col of the tracked ROI's pixel (0, 0) (CameraInfo.roi; of the crop in a search
+    frame), the coordinates of the z model's flat field (docs/tracking.md "The flat field")."""
+    tracker_node, published = node
+    camera, origins = Camera(), []
+    track = tracker_node.tracker.track
+    tracker_node.tracker.track = lambda frame, roi_origin_px=None: origins.append(roi_origin_px) or track(frame, roi_origin_px)
+    roi = SENSOR.roi_about([40e-6, -20e-6])
+    info, image = camera.messages([40e-6, -20e-6, 1e-6], roi)
+    tracker_node._on_camera_info(info)
+    tracker_node._on_image(image)
+    search = SENSOR.roi_about([25e-6, -5e-6], (384, 384))
+    info, image = camera.messages([31e-6, -12e-6, 2e-6], search)
+    tracker_node._on_camera_info(info)
+    tracker_node._on_image(image)
+    assert [m.status for m in published] == [0, 0]
+    assert origins[0] == (roi.y_px, roi.x_px)
+    crop = SENSOR.roi_about([31e-6, -12e-6])  # the search frame's crop is centred on its bead (within a pixel)
+    assert abs(origins[1][0] - crop.y_px) <= 1 and abs(origins[1][1] - crop.x_px) <= 1
