@@ -32,13 +32,29 @@ before it has matched the publisher, which no publisher can see. 100 frames
 
 def image_message(frame: np.ndarray, encoding: str, stamp, frame_id: str) -> Image:
     """A 2-D frame as sensor_msgs/Image (little-endian, rows packed)."""
-    msg = Image()
-    msg.header.stamp, msg.header.frame_id = stamp, frame_id
-    msg.height, msg.width = (int(v) for v in frame.shape)
-    msg.encoding, msg.is_bigendian = encoding, 0
-    msg.step = int(frame.shape[1] * frame.itemsize)
-    msg.data = frame.astype(frame.dtype.newbyteorder("<"), copy=False).tobytes()
-    return msg
+    return ImageStamper(encoding, frame_id).message(frame, stamp)
+
+
+class ImageStamper:
+    """The Image messages of one camera: `message(frame, stamp)` refills one message (stamp and pixels; size and step
+    when they change) and returns it, for a publisher that publishes it at once (publish serialises it). A fresh
+    Image costs about 70 us of Python more per frame (its header and fields)."""
+
+    def __init__(self, encoding: str, frame_id: str) -> None:
+        self._msg = Image()
+        self._msg.header.frame_id, self._msg.encoding, self._msg.is_bigendian = frame_id, encoding, 0
+        self._layout = None  # (shape, itemsize) of the frame the size fields describe
+
+    def message(self, frame: np.ndarray, stamp) -> Image:
+        msg = self._msg
+        msg.header.stamp = stamp
+        layout = (frame.shape, frame.itemsize)
+        if layout != self._layout:
+            msg.height, msg.width = (int(v) for v in frame.shape)
+            msg.step = int(frame.shape[1] * frame.itemsize)
+            self._layout = layout
+        msg.data = frame.astype(frame.dtype.newbyteorder("<"), copy=False).tobytes()
+        return msg
 
 
 def camera_info_message(sensor_px, pixel_size_m: float, stamp, frame_id: str, roi: Roi | None = None) -> CameraInfo:

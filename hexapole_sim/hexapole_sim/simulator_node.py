@@ -57,7 +57,7 @@ from hexapole_common.ros_conventions import (
 
 from hexapole_common.lockstep_actions import TICK_TOLERANCE_S
 from hexapole_common.ros_diagnostics import WARN, OK, NodeDiagnostics
-from hexapole_common.image_messages import IMAGE_QOS, CameraInfoStamper, image_message
+from hexapole_common.image_messages import IMAGE_QOS, CameraInfoStamper, ImageStamper
 
 from .simulator_parameters import (
     CAMERA_BACKEND, DEFAULTS, DESCRIPTIONS, LOCKSTEP, POSITION_BACKEND, REALTIME, make_camera_backend, make_late_frames, make_plant,
@@ -118,6 +118,7 @@ class SimulatorNode(Node):
             self.info_pub = self.create_publisher(CameraInfo, TOPIC_CAMERA_INFO, IMAGE_QOS)
             sensor = self.camera.config.sensor
             self._camera_info = CameraInfoStamper(sensor.sensor_px, sensor.pixel_size_m, p["camera_frame_id"])
+            self._image = ImageStamper(self.camera.config.encoding, p["camera_frame_id"])
             self._setup_roi_follower()
         self.truth_pub = self.create_publisher(PointStamped, TOPIC_TRUE_POSITION, CONTROL_QOS)
         # one message each, refilled every frame and published at once (a fresh message costs tens of us of Python)
@@ -251,8 +252,8 @@ class SimulatorNode(Node):
         key = stamp_key(frame_stamp)
         roi = self._next_roi(key)
         frame = self.camera.frame(m.substep_means_m[:, 0], m.exposure_centre_s, roi)
-        info = self._camera_info.message(frame_stamp, roi)  # the one CameraInfo, refilled: the previous one is published
-        return key, info, image_message(frame, self.camera.config.encoding, frame_stamp, self.params["camera_frame_id"])
+        # the one CameraInfo and Image, refilled: the previous frame's are published (at its tick, before this is rendered)
+        return key, self._camera_info.message(frame_stamp, roi), self._image.message(frame, frame_stamp)
 
     def _render_next(self) -> None:
         """Lock-step: render the frame of the next tick now, while the tracker, controller and output work on this one.
@@ -299,9 +300,11 @@ class SimulatorNode(Node):
                 self.get_logger().error("controller and output node did not appear; lock-step not started")
             return
         start = self.params["start_time_s"]
+        clock = Clock()  # refilled every tick
         while not self._stopping.is_set() and rclpy.ok() and not self._done():
             now = start + self.plant.tick * self.ts
-            self.clock_pub.publish(Clock(clock=time_to_msg(now)))
+            clock.clock = time_to_msg(now)
+            self.clock_pub.publish(clock)
             if self.plant.tick == 0:  # every node's clock shows tick 0 before frame 0 (rclpy reads /clock best-effort)
                 time.sleep(0.1)
             self._frame, _ = self.late_frames.deliver(self.plant.measurement) if self.late_frames.active else (self.plant.measurement, 0)

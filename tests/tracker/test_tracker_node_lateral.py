@@ -11,7 +11,7 @@ import pytest
 from published_messages import keep_published
 from builtin_interfaces.msg import Time
 
-from hexapole_sim.simulator_node import image_message
+from hexapole_common.image_messages import image_message
 from hexapole_common.image_messages import camera_info_message
 from hexapole_common.sensor_geometry import SensorGeometry
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
 
-from hexapole_sim.simulator_node import image_message
+from hexapole_common.image_messages import image_message
 from hexapole_tracker.tracker_node import DEFAULTS, image_to_array, load_tracker
 from hexapole_tracker.z_model import read_metadata
 
