@@ -17,9 +17,10 @@ of range, never as a z.
 Speed (docs/tracking.md "Latency"): everything per frame works on the valid
 bins only, with the knots' profiles, their squares and the spline
 coefficients of every segment precomputed as contiguous arrays; bins with too
-few pixels in this frame get weight 0 instead of being cut out. The grid
-search is two matrix-vector products; the Gauss-Newton steps are one compiled
-loop over the bins (numba, _newton_z).
+few pixels in this frame get weight 0 instead of being cut out. The whole
+match of a frame is one compiled call (numba, _match: the weights, the grid
+search as two matrix-vector products, the Gauss-Newton steps _newton_z, the
+robust passes and the misfit), about 25 numpy calls of 1-3 us each fewer.
 
 Acceptance thresholds (format version 2): the calibration measures, per knot,
 the residuals of its own frames (the lateral misfit per pixel of the
@@ -44,7 +45,6 @@ the reason; recalibrate.
 
 from __future__ import annotations
 
-import bisect
 from dataclasses import dataclass
 import json
 from pathlib import Path
@@ -182,8 +182,9 @@ class ZModel:
             CubicSpline(z, angular_knots, axis=0, bc_type="not-a-knot").c.transpose(1, 0, 2, 3) if inner.size
             else np.zeros((z.size - 1, 4, angular_knots.shape[1], 0)))
         self._no_angular = np.zeros((self._angular_coefficients.shape[2], 0))
+        # _match's arguments for a model without a calibrated spread (an empty array: one compiled signature either way)
+        self._bin_variance_or_empty = self._bin_variance if self._bin_variance is not None else np.zeros((0, 0))
         self._spacing = float(np.diff(z).min())
-        self._knot_list = z.tolist()
         self._bins = np.flatnonzero(valid)
         self._knots = np.ascontiguousarray(profiles[:, valid])  # (K, V): calibration radius vectors on the V valid bins
         self._knots_squared = self._knots**2
@@ -199,12 +200,7 @@ class ZModel:
 
     def knot_index(self, z_m: float) -> int:
         """Index of the knot nearest to z_m (the range's ends beyond it)."""
-        k = bisect.bisect_left(self._knot_list, z_m)
-        if k <= 0:
-            return 0
-        if k >= len(self._knot_list):
-            return len(self._knot_list) - 1
-        return k if self._knot_list[k] - z_m < z_m - self._knot_list[k - 1] else k - 1
+        return int(_nearest_knot(self.z_m, float(z_m)))
 
     def thresholds_at(self, z_m: float) -> tuple[float, float]:
         """(max lateral chi2, max z chi2) for a frame at z_m (the nearest knot's)."""
@@ -236,49 +232,17 @@ class ZModel:
 
         weight_spread: bins whose calibrated spread (bin_variance_e2) exceeds SPREAD_WEIGHT_RATIO times the frame's
         shot noise are weighted by 1 / (shot + spread) instead of 1 / shot (docs/tracking.md, "Foreign images")."""
-        if profile_e.shape != self.valid.shape:
+        if profile_e.shape != self.valid.shape or counts.shape != self.valid.shape:
             return ZMatch(float("nan"), float("nan"), float("inf"), False)
-        p, n_b = profile_e[self._bins], counts[self._bins]
-        use = n_b > 0.5  # bins with under half a pixel in this frame are left out (weight 0)
-        n = int(np.count_nonzero(use))
-        if n < 8:
-            return ZMatch(float("nan"), float("nan"), float("inf"), False)
-        shot = (np.maximum(p, 0.0) + extra_variance_e2) / np.maximum(n_b, 0.5)  # variance of each bin's mean, e^2
-        w = np.where(use, 1.0 / shot, 0.0)
-        wp = w * p
-        num = self._knots @ wp
-        den = self._knots_squared @ w
-        cost = wp @ p - num * num / den
-        k = int(np.argmin(cost))
-        z, scale = float(self.z_m[k]), float(num[k] / den[k])
-        if weight_spread and self._bin_variance is not None:  # bins whose calibrated spread is large count for less
-            spread = self._bin_variance[k]
-            w = np.where(use, 1.0 / np.where(spread > SPREAD_WEIGHT_RATIO * shot, shot + spread, shot), 0.0)
-
-        if 0 < k < cost.size - 1:  # the vertex of the parabola through the three knots about the best: Newton starts nm away
-            left, right = float(cost[k - 1] - cost[k]), float(cost[k + 1] - cost[k])
-            if left + right > 0:
-                z += 0.5 * (left - right) / (left + right) * (0.5 * (self._knot_list[k + 1] - self._knot_list[k - 1]))
         lo, hi = self.range_m
-        g = self._frame_angular(angular)
-        z, scale, sigma_z = _newton_z(p, w, self._coefficients, self._angular_coefficients, g, self.z_m, z, scale, lo, hi,
-                                      self._spacing, self.newton_iterations, self.tolerance_m)
-        residual = p - scale * _model_at(self._coefficients, self._angular_coefficients, g, self.z_m, z)[0]
-        # misfit against the shot noise plus the spread the calibration measured at this z
-        misfit_w = w if self._bin_variance is None else np.where(use, 1.0 / (shot + self._bin_variance[self.knot_index(z)]), 0.0)
-        for _ in range(ROBUST_PASSES if robust_k else 0):
-            # Huber: a bin whose residual exceeds robust_k stds of its shot noise counts as if it were robust_k stds off
-            # (refit from this z; docs/tracking.md "Robust z match")
-            deviation = np.abs(residual) * np.sqrt(w)
-            if not np.any(deviation > robust_k):
-                break
-            z, scale, sigma_z = _newton_z(p, w * np.minimum(1.0, robust_k / np.maximum(deviation, 1e-300)), self._coefficients,
-                                          self._angular_coefficients, g, self.z_m, z, scale, lo, hi, self._spacing,
-                                          self.newton_iterations, self.tolerance_m)
-            residual = p - scale * _model_at(self._coefficients, self._angular_coefficients, g, self.z_m, z)[0]
-            if self._bin_variance is not None:
-                misfit_w = np.where(use, 1.0 / (shot + self._bin_variance[self.knot_index(z)]), 0.0)
-        chi2 = float(residual * misfit_w @ residual / max(n - 2, 1))
+        ok, z, scale, sigma_z, chi2 = _match(
+            np.ascontiguousarray(profile_e, dtype=float), np.ascontiguousarray(counts, dtype=float), self._bins, self._knots,
+            self._knots_squared, self.z_m, self._coefficients, self._angular_coefficients, self._frame_angular(angular),
+            self._bin_variance_or_empty, bool(weight_spread and self._bin_variance is not None), float(extra_variance_e2), lo, hi,
+            self._spacing, self.newton_iterations, self.tolerance_m, float(robust_k) if robust_k else 0.0,
+            ROBUST_PASSES if robust_k else 0)
+        if not ok:
+            return ZMatch(float("nan"), float("nan"), float("inf"), False)
         # A z within EDGE_SIGMAS standard deviations of the range's end cannot be told from one just beyond it (whose
         # match can end there, inside by a nm): out of range too.
         edge = max(1e-3 * self._spacing, EDGE_SIGMAS * sigma_z if np.isfinite(sigma_z) else 0.0)
@@ -358,6 +322,78 @@ def read_metadata(path) -> dict:
     """The metadata saved with a z model ({} when there is none)."""
     with np.load(Path(path), allow_pickle=False) as data:
         return json.loads(str(data["metadata_json"])) if "metadata_json" in data.files else {}
+
+
+@njit(cache=True, nogil=True)
+def _nearest_knot(knots_z, z):
+    """Index of the knot nearest to z (the range's ends beyond it; a tie goes to the lower knot)."""
+    k = np.searchsorted(knots_z, z)  # the first knot >= z
+    if k <= 0:
+        return 0
+    if k >= knots_z.size:
+        return knots_z.size - 1
+    return k if knots_z[k] - z < z - knots_z[k - 1] else k - 1
+
+
+@njit(cache=True, nogil=True)
+def _match(profile_e, counts, bins, knots, knots_squared, knots_z, coefficients, angular_coefficients, g, bin_variance,
+           weight_spread, extra_variance_e2, lo, hi, spacing, iterations, tolerance_m, robust_k, robust_passes):
+    """ZModel.match of one radius vector, compiled: (ok, z, A, sigma_z, chi2); ok False with fewer than 8 usable bins.
+
+    On the V valid bins (bins): p_b, n_b the frame's values and pixel counts; bins with n_b <= 0.5 get weight 0.
+    w_b = 1 / var_b, var_b = (max(p_b, 0) + sigma^2) / max(n_b, 0.5) the variance of the bin's mean (shot plus
+    extra_variance_e2). Grid search over the knots k: cost_k = sum w p^2 - (sum w p S_k)^2 / sum w S_k^2 (A in closed
+    form: A_k = sum w p S_k / sum w S_k^2), the minimum refined by the vertex of the parabola through its neighbours;
+    with weight_spread, bins whose calibrated spread s_b at that knot exceeds SPREAD_WEIGHT_RATIO var_b get
+    w_b = 1 / (var_b + s_b). Then Gauss-Newton (_newton_z), and up to robust_passes Huber passes: bins whose residual
+    exceeds robust_k stds (|r_b| sqrt(w_b)) are down-weighted by robust_k / (|r_b| sqrt(w_b)) and the fit repeated.
+    chi2 = sum_b r_b^2 / (var_b + s_b(z)) / max(n - 2, 1), s the spread at the knot nearest to z (0 without
+    bin_variance, an empty array), n the usable bins. The same operations in the same order as the numpy code it
+    replaced (dot products and the matrix-vector products through BLAS, as numpy's), so the same result."""
+    v = bins.size
+    p = np.empty(v)
+    n_b = np.empty(v)
+    for i in range(v):
+        p[i] = profile_e[bins[i]]
+        n_b[i] = counts[bins[i]]
+    use = n_b > 0.5
+    n = np.count_nonzero(use)
+    if n < 8:
+        return False, np.nan, np.nan, np.nan, np.inf
+    shot = (np.maximum(p, 0.0) + extra_variance_e2) / np.maximum(n_b, 0.5)
+    w = np.where(use, 1.0 / shot, 0.0)
+    wp = w * p
+    num = np.dot(knots, wp)
+    den = np.dot(knots_squared, w)
+    cost = np.dot(wp, p) - num * num / den
+    k = np.argmin(cost)
+    z, scale = knots_z[k], num[k] / den[k]
+    if weight_spread:
+        spread = bin_variance[k]
+        w = np.where(use, 1.0 / np.where(spread > SPREAD_WEIGHT_RATIO * shot, shot + spread, shot), 0.0)
+    if 0 < k < cost.size - 1:  # the vertex of the parabola through the three knots about the best: Newton starts nm away
+        left, right = cost[k - 1] - cost[k], cost[k + 1] - cost[k]
+        if left + right > 0:
+            z += 0.5 * (left - right) / (left + right) * (0.5 * (knots_z[k + 1] - knots_z[k - 1]))
+    z, scale, sigma_z = _newton_z(p, w, coefficients, angular_coefficients, g, knots_z, z, scale, lo, hi, spacing, iterations,
+                                  tolerance_m)
+    residual = p - scale * _model_at(coefficients, angular_coefficients, g, knots_z, z)[0]
+    # misfit against the shot noise plus the spread the calibration measured at this z
+    has_spread = bin_variance.shape[0] > 0
+    misfit_w = np.where(use, 1.0 / (shot + bin_variance[_nearest_knot(knots_z, z)]), 0.0) if has_spread else w
+    for _ in range(robust_passes):
+        # Huber: a bin whose residual exceeds robust_k stds of its shot noise counts as if it were robust_k stds off
+        # (refit from this z; docs/tracking.md "Robust z match")
+        deviation = np.abs(residual) * np.sqrt(w)
+        if not np.any(deviation > robust_k):
+            break
+        z, scale, sigma_z = _newton_z(p, w * np.minimum(1.0, robust_k / np.maximum(deviation, 1e-300)), coefficients,
+                                      angular_coefficients, g, knots_z, z, scale, lo, hi, spacing, iterations, tolerance_m)
+        residual = p - scale * _model_at(coefficients, angular_coefficients, g, knots_z, z)[0]
+        if has_spread:
+            misfit_w = np.where(use, 1.0 / (shot + bin_variance[_nearest_knot(knots_z, z)]), 0.0)
+    chi2 = np.dot(residual * misfit_w, residual) / max(n - 2, 1)
+    return True, z, scale, sigma_z, chi2
 
 
 @njit(cache=True, nogil=True)
