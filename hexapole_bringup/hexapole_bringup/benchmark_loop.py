@@ -129,22 +129,14 @@ def camera_graph(z_model: str | None, pipeline: str = "after") -> dict:
     return {"overrides": overrides, "with_tracker": True}
 
 
-SEPARATE, COMBINED = "separate", "combined"
-CONTROL_PROCESSES = {SEPARATE: "as two processes", COMBINED: "as two nodes of one process"}
-"""--control-process: the controller and the coil output as their own processes, or as two nodes of one
-(Graph(combine_control_output=True), hexapole_control.control_and_output_process)."""
-
-
 def bench_lockstep(frames: int, work: Path, z_model: str | None = None, renderer: str = "table", executor: str | None = None,
-                   pipeline: str = "after", control_process: str = SEPARATE) -> str:
+                   pipeline: str = "after") -> str:
     overrides = {"max_ticks": frames, "min_position_subscribers": 3, **({"camera_renderer": renderer} if z_model else {})}
     params = write_params(work / "lockstep.yaml", overrides)
-    log_dir = work / (f"lockstep-camera-{renderer}-{executor or 'default'}-{pipeline}-{control_process}-logs" if z_model
-                      else f"lockstep-{executor or 'default'}-{control_process}-logs")
+    log_dir = work / (f"lockstep-camera-{renderer}-{executor or 'default'}-{pipeline}-logs" if z_model else f"lockstep-{executor or 'default'}-logs")
     probe = TopicCollector("benchmark_lockstep_probe")
     positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
-    graph = Graph(params, log_dir, time_mode="lockstep", executor=executor, combine_control_output=control_process == COMBINED,
-                  **camera_graph(z_model, pipeline))
+    graph = Graph(params, log_dir, time_mode="lockstep", executor=executor, **camera_graph(z_model, pipeline))
     started = time.time()
     graph.start()
     sim_log = graph.nodes[SIMULATOR].log_path
@@ -178,7 +170,7 @@ def bench_lockstep(frames: int, work: Path, z_model: str | None = None, renderer
     row = [f"{got} of {frames}", f"{first - started:.2f}", f"{last - first:.3f}", f"{rate:,.0f}", f"{rate * 0.005:.2f}",
            f"{match.group(2)} (of {match.group(1)} ticks)"]
     what = (f"through images, {renderer} renderer, pipeline {pipeline}: simulator camera, tracker, controller, coil output" if z_model
-            else "simulator, controller, coil output") + f"; controller and output {CONTROL_PROCESSES[control_process]}"
+            else "3 node processes")
     return "\n".join([
         f"#### 2. Lock-step graph ({what} + probe; executor {executor or 'default (events)'}; config/graph.yaml, max_ticks = {frames}; "
         f"load average at end {' / '.join(f'{x:.2f}' for x in os.getloadavg())})",
@@ -198,16 +190,14 @@ def bench_lockstep(frames: int, work: Path, z_model: str | None = None, renderer
 PROFILE_COLUMNS = ("executor", "rcl wait", "take", "publish", "node's own Python (callbacks, messages)")
 
 
-def bench_profile(frames: int, work: Path, z_model: str | None = None, executor: str | None = None, pipeline: str = "after",
-                  control_process: str = SEPARATE) -> str:
+def bench_profile(frames: int, work: Path, z_model: str | None = None, executor: str | None = None, pipeline: str = "after") -> str:
     """The lock-step graph with every node run under hexapole_bringup.loop_profile: CPU ms per frame of each node in its
     executor, DDS calls, own Python and pure core, and the rest (threads and code not wrapped: DDS's own threads, the
     simulator's loop thread outside its calls, garbage collection) from the process's CPU time."""
     overrides = {"max_ticks": frames, "min_position_subscribers": 3}
-    label = f"{f'camera-{pipeline}' if z_model else 'position'}-{executor or 'default'}-{control_process}"
+    label = f"{f'camera-{pipeline}' if z_model else 'position'}-{executor or 'default'}"
     params = write_params(work / f"profile-{label}.yaml", overrides)
-    graph = Graph(params, work / f"profile-{label}-logs", time_mode="lockstep", executor=executor,
-                  combine_control_output=control_process == COMBINED, **camera_graph(z_model, pipeline))
+    graph = Graph(params, work / f"profile-{label}-logs", time_mode="lockstep", executor=executor, **camera_graph(z_model, pipeline))
     accounts = {}
     for name, node in graph.nodes.items():
         accounts[name] = work / f"profile-{label}-{name}.json"
@@ -240,8 +230,7 @@ def bench_profile(frames: int, work: Path, z_model: str | None = None, executor:
     rows.append(["sum", *(f"{v:.2f}" for v in sums[:-2]), f"{sums[-2]:.2f}", f"{sums[-1]:.2f}"])
     rate = (frames_last - frames_first) / max(wall_last - wall_first, 1e-9)
     return "\n".join([
-        f"#### 2b. Where a lock-step frame's CPU time goes ({f'through images, pipeline {pipeline}' if z_model else 'position backend'}; "
-        f"controller and output {CONTROL_PROCESSES[control_process]}; executor "
+        f"#### 2b. Where a lock-step frame's CPU time goes ({f'through images, pipeline {pipeline}' if z_model else 'position backend'}; executor "
         f"{executor or 'default (events)'}; {frames} frames, {rate:,.0f} frames/s under the profiler; load average at end "
         f"{' / '.join(f'{x:.2f}' for x in os.getloadavg())})",
         "",
@@ -667,9 +656,6 @@ def main(argv=None) -> int:
     parser.add_argument("--pipeline", default="after", help="with --camera, lock-step and profile: 'before' (each image rendered "
                         "at its own tick, the tracker reading /clock: the graph before the pipelined frame) and/or 'after' (the "
                         "defaults), comma-separated, run in this order within each renderer and executor (default after)")
-    parser.add_argument("--control-process", default=SEPARATE, help=f"lock-step and profile: '{SEPARATE}' (the controller and the "
-                        f"coil output as two processes, the default) and/or '{COMBINED}' (two nodes of one process, "
-                        "Graph(combine_control_output=True)), comma-separated, run in this order within each pipeline")
     parser.add_argument("--load", type=int, default=0, metavar="N",
                         help="run N CPU-bound busy processes (normal priority) beside the graph for every measurement (default 0)")
     parser.add_argument("--delay-models", default="fixed", help="real time and soak: the controller's delay_model(s), comma-separated, "
@@ -696,9 +682,6 @@ def main(argv=None) -> int:
     if not set(pipelines) <= set(PIPELINES):
         parser.error(f"--pipeline: {args.pipeline!r}: use {' and/or '.join(PIPELINES)}, comma-separated")
     pipelines = pipelines if args.camera else ["after"]
-    control_processes = args.control_process.split(",")
-    if not set(control_processes) <= set(CONTROL_PROCESSES):
-        parser.error(f"--control-process: {args.control_process!r}: use {' and/or '.join(CONTROL_PROCESSES)}, comma-separated")
     steps = args.steps or (300 if args.quick else 2000)
     seconds = args.realtime_seconds or (5.0 if args.quick else 60.0)
     which = ["soak"] if args.soak else (args.only or ["offline", "lockstep", "realtime"])
@@ -734,14 +717,11 @@ def main(argv=None) -> int:
                     for renderer in (args.renderers.split(",") if args.camera else ("table",)):  # through images: before and after issue 10
                         for executor in executors:
                             for pipeline in pipelines:
-                                for control_process in control_processes:
-                                    print("\n" + bench_lockstep(steps, work, args.camera, renderer, executor, pipeline, control_process),
-                                          flush=True)
+                                print("\n" + bench_lockstep(steps, work, args.camera, renderer, executor, pipeline), flush=True)
                 if "profile" in which:
                     for executor in executors:
                         for pipeline in pipelines:
-                            for control_process in control_processes:
-                                print("\n" + bench_profile(steps, work, args.camera, executor, pipeline, control_process), flush=True)
+                            print("\n" + bench_profile(steps, work, args.camera, executor, pipeline), flush=True)
                 if "realtime" in which:
                     for rate in args.rate or [200.0]:
                         for delay_model in delay_models:

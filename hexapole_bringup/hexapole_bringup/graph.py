@@ -53,9 +53,6 @@ CAMERA = "hexapole_camera"
 CAMERA_MODULE = "hexapole_camera.camera_node"
 """A real image source (camera or file) instead of the simulator: name it in `nodes`, e.g. (CAMERA, CONTROLLER, COIL_OUTPUT)
 with with_tracker=True, its parameters (backend, path, ...) in the params file or overrides."""
-CONTROL_AND_OUTPUT = f"{CONTROLLER}+{COIL_OUTPUT}"
-CONTROL_AND_OUTPUT_MODULE = "hexapole_control.control_and_output_process"
-"""Graph(combine_control_output=True): the controller and the coil output as two nodes of one process (opt-in)."""
 OWN_TIME_NODES = (SIMULATOR, TRACKER)
 """No use_sim_time in lock-step: the simulator owns /clock; the tracker copies each image's stamp to its position and
 runs its timers on the steady clock, so /clock would only cost it one more event per frame."""
@@ -109,14 +106,11 @@ class Graph:
     comes from the tracker's z_model_file parameter (params file or overrides).
     realtime: hexapole_common.realtime_scheduling.RealtimeOptions for every node (a node the system refuses
     them exits with the reason, exit code 3); executor: 'events' or 'single' (node_runner.make_executor; None: its default, events).
-    combine_control_output (opt-in, for speed): the controller and the coil output as two nodes of one process
-    (hexapole_control.control_and_output_process), named CONTROL_AND_OUTPUT in `nodes`; their -p values go to both, so
-    they must not differ (ValueError).
     """
 
     def __init__(self, params_file: str | Path, log_dir: str | Path, time_mode: str = "lockstep",
                  overrides: dict[str, dict[str, str]] | None = None, nodes=tuple(NODE_MODULES), with_tracker: bool = False,
-                 realtime=None, executor: str | None = None, combine_control_output: bool = False) -> None:
+                 realtime=None, executor: str | None = None) -> None:
         self.params_file = Path(params_file).resolve()
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -124,7 +118,6 @@ class Graph:
         self.nodes: dict[str, NodeProcess] = {}
         modules = {**NODE_MODULES, CAMERA: CAMERA_MODULE, **({TRACKER: TRACKER_MODULE} if with_tracker else {})}
         nodes = tuple(nodes) + ((TRACKER,) if with_tracker and TRACKER not in nodes else ())
-        extras: dict[str, dict] = {}  # -p values of each node, in start order
         for name in nodes:
             extra = {"use_sim_time": "true" if (time_mode == "lockstep" and name not in OWN_TIME_NODES) else "false"}
             if name == SIMULATOR:
@@ -138,18 +131,6 @@ class Graph:
                 z_model_file = z_model_file or _file_parameter(self.params_file, TRACKER, "z_model_file")
                 extra.update(measurable_setpoint_limits(z_model_file, self._camera_sensor((overrides or {}).get(SIMULATOR, {}))))
             extra.update((overrides or {}).get(name, {}))
-            extras[name] = extra
-        if combine_control_output:
-            if CONTROLLER not in extras or COIL_OUTPUT not in extras:
-                raise ValueError("combine_control_output needs both the controller and the coil output in the graph")
-            controller, output = extras[CONTROLLER], extras[COIL_OUTPUT]
-            differing = sorted(k for k in set(controller) & set(output) if controller[k] != output[k])
-            if differing:
-                raise ValueError(f"combine_control_output: -p values for both nodes differ: {differing}")
-            extras = {(CONTROL_AND_OUTPUT if n == CONTROLLER else n): ({**controller, **output} if n == CONTROLLER else e)
-                      for n, e in extras.items() if n != COIL_OUTPUT}  # in the controller's place in the start order
-            modules[CONTROL_AND_OUTPUT] = CONTROL_AND_OUTPUT_MODULE
-        for name, extra in extras.items():
             command = [sys.executable, "-m", modules[name], "--ros-args", "--params-file", str(self.params_file)]
             for key, value in extra.items():
                 command += ["-p", f"{key}:={value}"]

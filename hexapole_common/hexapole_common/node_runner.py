@@ -68,12 +68,6 @@ def make_executor():
 
 
 def run_node(node_class, args=None) -> None:
-    run_nodes((node_class,), args)
-
-
-def run_nodes(node_classes, args=None) -> None:
-    """Build the nodes in this order and spin them in one executor (one process); on shutdown each node's stop(reason)
-    runs in the same order (the controller's commands end before the coil output's final zero-current message)."""
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stopping = threading.Event()
     reason = ["shutdown"]
@@ -83,38 +77,35 @@ def run_nodes(node_classes, args=None) -> None:
         stopping.set()
 
     previous_handlers = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    nodes, executor = [], None
+    node = executor = None
     try:
-        for node_class in node_classes:
-            try:
-                nodes.append(node_class())
-            except ValueError as error:  # a refused configuration at start-up: say why and exit non-zero
-                print(f"{node_class.__name__}: {error}", file=sys.stderr)
-                sys.exit(2)
+        try:
+            node = node_class()
+        except ValueError as error:  # a refused configuration at start-up: say why and exit non-zero
+            print(f"{node_class.__name__}: {error}", file=sys.stderr)
+            sys.exit(2)
         options = RealtimeOptions.from_env(os.environ.get(ENV_VARIABLE))
         if options.any:
             try:
                 for line in apply(options):
-                    nodes[0].get_logger().info(f"real time: {line}")
+                    node.get_logger().info(f"real time: {line}")
             except SchedulingRefused as error:
-                print(f"{nodes[0].__class__.__name__}: {error}", file=sys.stderr, flush=True)
+                print(f"{node_class.__name__}: {error}", file=sys.stderr, flush=True)
                 sys.exit(3)
         executor = make_executor()
-        for node in nodes:
-            executor.add_node(node)
+        executor.add_node(node)
         while not stopping.is_set() and rclpy.ok():
             executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)  # an error raised in a callback is a bug: it propagates
             collect_between_ticks(options)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        for node in nodes:
+        if node is not None:
             stop = getattr(node, "stop", None)
             if stop:
                 stop(reason[0]) if inspect.signature(stop).parameters else stop()
-        if executor is not None:
-            executor.shutdown()  # the EventsExecutor lets go of the nodes' entities before they are destroyed
-        for node in nodes:
+            if executor is not None:
+                executor.shutdown()  # the EventsExecutor lets go of the node's entities before they are destroyed
             node.destroy_node()
         rclpy.try_shutdown()
         for sig, handler in previous_handlers.items():

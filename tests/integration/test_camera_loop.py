@@ -71,8 +71,7 @@ def test_rendering_ahead_publishes_the_same_messages(probe, params_file, tmp_pat
     """The simulator renders frame k + 1 - d during tick k, once the tracker has answered frame k - d (camera_render_ahead,
     the default): a seeded lock-step run through images must publish the same images, ROIs, positions and applied
     currents, message for message, as one that renders every frame at its own tick. The ROI follows the bead by whole
-    pixels as it diffuses, so a frame rendered before the tracker's answer had placed its ROI would differ. The same again
-    with the controller and the coil output as two nodes of one process (Graph's opt-in combine_control_output)."""
+    pixels as it diffuses, so a frame rendered before the tracker's answer had placed its ROI would differ."""
     from sensor_msgs.msg import CameraInfo, Image
 
     from hexapole_common.ros_conventions import TOPIC_CAMERA_INFO, TOPIC_IMAGE
@@ -83,7 +82,7 @@ def test_rendering_ahead_publishes_the_same_messages(probe, params_file, tmp_pat
     infos = probe.collect(CameraInfo, TOPIC_CAMERA_INFO, CONTROL_QOS)
     positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
     applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
-    for ahead, combined in ((True, False), (False, False), (True, True)):
+    for ahead in (True, False):
         path = params_file({SIMULATOR: {"seed": 13, "max_ticks": frames, "camera_render_ahead": ahead, "min_position_subscribers": 3,
                                         "min_image_subscribers": 2, "min_applied_subscribers": 2},
                             TRACKER: {"z_model_file": str(z_model_file), "min_position_subscribers": 3}})
@@ -95,19 +94,18 @@ def test_rendering_ahead_publishes_the_same_messages(probe, params_file, tmp_pat
             return len(images) >= frames and len(infos) >= frames and len(positions) >= frames and \
                 all(stamp_key(m.header.stamp) in answered for m in positions[:frames])
 
-        with Graph(path, tmp_path / f"logs-ahead-{ahead}-combined-{combined}", with_tracker=True, combine_control_output=combined):
+        with Graph(path, tmp_path / f"logs-ahead-{ahead}", with_tracker=True):
             probe.wait_for(complete, 180, f"{frames} frames, their positions and answers")
             time.sleep(0.2)  # nothing more may come: max_ticks
         assert len(images) == len(infos) == len(positions) == frames
         answers = {stamp_key(m.measurement_stamp): list(m.currents_a) for m in list(applied)}
-        runs[ahead, combined] = [(stamp_key(i.header.stamp), bytes(i.data), (c.roi.x_offset, c.roi.y_offset, c.roi.width, c.roi.height),
+        runs[ahead] = [(stamp_key(i.header.stamp), bytes(i.data), (c.roi.x_offset, c.roi.y_offset, c.roi.width, c.roi.height),
                         stamp_key(p.header.stamp), p.status, point_to_array(p.position).tolist(), answers[stamp_key(p.header.stamp)])
                        for i, c, p in zip(images[:frames], infos[:frames], positions[:frames])]
-    ahead, own_tick, one_process = runs[True, False], runs[False, False], runs[True, True]
+    ahead, own_tick = runs[True], runs[False]
     assert len({frame[2] for frame in ahead}) >= 3  # the ROI moved: the test can see a ROI placed too early
     assert all(frame[0] == frame[3] for frame in ahead)  # images, infos and positions in frame order
     assert ahead == own_tick
-    assert one_process == ahead
 
 
 def test_replayed_images_reproduce_the_recorded_positions(probe, params_file, tmp_path, z_model_file):
