@@ -109,6 +109,19 @@ def test_video_through_the_camera_node_gives_the_positions_of_the_direct_frames(
         info_publisher = probe.node.create_publisher(CameraInfo, TOPIC_CAMERA_INFO, IMAGE_QOS)
         probe.wait_for(lambda: publisher.get_subscription_count() >= 2 and info_publisher.get_subscription_count() >= 2, 30,
                        "the tracker subscribing to the test publishers")
+        # A writer that sees the reader may still be unseen by it: a best-effort CameraInfo sent then is dropped, and its
+        # image is LOST by design (never tracked without its ROI; it would not be sent again, being seen). So a warm-up
+        # pair, stamped outside the frames' stamps, goes first until the tracker answers it TRACKING: both writers reach it.
+        warm_up_s = DIRECT_START_S - 10.0
+        warm_up = time_to_msg(warm_up_s)
+
+        def warmed_up() -> bool:
+            info_publisher.publish(camera_info_message(FULL_PX, PIXEL_M, warm_up, "hexapole_camera", Roi(x, y, width, height)))
+            publisher.publish(image_message(crops[0], "mono16", warm_up, "hexapole_camera"))
+            time.sleep(0.1)
+            return any(abs(msg_to_time(m.header.stamp) - warm_up_s) < 1e-9 and m.status == BeadPosition.STATUS_TRACKING for m in list(positions))
+
+        probe.wait_for(warmed_up, 30, "the tracker answering a warm-up image from the test publishers")
         for _ in range(5):
             seen = by_frame(positions, DIRECT_START_S)
             for i in (i for i in range(FRAMES) if i not in seen):
