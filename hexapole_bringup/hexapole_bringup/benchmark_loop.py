@@ -366,8 +366,8 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
             t_rx, t_stamp = answers[key]
             rx_latency.append(t_rx - t)
             stamp_latency.append(t_stamp - t)
-            late += (t_rx - t) > ts
             if (t_rx - t) > ts:
+                late += 1
                 late_times.append(t)
         # The simulator's deadline: frame n goes out at tick n + d and must be answered by tick n + d + 1. Through
         # images frame_index counts the tracker's images, so the tick is estimated from the stamp (d + 1 periods later).

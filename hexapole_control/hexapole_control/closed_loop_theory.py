@@ -86,10 +86,6 @@ class LoopModel:
         return spectral_radius(self.law, self.gain_n_per_m, self.delay_steps, self.sample_time_s, self.drag_n_s_per_m, self.exposure_time_s,
                                self.observer_gain) < 1.0
 
-    def controller(self):
-        """The project's controller object this model describes."""
-        return make_controller(self.law, self.gain_n_per_m, self.delay_steps, self.observer_time_constant_s, self.drag_n_s_per_m, self.sample_time_s)
-
 
 def impulse_responses(model: LoopModel, n_lags: int) -> tuple[np.ndarray, np.ndarray]:
     """Responses (n_lags, 6) of the measured m(k) and the true x(k) to a unit impulse in each channel at k = 0.
