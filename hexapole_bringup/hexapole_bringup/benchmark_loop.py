@@ -22,7 +22,7 @@ import numpy as np
 import rclpy
 from scipy.linalg import solve_discrete_lyapunov
 from geometry_msgs.msg import PointStamped
-from hexapole_msgs.msg import BeadPosition, CoilCurrents
+from hexapole_msgs.msg import BeadPosition, CoilCurrents, ControllerStatus
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -31,7 +31,7 @@ from rclpy.node import Node
 from hexapole_common import realtime_scheduling
 from hexapole_common.parameters_file import node_parameters, write_with_overrides
 from hexapole_common.ros_conventions import (
-    CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_TRUE_POSITION, msg_to_ns, msg_to_time, point_to_array, stamp_key,
+    CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_TRUE_POSITION, msg_to_ns, msg_to_time, point_to_array, stamp_key,
 )
 from hexapole_control import controller_parameters
 from hexapole_control.controllers import DELAY_MODELS
@@ -316,6 +316,8 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
     probe = TopicCollector("benchmark_realtime_probe")
     positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
     applied = probe.collect(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
+    probe.collect(CoilCurrents, TOPIC_COMMAND, CONTROL_QOS)  # the controller's answers: which hop a late answer lost its time in
+    probe.collect(ControllerStatus, TOPIC_CONTROLLER_STATUS, CONTROL_QOS)  # and how long the controller's callback took
     truth = probe.collect(PointStamped, TOPIC_TRUE_POSITION, CONTROL_QOS)
     graph = Graph(params, work / f"realtime-{'camera-' if z_model else ''}logs-{sample_time_s * 1e3:g}ms-{label}-{executor or 'default'}", time_mode="realtime",
                   realtime=realtime, executor=executor, **camera_graph(z_model))
@@ -345,9 +347,10 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
         graph.stop()
         probe.close()
         steal.stop()
-    positions, applied, truth = (probe.received(topic) for topic in (TOPIC_BEAD_POSITION, TOPIC_APPLIED, TOPIC_TRUE_POSITION))
+    positions, applied, commands, status, truth = (probe.received(topic) for topic in (
+        TOPIC_BEAD_POSITION, TOPIC_APPLIED, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_TRUE_POSITION))
     raw_path = graph.log_dir.with_suffix(".npz")
-    save_raw(raw_path, positions, applied, truth, window_start, window_end, ts, delay, params, delay_model, law_history)
+    save_raw(raw_path, positions, applied, truth, window_start, window_end, ts, delay, params, delay_model, law_history, commands, status)
 
     frames = [(t, m) for t, m in positions if window_start <= t < window_end]
     answers = {}
@@ -398,6 +401,7 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
          f"{sim_missed} of {sim_known} ({sim_missed / max(sim_known, 1):.1%})"],
         ["safe-state messages of the coil output in the window (watchdog)", safe_events],
         *steal_rows(steal, window_start, window_end, late_times, realtime),
+        *hop_rows(load_raw(raw_path)),
         ["bead position std x / y / z over the window (nm)", " / ".join(f"{v:.0f}" for v in measured.std(axis=0)) if n else "-"],
         *analysed_at_normal_priority(lambda: delay_rows(load_raw(raw_path), params, delay_model, law_history)),
     ]
@@ -436,10 +440,12 @@ def steal_rows(steal: hypervisor_steal.StealSampler, window_start: float, window
 
 
 def save_raw(path: Path, positions, applied, truth, window_start: float, window_end: float, ts: float, delay: int, params: Path,
-             delay_model: str, law_history: str) -> None:
+             delay_model: str, law_history: str, commands=(), status=()) -> None:
     """The probe's messages of a real-time run as arrays (stamps in integer ns, receipts in s of time.time()), so a run's
     tables can be recomputed: frames (receipt, stamp, frame index, position), applied currents (receipt, stamp,
-    measurement stamp, safe state), truth (receipt, stamp, position)."""
+    measurement stamp, safe state), truth (receipt, stamp, position), and the controller's commands (receipt, stamp:
+    the controller's clock when it took the frame, measurement stamp), which tell the hop a late answer lost its time in,
+    and the controller's status (stamp, seconds its callback took)."""
     np.savez_compressed(
         path, window_s=np.array([window_start, window_end]), sample_time_s=ts, delay_steps=delay, params_file=str(Path(params).resolve()),
         delay_model=delay_model, law_history=law_history,
@@ -451,7 +457,11 @@ def save_raw(path: Path, positions, applied, truth, window_start: float, window_
         applied_safe_state=np.array([bool(m.safe_state) for _, m in applied]),
         applied_currents_a=np.array([list(m.currents_a) for _, m in applied]).reshape(-1, 6),
         truth_receipt_s=np.array([t for t, _ in truth]), truth_stamp_ns=np.array([msg_to_ns(m.header.stamp) for _, m in truth], dtype=np.int64),
-        truth_position_m=np.array([point_to_array(m.point) for _, m in truth]).reshape(-1, 3))
+        truth_position_m=np.array([point_to_array(m.point) for _, m in truth]).reshape(-1, 3),
+        command_receipt_s=np.array([t for t, _ in commands]), command_stamp_ns=np.array([msg_to_ns(m.header.stamp) for _, m in commands], dtype=np.int64),
+        command_measurement_stamp_ns=np.array([msg_to_ns(m.measurement_stamp) for _, m in commands], dtype=np.int64),
+        status_stamp_ns=np.array([msg_to_ns(m.header.stamp) for _, m in status], dtype=np.int64),
+        status_compute_time_s=np.array([m.compute_time_s for _, m in status]))
 
 
 def analysed_at_normal_priority(compute):
@@ -530,6 +540,43 @@ def delay_rows(raw: dict, params: Path, delay_model: str, law_history: str) -> l
     ]
 
 
+def hop_rows(raw: dict) -> list[list]:
+    """Where the answers' time went, per hop, from the stamps of a saved run (save_raw): from a frame's tick (its
+    exposure stamp + d t_s, when the simulator publishes it) to the controller's command stamp (its clock when it took
+    the frame), and from there to the coil output's applied stamp; for all frames of the window and for the late ones
+    (no answer, or one stamped at or after the next tick). A late hop says which process fell behind; both late
+    together with the simulator's ticks on time, that the CPU they share was short."""
+    if "command_stamp_ns" not in raw:  # runs saved before the commands were
+        return []
+    ts_ns, delay = round(raw["sample_time_s"] * 1e9), int(raw["delay_steps"])
+    window_start, window_end = raw["window_s"]
+    inside = (raw["frame_receipt_s"] >= window_start) & (raw["frame_receipt_s"] < window_end)
+    stamps = raw["frame_stamp_ns"][inside]
+    if stamps.size == 0:
+        return []
+
+    def first_by_measurement(measured, stamp):  # the first answer to each frame, as the probe received them
+        keys, first = np.unique(measured, return_index=True)
+        return dict(zip(keys.tolist(), stamp[first].tolist()))
+
+    commanded = first_by_measurement(raw["command_measurement_stamp_ns"], raw["command_stamp_ns"])
+    applied = first_by_measurement(raw["applied_measurement_stamp_ns"], raw["applied_stamp_ns"])
+    tick = stamps + delay * ts_ns
+    to_controller = np.array([commanded.get(int(s), np.nan) for s in stamps]) - tick
+    to_output = np.array([applied.get(int(s), np.nan) for s in stamps]) - tick - to_controller
+    answer = np.array([applied.get(int(s), np.nan) for s in stamps]) - tick
+    late = ~(answer < ts_ns)  # unanswered (nan) or at or after the next tick
+
+    def spread(values) -> str:
+        values = values[np.isfinite(values)] * 1e-6
+        return " / ".join(f"{v:.2f}" for v in np.percentile(values, [50, 99])) if values.size else "-"
+
+    return [["hops: tick -> controller took the frame; controller -> coil output applied, p50 / p99 (ms), all frames",
+             f"{spread(to_controller)}; {spread(to_output)}"],
+            [f"... the {int(late.sum())} late frames ({int(np.sum(~np.isfinite(to_controller[late])))} without a command)",
+             f"{spread(to_controller[late])}; {spread(to_output[late])}" if late.any() else "-"]]
+
+
 SPREAD_RUNS = 200
 
 
@@ -565,7 +612,7 @@ def analyse(paths: list[Path]) -> str:
         p_ctrl = node_parameters(params, CONTROLLER, controller_parameters.DEFAULTS)
         delay_model, law_history = raw.get("delay_model", p_ctrl["delay_model"]), raw.get("law_history", p_ctrl["law_history"])
         out.append("\n".join([f"#### {path.name} ({delay_model} law, history {law_history})", "",
-                              table(["quantity", "value"], delay_rows(raw, params, delay_model, law_history))]))
+                              table(["quantity", "value"], hop_rows(raw) + delay_rows(raw, params, delay_model, law_history))]))
     return "\n\n".join(out)
 
 

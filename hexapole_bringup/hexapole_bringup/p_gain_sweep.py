@@ -35,6 +35,7 @@ PAPER_GAINS_N_PER_M = tuple(g * 1e-6 for g in (0.32, 0.64, 0.96, 1.28, 1.44, 1.6
 PAPER_STD_NM = "curve, minimum 78 nm at 1.68 uN/m"
 BEYOND_BOUND_N_PER_M = tuple(g * 1e-6 for g in (2.8, 3.2, 3.6, 4.0))
 SETTLE_S = 0.5
+PSD_BLOCK = 256  # samples per block of the PSDs (Fig. 7) and of the force-gain fit
 LOST_FACTOR = 3.0  # trap lost: std above LOST_FACTOR x the theory's minimum, or saturated more than 5 % of the time
 
 
@@ -90,13 +91,15 @@ def analyse(runs, out: Path) -> Result:
         std = seg.deviation_m.std(axis=0)
         saturated = float(seg.saturated.mean())
         stable = gain < 0.98 * loop_bound(p_sim, p_ctrl)
-        if stable:
+        lost = std.mean() > LOST_FACTOR * theory_min or saturated > 0.05
+        if stable and not lost:  # a lost trap's std is not the stationary loop's (through images: a lost bead's frames are LOST)
             expect = expected_loop(p_sim, p_ctrl, "proportional", gain)
             se = expect.std_standard_error_m(n)
-            cal = calibrate(seg.deviation_m, gain, p_sim, p_ctrl) if n >= 4 * 256 else None
+            cal = calibrate(seg.deviation_m, gain, p_sim, p_ctrl) if n >= 4 * PSD_BLOCK else None
             table.append((gain, n, std, expect.measured_std_m, se, saturated, cal))
-            psds.append((gain, seg.deviation_m[:, 0], cal))
-        if lost_at is None and (std.mean() > LOST_FACTOR * theory_min or saturated > 0.05):
+            if n >= PSD_BLOCK:
+                psds.append((gain, seg.deviation_m[:, 0], cal))
+        if lost_at is None and lost:
             lost_at = gain
         result.notes.append(f"K_p = {gain * 1e6:.2f} uN/m: {n} frames, std {', '.join(f'{v * 1e9:.1f}' for v in std)} nm, "
                             f"saturated {saturated:.1%}")
@@ -150,7 +153,7 @@ def _figures(out: Path, psds, table, fine, curve, g_opt, theory_opt, p_sim) -> l
     fig7 = out / "fig07_p_gain_psd.png"
     fig, ax = plt.subplots(figsize=(7, 5))
     for i, (gain, x, cal) in enumerate(psds):
-        psd = blocked_psd(x, p_sim["sample_time_s"], 256, bins_per_decade=20)
+        psd = blocked_psd(x, p_sim["sample_time_s"], PSD_BLOCK, bins_per_decade=20)
         colour = plt.cm.viridis(i / max(1, len(psds) - 1))
         ax.loglog(psd.frequency_hz, psd.psd_m2_per_hz, ".", color=colour, markersize=3)
         f = psd.frequency_hz
