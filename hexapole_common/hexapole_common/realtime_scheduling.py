@@ -1,6 +1,6 @@
 """Real-time scheduling of a loop process: SCHED_FIFO, locked memory, CPU affinity, the garbage collector out of the tick.
 
-Pure (no rclpy). The launcher (graph.py, `scripts/run-graph --fifo-priority 80 --lock-memory --cpus 1 --freeze-gc`)
+Pure (no rclpy). The launcher (graph.py, `scripts/run-graph --fifo-priority 80 --lock-memory --freeze-gc`)
 passes the options to each loop node through the environment variable HEXAPOLE_REALTIME (`RealtimeOptions.to_env`);
 node_runner applies them in the node's own process after the node is built (memory locks do not survive exec):
 
