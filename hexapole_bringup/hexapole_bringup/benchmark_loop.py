@@ -44,7 +44,7 @@ from hexapole_control.closed_loop_theory import (
 from hexapole_sim import simulator_parameters
 from hexapole_sim.closed_loop import run_offline_loop
 from hexapole_sim.loop_theory import expected_loop, loop_model
-from hexapole_bringup import hypervisor_steal, loop_profile, realtime_modes
+from hexapole_bringup import hypervisor_steal, loop_profile, machine_stops, realtime_modes
 from hexapole_bringup.benchmark_common import print_header, table, work_directory
 from hexapole_bringup.topic_collector import TopicCollector
 from hexapole_bringup.graph import (
@@ -324,6 +324,7 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
     guarded = realtime is not None and bool(realtime.fifo_priority)
     guard = RunawayGuard(graph, realtime.fifo_priority, 150 + warmup_s + seconds) if guarded else nullcontext()
     steal = hypervisor_steal.StealSampler().start()  # the host's share of each CPU (a VM's late frames may be its)
+    stops = machine_stops.MachineStopProbe().start() if guarded else None  # stops of the whole machine (SCHED_FIFO 99)
     graph.start()
     try:
         if guarded:  # only now: the nodes were forked at this process's normal policy (a node builds itself, then applies its own)
@@ -347,6 +348,8 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
         graph.stop()
         probe.close()
         steal.stop()
+        if stops is not None:
+            stops.stop()
     positions, applied, commands, status, truth = (probe.received(topic) for topic in (
         TOPIC_BEAD_POSITION, TOPIC_APPLIED, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_TRUE_POSITION))
     raw_path = graph.log_dir.with_suffix(".npz")
@@ -401,6 +404,7 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
          f"{sim_missed} of {sim_known} ({sim_missed / max(sim_known, 1):.1%})"],
         ["safe-state messages of the coil output in the window (watchdog)", safe_events],
         *steal_rows(steal, window_start, window_end, late_times, realtime),
+        *stop_rows(stops, window_start, window_end, late_times),
         *hop_rows(load_raw(raw_path)),
         ["bead position std x / y / z over the window (nm)", " / ".join(f"{v:.0f}" for v in measured.std(axis=0)) if n else "-"],
         *analysed_at_normal_priority(lambda: delay_rows(load_raw(raw_path), params, delay_model, law_history)),
@@ -437,6 +441,21 @@ def steal_rows(steal: hypervisor_steal.StealSampler, window_start: float, window
     return [["time the VM's host took (steal, /proc/stat; 10 ms resolution)", hypervisor_steal.summary(events, cpus, window_end - window_start, steal.period_s)],
             [f"late or unanswered frames within {STEAL_NEAR_S * 1e3:g} ms of a steal sample on cpu {', '.join(map(str, sorted(loop_cpus)))}",
              f"{near} of {len(late_times)}"]]
+
+
+def stop_rows(probe: machine_stops.MachineStopProbe | None, window_start: float, window_end: float, late_times: list[float]) -> list[list]:
+    """Rows: the stops of the whole machine in the window (a SCHED_FIFO 99 sleeper on every CPU woke late at once), and
+    how many late or unanswered frames lie near one; nothing without --fifo-priority (the sleepers need SCHED_FIFO)."""
+    if probe is None:
+        return []
+    label = f"stops of the whole machine (a SCHED_FIFO {probe.priority} sleeper on every CPU woke over {probe.gap_s * 1e3:g} ms late at once)"
+    if probe.refused:
+        return [[label, f"not measured: {probe.refused}"]]
+    inside = [stop for stop in machine_stops.machine_stops(probe.gaps, probe.cpus) if window_start <= stop.wall_time_s < window_end]
+    longest = max((stop.gap_s for stop in inside), default=0.0)
+    return [[label, f"{len(inside)}" + (f", longest {longest * 1e3:.1f} ms" if inside else "")],
+            [f"late or unanswered frames within {STEAL_NEAR_S * 1e3:g} ms of a machine stop",
+             f"{machine_stops.late_near(late_times, inside, STEAL_NEAR_S)} of {len(late_times)}"]]
 
 
 def save_raw(path: Path, positions, applied, truth, window_start: float, window_end: float, ts: float, delay: int, params: Path,
