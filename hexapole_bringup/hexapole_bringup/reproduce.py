@@ -47,7 +47,8 @@ def run_experiment(module, out: Path, options: SessionOptions, quick: bool, simu
             raise MissingRuns(f"no saved runs of {module.NAME} in {folder} (run scripts/reproduce-paper --out {out} first)")
         runs = [load_run(d) for d in saved]
         return module.analyse(runs, out), {"frames": sum(r.run.get("frames", 0) for r in runs),
-                                            "wall_s": sum(r.run.get("wall_s", 0.0) for r in runs), "re-analysed": True}
+                                            "wall_s": sum(r.run.get("wall_s", 0.0) for r in runs), "re-analysed": True,
+                                            "measurement": runs[0].run.get("measurement")}
     for plan in module.plans(quick):
         run_dir = folder / plan.name
         started = time.monotonic()
@@ -109,8 +110,11 @@ def main(argv=None) -> int:
         results[name] = (module.TITLE, result)
         _print_rows(result)
     total = time.monotonic() - started
+    recorded = {t.get("measurement") for t in timing.values() if t.get("re-analysed")} - {None}  # --from: as the runs were made
+    camera = "camera" in recorded if recorded else bool(args.camera)
     header = [f"Mode: {'quick' if args.quick else 'full'}, {args.time_mode}, measurement "
-              f"{'camera images + tracker' if args.camera else 'position backend'}, seed {args.seed}; wall time {total:.0f} s.",
+              f"{'camera images + tracker' if camera else 'position backend'}{' (as recorded)' if recorded else ''}, seed {args.seed}; "
+              f"wall time {total:.0f} s.",
               "", "| experiment | simulated frames | wall (s) | frames/s |", "| --- | --- | --- | --- |"]
     header += [f"| {n}{' (re-analysed; as recorded)' if t.get('re-analysed') else ''} | {t['frames']} | {t['wall_s']:.0f} | "
                f"{t['frames'] / t['wall_s']:.0f} |" if t["wall_s"] else f"| {n} | (re-analysed) | - | - |" for n, t in timing.items()]
