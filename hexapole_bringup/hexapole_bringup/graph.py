@@ -244,6 +244,12 @@ def realtime_options(args):
     return RealtimeOptions(args.fifo_priority, args.lock_memory, tuple(args.cpus), args.freeze_gc)
 
 
+def ctrl_c_interrupts() -> None:
+    """Ctrl-C (SIGINT) raises KeyboardInterrupt in this process even if it was started with SIGINT ignored: a shell
+    without job control starts background commands so (`cmd &` in a script), and Python then keeps it ignored."""
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def main(argv=None) -> int:
     """`scripts/run-graph`: start the graph, wait for Ctrl-C, stop it."""
 
@@ -259,6 +265,7 @@ def main(argv=None) -> int:
                   realtime=realtime_options(args), executor=args.executor)
     stop = {"now": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
+    ctrl_c_interrupts()
     graph.start()
     print(f"graph running ({args.time_mode}); logs in {args.log_dir}; Ctrl-C stops it", flush=True)
     try:

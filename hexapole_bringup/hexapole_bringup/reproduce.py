@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from hexapole_bringup import cube_outline, force_gain_saturation, mv_gain_sweep, p_gain_sweep, raster_scan, stepping, whole_box_graph_raster
 from hexapole_bringup.experiment import Result
+from hexapole_bringup.graph import ctrl_c_interrupts
 from hexapole_bringup.graph_session import RunInterrupted, SessionOptions, run_plan
 from hexapole_bringup.report import section_lines, write_report
 from hexapole_experiments.run_data import MissingTopics, load_run
@@ -86,6 +87,7 @@ def main(argv=None) -> int:
                              "graph (quick: the 8 corners, about 2 min; full: 5 x 5 x 3 points, about 20 min), and offline with the "
                              "buoyancy offset with and without disturbance rejection (about 30 s); not counted among the paper's quantities")
     args = parser.parse_args(argv)
+    ctrl_c_interrupts()  # Ctrl-C ends the run with its report of what was done (RunInterrupted below)
     out = args.from_dir or args.out
     out.mkdir(parents=True, exist_ok=True)
     options = SessionOptions(time_mode=args.time_mode, measurement="camera" if args.camera else "position",

@@ -26,9 +26,9 @@ def node_children(launcher: psutil.Process) -> list[psutil.Process]:
     return found
 
 
-def start_launcher(tmp_path) -> tuple[subprocess.Popen, list[psutil.Process]]:
+def start_launcher(tmp_path, preexec_fn=None) -> tuple[subprocess.Popen, list[psutil.Process]]:
     launcher = subprocess.Popen([sys.executable, "-m", "hexapole_bringup.graph", "--time-mode", "realtime", "--log-dir", str(tmp_path / "logs"), "--params", REPO_CONFIG],
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, preexec_fn=preexec_fn)
     parent = psutil.Process(launcher.pid)
     deadline = time.monotonic() + 60
     children: list[psutil.Process] = []
@@ -46,14 +46,28 @@ def wait_gone(processes: list[psutil.Process], timeout_s: float) -> list[psutil.
     return alive
 
 
+def kill_leftovers(launcher: subprocess.Popen, children: list[psutil.Process]) -> None:
+    """A failed test leaves no graph behind (it would answer the next tests' topics)."""
+    for process in [*children, psutil.Process(launcher.pid)] if launcher.poll() is None else children:
+        try:
+            process.kill()
+        except psutil.NoSuchProcess:
+            pass
+    launcher.wait(timeout=10)
+
+
 def test_ctrl_c_stops_every_node(tmp_path):
-    launcher, children = start_launcher(tmp_path)
-    time.sleep(2.0)  # let the nodes finish starting, as a user would before pressing Ctrl-C
-    launcher.send_signal(signal.SIGINT)
-    output, _ = launcher.communicate(timeout=30)
-    assert launcher.returncode == 0, output
-    assert "stopped:" in output
-    assert wait_gone(children, 5) == []
+    # as a script's background job (`run-graph &` without job control): started with SIGINT ignored, Ctrl-C still stops it
+    launcher, children = start_launcher(tmp_path, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        time.sleep(2.0)  # let the nodes finish starting, as a user would before pressing Ctrl-C
+        launcher.send_signal(signal.SIGINT)
+        output, _ = launcher.communicate(timeout=30)
+        assert launcher.returncode == 0, output
+        assert "stopped:" in output
+        assert wait_gone(children, 5) == []
+    finally:
+        kill_leftovers(launcher, children)
 
 
 def test_nodes_die_with_a_killed_launcher(tmp_path):
