@@ -354,6 +354,7 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
         TOPIC_BEAD_POSITION, TOPIC_APPLIED, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_TRUE_POSITION))
     raw_path = graph.log_dir.with_suffix(".npz")
     save_raw(raw_path, positions, applied, truth, window_start, window_end, ts, delay, params, delay_model, law_history, commands, status)
+    raw = load_raw(raw_path)  # the window rows below come from the saved arrays, as `--analyse` recomputes them
 
     frames = [(t, m) for t, m in positions if window_start <= t < window_end]
     answers = {}
@@ -405,9 +406,9 @@ def bench_realtime(seconds: float, warmup_s: float, work: Path, sample_time_s: f
         ["safe-state messages of the coil output in the window (watchdog)", safe_events],
         *steal_rows(steal, window_start, window_end, late_times, realtime),
         *stop_rows(stops, window_start, window_end, late_times),
-        *hop_rows(load_raw(raw_path)),
+        *hop_rows(raw),
         ["bead position std x / y / z over the window (nm)", " / ".join(f"{v:.0f}" for v in measured.std(axis=0)) if n else "-"],
-        *analysed_at_normal_priority(lambda: delay_rows(load_raw(raw_path), params, delay_model, law_history)),
+        *analysed_at_normal_priority(lambda: delay_rows(raw, params, delay_model, law_history)),
     ]
     node_rows = [[name, f"{usage_start[name][0] / 2**20:.1f}", f"{usage_end[name][0] / 2**20:.1f}",
                   f"{(usage_end[name][1] - usage_start[name][1]) / (wall_end - wall_start):.1%}"] for name in usage_start]
@@ -582,8 +583,8 @@ def hop_rows(raw: dict) -> list[list]:
     applied = first_by_measurement(raw["applied_measurement_stamp_ns"], raw["applied_stamp_ns"])
     tick = stamps + delay * ts_ns
     to_controller = np.array([commanded.get(int(s), np.nan) for s in stamps]) - tick
-    to_output = np.array([applied.get(int(s), np.nan) for s in stamps]) - tick - to_controller
     answer = np.array([applied.get(int(s), np.nan) for s in stamps]) - tick
+    to_output = answer - to_controller
     late = ~(answer < ts_ns)  # unanswered (nan) or at or after the next tick
 
     def spread(values) -> str:
