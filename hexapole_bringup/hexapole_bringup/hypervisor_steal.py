@@ -100,9 +100,14 @@ def summary(events: list[StealEvent], cpus: list[int], window_s: float, period_s
 def late_near_steal(late_times_s: list[float], events: list[StealEvent], cpus: set[int], within_s: float) -> int:
     """How many late frames (their receipt times, s) lie within within_s (s) of a steal sample on one of `cpus`: the
     late frames the host's steal can explain (a sample reports the steal of the period before it)."""
-    times = sorted(e.wall_time_s for e in events if e.cpu in cpus)
+    return count_near(late_times_s, [e.wall_time_s for e in events if e.cpu in cpus], within_s)
+
+
+def count_near(times_s: list[float], event_times_s: list[float], within_s: float) -> int:
+    """How many of times_s (s) lie within within_s (s) of one of event_times_s (s)."""
+    events = sorted(event_times_s)
     count = 0
-    for t in late_times_s:
-        i = bisect.bisect_left(times, t - within_s)
-        count += i < len(times) and times[i] <= t + within_s
+    for t in times_s:
+        i = bisect.bisect_left(events, t - within_s)
+        count += i < len(events) and events[i] <= t + within_s
     return count

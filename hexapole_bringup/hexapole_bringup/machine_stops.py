@@ -15,12 +15,13 @@ none of the parent's threads.
 
 from __future__ import annotations
 
-import bisect
 import multiprocessing
 import os
 import queue
 import time
 from dataclasses import dataclass, field
+
+from hexapole_bringup.hypervisor_steal import count_near
 
 SLEEP_S = 0.001  # each sleeper's period (s)
 GAP_S = 0.008  # a wake-up this long (s) after the previous one is kept
@@ -122,9 +123,4 @@ def machine_stops(gaps: list[Gap], cpus: list[int], same_stop_s: float = SAME_ST
 
 def late_near(late_times_s: list[float], stops: list[MachineStop], window_s: float) -> int:
     """How many of the late frames (their times, s of time.time()) lie within window_s of the end of a machine stop."""
-    ends = sorted(stop.wall_time_s for stop in stops)
-    count = 0
-    for t in late_times_s:
-        i = bisect.bisect_left(ends, t - window_s)
-        count += i < len(ends) and ends[i] <= t + window_s
-    return count
+    return count_near(late_times_s, [stop.wall_time_s for stop in stops], window_s)
