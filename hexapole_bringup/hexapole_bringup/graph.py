@@ -24,12 +24,12 @@ from ament_index_python.packages import get_package_share_directory
 import argparse
 from hexapole_common.node_runner import EXECUTORS
 from hexapole_common.realtime_scheduling import RealtimeOptions
-from hexapole_common.ros_conventions import CONTROLLER_NODE_NAME
+from hexapole_common.ros_conventions import COIL_OUTPUT_NODE_NAME, CONTROLLER_NODE_NAME, SIMULATOR_NODE_NAME
 from hexapole_common.sensor_geometry import SensorGeometry, sensor_from_parameters
 from hexapole_tracker.tracker_geometry import measurable_limits
 from hexapole_sim.simulator_parameters import CAMERA_PREFIX, SENSOR_DEFAULTS
 
-SIMULATOR = "hexapole_simulator"
+SIMULATOR = SIMULATOR_NODE_NAME
 PARAMS_PACKAGE = "hexapole_bringup"  # installs config/graph.yaml as share/hexapole_bringup/config/graph.yaml
 
 
@@ -39,7 +39,7 @@ def graph_params_file() -> Path:
 
 
 CONTROLLER = CONTROLLER_NODE_NAME
-COIL_OUTPUT = "hexapole_coil_output"
+COIL_OUTPUT = COIL_OUTPUT_NODE_NAME
 NODE_MODULES = {
     SIMULATOR: "hexapole_sim.simulator_node",
     CONTROLLER: "hexapole_control.controller_node",

@@ -34,6 +34,10 @@ TOPIC_CLOCK = "/clock"
 CONTROLLER_NODE_NAME = "hexapole_controller"
 """The controller node's name: the coil output node checks the command's publisher by it, the simulator leaves it out of the
 applied currents' readers it waits for (the controller reads them for its law's history), the launcher addresses it."""
+COIL_OUTPUT_NODE_NAME = "hexapole_coil_output"
+"""The coil output node's name: in lock-step the controller waits for its command reader before it takes frames."""
+SIMULATOR_NODE_NAME = "hexapole_simulator"
+"""The simulator node's name: in lock-step the coil output waits for its applied-currents reader before it takes commands."""
 
 CONTROL_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000, durability=DurabilityPolicy.VOLATILE)
 """Loop topics: reliable, matches `ros2 topic pub` (reliable, volatile). The depth (5 s at 200 Hz) lets a

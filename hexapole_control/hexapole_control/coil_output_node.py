@@ -31,9 +31,11 @@ from dataclasses import asdict
 from .output_safety import CoilOutputSafety, OutputDecision
 from hexapole_common.ros_diagnostics import OK, WARN, NodeDiagnostics
 from hexapole_common.ros_conventions import (
-    CONTROL_QOS, CONTROLLER_NODE_NAME, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, declare_parameters, loop_reader_qos, msg_to_ns, msg_to_time, ns_to_msg,
+    COIL_OUTPUT_NODE_NAME, CONTROL_QOS, CONTROLLER_NODE_NAME, SIMULATOR_NODE_NAME, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND,
+    declare_parameters, loop_reader_qos, msg_to_ns, msg_to_time, ns_to_msg,
 )
 from hexapole_common.node_runner import run_node
+from hexapole_common.reader_links import SubscribeWhenReached
 
 DEFAULTS = {
     "backend": "sim",
@@ -88,7 +90,7 @@ NO_STAMP = Time()  # measurement_stamp of an applied message that answers no fra
 
 class CoilOutputNode(Node):
     def __init__(self) -> None:
-        super().__init__("hexapole_coil_output")
+        super().__init__(COIL_OUTPUT_NODE_NAME)
         p = declare_parameters(self, DEFAULTS, DESCRIPTIONS, RANGES, READ_ONLY)
         self._usable = {BeadPosition.STATUS_TRACKING} | ({BeadPosition.STATUS_LATERAL_ONLY} if p["accept_lateral_only"] else set())
         self.safety = CoilOutputSafety(p["current_limit_a"], p["command_timeout_s"], tuple(p["safe_currents_a"]), p["ramp_time_s"],
@@ -98,7 +100,11 @@ class CoilOutputNode(Node):
         self.held_frames = 0  # unusable frames answered with the last command (within tracking_lost_timeout_s)
         self._applied_msg = CoilCurrents()  # refilled for every publish (publish serialises it; a fresh one costs 20-40 us)
         self.applied_pub = self.create_publisher(CoilCurrents, TOPIC_APPLIED, CONTROL_QOS)
-        self.create_subscription(CoilCurrents, TOPIC_COMMAND, self._on_command, loop_reader_qos(self._answer_stamp is not None))
+        if self._answer_stamp is not None:  # lock-step: take commands once their answers reach the simulator (reader_links)
+            self._commands_link = SubscribeWhenReached(self, self.applied_pub, TOPIC_APPLIED, (SIMULATOR_NODE_NAME, CONTROLLER_NODE_NAME),
+                                                       self._subscribe_commands)
+        else:
+            self._subscribe_commands()
         self.create_subscription(BeadPosition, TOPIC_BEAD_POSITION, self._on_position, CONTROL_QOS)
         self.create_timer(p["watchdog_period_s"], self._on_watchdog)
         self._expected_commander = p["command_publisher_node"]
@@ -116,6 +122,9 @@ class CoilOutputNode(Node):
             lambda: (WARN, f"SAFE STATE: {self.safety.output.reason}") if self.safety.output.safe_state else (OK, "applying commands"),
         )
         self._publish(self.safety.output, None)
+
+    def _subscribe_commands(self) -> None:
+        self.create_subscription(CoilCurrents, TOPIC_COMMAND, self._on_command, loop_reader_qos(self._answer_stamp is not None))
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9

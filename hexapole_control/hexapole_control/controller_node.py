@@ -24,14 +24,15 @@ from . import controller_parameters as cp
 from .answer_stamp import AnswerStamp
 from .measured_delay import NO_FRAME, DelayMeasurement
 from hexapole_common.ros_conventions import (
-    CONTROL_QOS, CONTROLLER_NODE_NAME, LATCHED_QOS, TOPIC_ACTIVE_SETPOINT, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS, TOPIC_SETPOINT,
-    declare_parameters, loop_reader_qos, fill_xyz, msg_to_ns, msg_to_time, ns_to_msg, point_to_array,
+    COIL_OUTPUT_NODE_NAME, CONTROL_QOS, CONTROLLER_NODE_NAME, LATCHED_QOS, TOPIC_ACTIVE_SETPOINT, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_COMMAND, TOPIC_CONTROLLER_STATUS,
+    TOPIC_SETPOINT, declare_parameters, loop_reader_qos, fill_xyz, msg_to_ns, msg_to_time, ns_to_msg, point_to_array,
 )
 from .reference_shaper import ReferenceShaper
 from hexapole_common.ros_diagnostics import NodeDiagnostics
 from .setpoint_gate import SetpointGate
 from .stability import PROPORTIONAL
 from hexapole_common.node_runner import run_node
+from hexapole_common.reader_links import SubscribeWhenReached
 
 class ControllerNode(Node):
     def __init__(self) -> None:
@@ -58,7 +59,10 @@ class ControllerNode(Node):
         self.command_pub = self.create_publisher(CoilCurrents, TOPIC_COMMAND, CONTROL_QOS)
         self.status_pub = self.create_publisher(ControllerStatus, TOPIC_CONTROLLER_STATUS, CONTROL_QOS)
         self.active_setpoint_pub = self.create_publisher(PointStamped, TOPIC_ACTIVE_SETPOINT, LATCHED_QOS)
-        self.create_subscription(BeadPosition, TOPIC_BEAD_POSITION, self._on_position, loop_reader_qos(self._answer_stamp is not None))
+        if self._answer_stamp is not None:  # lock-step: take frames once the commands reach the coil output (reader_links)
+            self._frames_link = SubscribeWhenReached(self, self.command_pub, TOPIC_COMMAND, (COIL_OUTPUT_NODE_NAME,), self._subscribe_frames)
+        else:
+            self._subscribe_frames()
         self.create_subscription(PointStamped, TOPIC_SETPOINT, self._on_setpoint, CONTROL_QOS)
         self.create_subscription(CoilCurrents, TOPIC_APPLIED, self._on_applied, CONTROL_QOS)  # every report: each is a tick's history
         self.diagnostics = NodeDiagnostics(self, lambda: {
@@ -69,6 +73,9 @@ class ControllerNode(Node):
             "setpoint_m": self.gate.setpoint_m.tolist(),
         })
         self.get_logger().info(f"mode {self.servo.mode}, P stability bound {cp.stability_bound(PROPORTIONAL, self.params) * 1e6:.3f} uN/m")
+
+    def _subscribe_frames(self) -> None:
+        self.create_subscription(BeadPosition, TOPIC_BEAD_POSITION, self._on_position, loop_reader_qos(self._answer_stamp is not None))
 
     @staticmethod
     def _make_inverse_model(params: dict):

@@ -49,9 +49,10 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image
 
+from hexapole_common.reader_links import reaches_readers
 from hexapole_common.ros_conventions import (
-    CONTROL_QOS, CONTROLLER_NODE_NAME, LATCHED_QOS, TOPIC_APPLIED, TOPIC_LOCKSTEP_HOLD, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_COMMAND, TOPIC_IMAGE, TOPIC_STAGE_COMMAND,
-    TOPIC_STAGE_STATE, TOPIC_TRUE_POSITION,
+    CONTROL_QOS, CONTROLLER_NODE_NAME, LATCHED_QOS, SIMULATOR_NODE_NAME, TOPIC_APPLIED, TOPIC_LOCKSTEP_HOLD, TOPIC_BEAD_POSITION, TOPIC_CAMERA_INFO, TOPIC_COMMAND, TOPIC_IMAGE,
+    TOPIC_STAGE_COMMAND, TOPIC_STAGE_STATE, TOPIC_TRUE_POSITION,
     declare_parameters, loop_reader_qos, fill_xyz, msg_to_time, point_to_array, stamp_key, time_to_msg,
 )
 
@@ -78,7 +79,7 @@ def publish_if_read(publisher, msg) -> None:
 
 class SimulatorNode(Node):
     def __init__(self) -> None:
-        super().__init__("hexapole_simulator")
+        super().__init__(SIMULATOR_NODE_NAME)
         self.params = p = declare_parameters(self, DEFAULTS, DESCRIPTIONS, RANGES, READ_ONLY)
         if p["time_mode"] not in (LOCKSTEP, REALTIME):
             raise ValueError(f"time_mode {p['time_mode']!r}: use {LOCKSTEP!r} or {REALTIME!r}")
@@ -276,7 +277,8 @@ class SimulatorNode(Node):
         while not self._stopping.is_set() and time.monotonic() < deadline:
             wanted = self.params["min_position_subscribers"]
             if self.camera is None:
-                measurement = self.position_pub.get_subscription_count() >= wanted
+                measurement = (self.position_pub.get_subscription_count() >= wanted  # the controller takes frames once its
+                               and reaches_readers(self, self.position_pub, TOPIC_BEAD_POSITION, (CONTROLLER_NODE_NAME,)))  # links are matched
             else:  # the tracker publishes the positions: wait for it and for the images' readers
                 measurement = (self.count_publishers(TOPIC_BEAD_POSITION) >= 1
                                and self.image_pub.get_subscription_count() >= self.params["min_image_subscribers"])

@@ -18,11 +18,16 @@ def test_nodes_publish_diagnostics(probe, params_file, tmp_path):
     def latest(name):
         return {kv.key: kv.value for kv in latest_status(name).values}
 
+    def reports(name):
+        return sum(s.name == name for a in list(arrays) for s in a.status)
+
     with Graph(path, tmp_path / "logs"):
-        # two reports each, so that the second rate covers a full period of a running loop
-        probe.wait_for(lambda: sum(s.name == SIMULATOR for a in list(arrays) for s in a.status) >= 3, 60, "simulator diagnostics")
-        probe.wait_for(lambda: sum(s.name == CONTROLLER for a in list(arrays) for s in a.status) >= 3, 60, "controller diagnostics")
-        probe.wait_for(lambda: sum(s.name == COIL_OUTPUT for a in list(arrays) for s in a.status) >= 3, 60, "output diagnostics")
+        # the loop starts when discovery is done, a time that depends on the machine: wait for the output to have taken
+        # commands, then for one more report of each node, so that every rate read covers a period of a running loop
+        probe.wait_for(lambda: reports(COIL_OUTPUT) and int(latest(COIL_OUTPUT)["accepted"]) > 100, 60, "output accepting commands")
+        seen = {name: reports(name) for name in (SIMULATOR, CONTROLLER, COIL_OUTPUT)}
+        for name, count in seen.items():
+            probe.wait_for(lambda: reports(name) > count, 60, f"{name} diagnostics")
         # read while the loop runs: a report a node sends as the graph stops covers a period with no ticks (rate 0)
         sim, ctrl, out = latest(SIMULATOR), latest(CONTROLLER), latest(COIL_OUTPUT)
         sim_level = latest_status(SIMULATOR).level
