@@ -12,7 +12,7 @@ the node maps them into the measurement frame.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import Enum
 import math
 
@@ -24,7 +24,8 @@ from . import radial_kernels
 from .flat_field import FlatField
 from .non_radial_mask import DEFAULT_MASK_SIGMA, MAX_MASKED_FRACTION, non_radial_mask
 from .radial_profile import RadialProfiler
-from .z_model import ZModel
+from .blurred_match import lateral_chi2_blurred, match_blurred
+from .z_model import ZMatch, ZModel
 
 
 class TrackStatus(Enum):
@@ -56,6 +57,7 @@ class TrackerConfig:
     max_lateral_chi2: float | None = None  # symmetric-model misfit per pixel (about 1 for one clean, radially symmetric bead)
     max_z_chi2: float | None = None  # radius-vector misfit per bin against the z model
     threshold_scale: float = 1.0  # multiplies the z model's thresholds
+    motion_blur: bool = True  # a frame whose radius vector fails its z threshold is matched again as a blurred bead (blurred_match.py)
     weight_by_calibrated_spread: bool = False  # z fit: down-weight bins the calibration found spread (ZModel.match, docs/tracking.md)
     # Angular structure (docs/tracking.md "Angular structure"): a calibration measures the amplitudes of these angular
     # orders of the bead's image within this radius, and the z match predicts each frame's inner bins for its own sampling
@@ -143,6 +145,7 @@ class TrackResult:
     sigma_y_m: float = float("nan")
     sigma_z_m: float = float("nan")
     masked_px: int = 0  # pixels left out as not the bead (non_radial_mask)
+    blur_px2: float = 0.0  # > 0: the z of a motion-blurred bead, beta = tr(Sigma) / 4 of its path in px^2 (blurred_match.py)
 
 
 @dataclass(frozen=True)
@@ -213,12 +216,14 @@ class Tracker:
             self.mask_sigma = float(config.mask_sigma)
         else:  # calibrating: the default threshold; tracking: the calibration's choice
             self.mask_sigma = DEFAULT_MASK_SIGMA if z_model is None else z_model.mask_sigma
+        # the highest lateral limit at any z, and the lowest (above it a frame's misfit is checked for motion blur)
         if config.max_lateral_chi2 is not None:
-            self._max_lateral_chi2_any = float(config.max_lateral_chi2)
+            self._max_lateral_chi2_any = self._min_lateral_chi2 = float(config.max_lateral_chi2)
         elif z_model is not None:
             self._max_lateral_chi2_any = float(z_model.max_lateral_chi2.max() * config.threshold_scale)
-        else:
-            self._max_lateral_chi2_any = float("inf")  # no model: a calibration judges its frames itself (calibration.py)
+            self._min_lateral_chi2 = float(z_model.max_lateral_chi2.min() * config.threshold_scale)
+        else:  # no model: a calibration judges its frames itself (calibration.py)
+            self._max_lateral_chi2_any = self._min_lateral_chi2 = float("inf")
         # A pixel at or above this is saturated; an integer of the frame's dtype, so that the comparison needs no cast.
         self._saturated_adu = config.dtype(min(math.ceil(config.saturation_adu), 2**config.bit_depth - 1))
         # The camera's values every frame reads, read once (the config's sensor properties cost about 0.5 us each)
@@ -299,6 +304,11 @@ class Tracker:
                     return lost("lateral fit did not converge (masked)", **values)
         if not (m <= row <= rows - 1 - m and m <= col <= cols - 1 - m):
             return lost("bead at the edge of the ROI", **values)
+        if c.motion_blur and not fit.chi2 <= self._min_lateral_chi2 and self.z_model is not None:  # a blurred bead? (blurred_match.py)
+            blurred_chi2, _ = lateral_chi2_blurred(image, fit, c.bin_width_px, c.lateral_half_width_px, extra_variance_e2)
+            if blurred_chi2 < fit.chi2:
+                fit = replace(fit, chi2=blurred_chi2)
+                values.update(lateral_chi2=fit.chi2)
         if not fit.chi2 <= self._max_lateral_chi2_any:
             return lost(f"not one symmetric bead (lateral chi2 {fit.chi2:.2f} > {self._max_lateral_chi2_any:.2f})", **values)
         x = (col - (cols - 1) / 2) * self._pixel_size_m
@@ -330,8 +340,15 @@ class Tracker:
         max_lateral, max_z = self.thresholds_at(match.z_m)
         if not fit.chi2 <= max_lateral:
             return lost(f"not one symmetric bead (lateral chi2 {fit.chi2:.2f} > {max_lateral:.2f} at this z)", **values)
-        if not match.chi2 <= max_z:
+        blur_px2 = 0.0
+        if not match.chi2 <= max_z and self.config.motion_blur:  # a bead that moved during the exposure (blurred_match.py)
+            blurred = match_blurred(self.z_model, fit.profile, fit.counts, self._extra_variance_e2, fit.angular, match.z_m)
+            if blurred.in_range and blurred.chi2 <= self.thresholds_at(blurred.z_m)[1]:
+                match = ZMatch(blurred.z_m, blurred.scale, blurred.chi2, True, blurred.sigma_z_m)
+                blur_px2 = blurred.blur_px2
+                values.update(z_chi2=match.chi2, brightness=match.scale)
+        if not match.chi2 <= max_z and not blur_px2:
             return lost(f"radius vector does not match the z model (chi2 {match.chi2:.2f} > {max_z:.2f})", **values)
         if not (math.isfinite(lateral.x_m) and math.isfinite(lateral.y_m) and math.isfinite(match.z_m)):
             return lost("non-finite result", **values)
-        return TrackResult(TrackStatus.TRACKING, lateral.x_m, lateral.y_m, match.z_m, sigma_z_m=match.sigma_z_m, **values)
+        return TrackResult(TrackStatus.TRACKING, lateral.x_m, lateral.y_m, match.z_m, sigma_z_m=match.sigma_z_m, blur_px2=blur_px2, **values)

@@ -92,6 +92,7 @@ DEFAULTS = {
     "max_z_chi2": 0.0,
     "threshold_scale": 1.0,
     "weight_by_calibrated_spread": False,
+    "motion_blur": True,
     "mask_sigma": -1.0,
     "mask_box_px": TrackerConfig().mask_box_px,
     **{name: getattr(TrackerConfig(), name) for name in FRAME_CHECKS},  # TrackerConfig's defaults, defined there
@@ -117,6 +118,8 @@ DESCRIPTIONS = {
     "threshold_scale": "multiplies the z model's thresholds (1: as calibrated)",
     "weight_by_calibrated_spread": "z fit: down-weight the bins the calibration found spread (images with non-radial structure; "
                                    "costs precision on a radially symmetric bead)",
+    "motion_blur": "a frame whose radius vector fails the z threshold is matched again as a bead blurred by its motion during the "
+                   "exposure (second order in the path, docs/tracking.md 'Motion blur'); false: such frames are LOST",
     "mask_sigma": "leave out the pixels where the frame's departure from one symmetric bead, averaged over mask_box_px x mask_box_px, "
                   "exceeds this many stds of that average (dust, hot pixels, a second bead), and refit; negative: the z model's "
                   "(its calibration's choice), 0: never; docs/tracking.md 'Masking what is not the bead'",
@@ -154,7 +157,7 @@ def acceptance_thresholds(params: dict) -> dict:
     fixed = {name: float(params[name]) if float(params[name]) > 0 else None for name in ("max_lateral_chi2", "max_z_chi2")}
     checks = {name: type(DEFAULTS[name])(params[name]) for name in FRAME_CHECKS}
     return {**fixed, "threshold_scale": float(params["threshold_scale"]),
-            "weight_by_calibrated_spread": bool(params["weight_by_calibrated_spread"]),
+            "weight_by_calibrated_spread": bool(params["weight_by_calibrated_spread"]), "motion_blur": bool(params["motion_blur"]),
             "mask_sigma": float(params["mask_sigma"]) if float(params["mask_sigma"]) >= 0 else None,
             "mask_box_px": int(params["mask_box_px"]), **checks}
 
@@ -200,6 +203,7 @@ class TrackerNode(Node):
         self.malformed = 0
         self.bad_camera_info = 0  # images LOST for their camera_info: missing, another pixel size, a ROI off the sensor or of another size
         self.search_frames = 0  # frames larger than the tracking ROI (a search for a lost bead)
+        self.blurred_frames = 0  # TRACKING frames whose z came from the motion-blurred match (blurred_match.py)
         self.frames_seen = 0
         self.track_ms = 0.0
         self._position_msg = BeadPosition()  # refilled for every frame (publish serialises it; a fresh one costs 25-50 us)
@@ -217,7 +221,8 @@ class TrackerNode(Node):
         self._pending_timer = self.create_timer(min(max(wait_s / 2, 0.005), 0.1), self._flush_pending, clock=steady)
         self.diagnostics = NodeDiagnostics(
             self, lambda: {**{s.name.lower(): n for s, n in self.counts.items()}, "lateral_only": self.lateral_only_count, "malformed": self.malformed,
-                           "bad_camera_info": self.bad_camera_info, "search_frames": self.search_frames, "last_track_ms": round(self.track_ms, 3)},
+                           "bad_camera_info": self.bad_camera_info, "search_frames": self.search_frames,
+                           "blurred_frames": self.blurred_frames, "last_track_ms": round(self.track_ms, 3)},
             lambda: (WARN, f"{self.counts[TrackStatus.LOST]} lost frames") if self.counts[TrackStatus.LOST] else (OK, "tracking"),
         )
         if self.lateral_only:
@@ -282,6 +287,7 @@ class TrackerNode(Node):
         self.counts[result.status] += 1
         status, residual = STATUS[result.status], result.z_chi2 if np.isfinite(result.z_chi2) else 0.0
         if result.status == TrackStatus.TRACKING:
+            self.blurred_frames += result.blur_px2 > 0
             xyz = IMAGE_TO_MEASUREMENT @ np.array([*window.to_measurement_m(result.x_m, result.y_m), result.z_m])
             if np.all(np.isfinite(xyz)):
                 self.last_valid_m = xyz

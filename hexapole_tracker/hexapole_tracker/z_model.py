@@ -221,6 +221,20 @@ class ZModel:
     def range_m(self) -> tuple[float, float]:
         return float(self.z_m[0]), float(self.z_m[-1])
 
+    @property
+    def valid_bins(self) -> np.ndarray:
+        """Indices of the radius bins the model covers (those of evaluate's values)."""
+        return self._bins
+
+    @property
+    def knot_spacing_m(self) -> float:
+        """The smallest spacing of the calibration knots, m."""
+        return self._spacing
+
+    def spread_e2(self, z_m: float) -> np.ndarray | None:
+        """The calibrated spread beyond shot noise on the valid bins at the knot nearest z_m (e^2); None without one."""
+        return None if self._bin_variance is None else self._bin_variance[self.knot_index(z_m)]
+
     def evaluate(self, z: float, angular: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """S(z) and dS/dz on the valid bins (those of np.flatnonzero(valid)); with a frame's angular sampling
         (RadialProfiler.radius_vector, angular_orders and angular_bins of this model) the prediction for that frame."""
