@@ -86,6 +86,7 @@ def match_blurred(model: ZModel, profile_e: np.ndarray, counts: np.ndarray, extr
     w = np.where(use, 1.0 / shot, 0.0)
 
     def fit(z: float):
+        """(cost, A, B, S, dS/dz, lap S, residual) at z."""
         s, ds = model.evaluate(z, angular)
         basis = np.stack([s, laplacian(s, radii)])
         normal = (basis * w) @ basis.T
@@ -93,12 +94,12 @@ def match_blurred(model: ZModel, profile_e: np.ndarray, counts: np.ndarray, extr
         try:
             a, b = np.linalg.solve(normal, rhs)
         except np.linalg.LinAlgError:
-            return np.inf, np.nan, 0.0, s, ds
+            return np.inf, np.nan, 0.0, s, ds, basis[1], p
         if not 0.0 <= b <= MAX_BLUR_PX2 * a:  # the blur at a bound: A alone, or B at its limit
             b = min(max(b, 0.0), MAX_BLUR_PX2 * max(a, 0.0))
             a = (rhs[0] - normal[0, 1] * b) / normal[0, 0]
         residual = p - a * basis[0] - b * basis[1]
-        return float(np.dot(w * residual, residual)), a, b, s, ds
+        return float(np.dot(w * residual, residual)), a, b, s, ds, basis[1], residual
 
     lo, hi = model.range_m
     spacing = model.knot_spacing_m
@@ -107,14 +108,13 @@ def match_blurred(model: ZModel, profile_e: np.ndarray, counts: np.ndarray, extr
         return failed
     best = minimize_scalar(lambda z: fit(z)[0], bounds=(low, high), method="bounded", options={"xatol": 1e-11})
     z = float(best.x)
-    cost, a, b, s, ds = fit(z)
+    cost, a, b, s, ds, lap_s, residual = fit(z)
     if not (np.isfinite(cost) and np.isfinite(a) and a > 0):
         return failed
-    residual = p - a * s - b * laplacian(s, radii)
     spread = model.spread_e2(z)  # misfit against the shot noise plus the calibration's spread, as the plain match
     misfit_w = w if spread is None else np.where(use, 1.0 / (shot + spread), 0.0)
     chi2 = float(np.dot(misfit_w * residual, residual) / max(n - 3, 1))
-    jacobian = np.stack([s, laplacian(s, radii), a * ds + b * laplacian(ds, radii)])
+    jacobian = np.stack([s, lap_s, a * ds + b * laplacian(ds, radii)])
     try:
         sigma_z = float(np.sqrt(np.linalg.inv((jacobian * w) @ jacobian.T)[2, 2]))
     except np.linalg.LinAlgError:
