@@ -35,7 +35,7 @@ from .ros_interop import message_class, playback_profile, profile_from_bag, spli
 
 def play(bag: Path, rate: float, loop: bool, topics: list[str] | None, remaps: dict[str, str], clock_hz: float,
          qos_depth: int, wait_for_subscribers_s: float, ros_args: list[str] | None = None,
-         qos_overrides: dict | None = None) -> int:
+         qos_overrides: dict | None = None, delay_s: float = 0.0) -> int:
     qos_overrides = qos_overrides or {}
     info = open_info(bag)
     for warning in info.warnings:
@@ -74,6 +74,8 @@ def play(bag: Path, rate: float, loop: bool, topics: list[str] | None, remaps: d
         deadline = time.monotonic() + wait_for_subscribers_s
         while not stop.is_set() and time.monotonic() < deadline and any(p.get_subscription_count() < 1 for p in publishers.values()):
             time.sleep(0.01)
+        if delay_s > 0:  # rosbag2's --delay: a subscriber's own side of discovery can lag the match this side sees
+            stop.wait(delay_s)
         playback = Playback(lambda: ((t, ts, data) for t, _, ts, data in read_messages(bag, list(classes))), rate, loop, stop=stop,
                             end_ns=info.end_ns)
         clock_thread = None
@@ -131,6 +133,8 @@ def main(argv=None) -> int:
     parser.add_argument("--qos-depth", type=int, default=1000, help="publisher history depth (default 1000)")
     parser.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S",
                         help="wait up to S seconds until every topic has a subscriber before starting (default 0)")
+    parser.add_argument("-d", "--delay", type=float, default=0.0, metavar="S",
+                        help="sleep S seconds before the first message, after any --wait-for-subscribers (default 0; as rosbag2's)")
     parser.add_argument("--qos-profile-overrides-path", type=Path, metavar="YAML",
                         help="QoS per topic in rosbag2's format ({topic: {reliability: ..., durability: ..., depth: ...}})")
     parser.add_argument("--info", action="store_true", help="print the bag's topics, types, counts and QoS, then exit")
@@ -147,13 +151,15 @@ def main(argv=None) -> int:
         parser.error(str(error))
     if not args.rate > 0:
         parser.error("--rate must be > 0")
+    if not args.delay >= 0:
+        parser.error("--delay must be >= 0")
     try:
         if args.info:
             quiet_exit_on_signals()  # `scripts/play --info | head` and Ctrl-C end without a traceback
             print(format_info(open_info(args.bag)), flush=True)
             return 0
         return play(args.bag, args.rate, args.loop, args.topics, remaps, args.clock, args.qos_depth, args.wait_for_subscribers,
-                    ros_args=[sys.argv[0], *ros_args], qos_overrides=overrides)
+                    ros_args=[sys.argv[0], *ros_args], qos_overrides=overrides, delay_s=args.delay)
     except BagReadError as error:
         print(f"play: error: {error}", file=sys.stderr)
         return 2

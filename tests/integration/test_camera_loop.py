@@ -166,7 +166,7 @@ def test_replayed_images_reproduce_the_recorded_positions(probe, params_file, tm
                                     *[a for old, new in replay_topics.items() for a in ("-r", f"{old}:={new}")]],
                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         try:
-            player = subprocess.run([sys.executable, "-m", "hexapole_bag.player_node", str(bag), "--rate", "0.25", "--wait-for-subscribers", "60",
+            player = subprocess.run([sys.executable, "-m", "hexapole_bag.player_node", str(bag), "--rate", "0.25", "--wait-for-subscribers", "60", "--delay", "1",
                                      "--remap", *[f"{old}:={new}" for old, new in replay_topics.items()]],
                                     capture_output=True, text=True, timeout=120)
             assert player.returncode == 0, player.stdout + player.stderr

@@ -291,7 +291,7 @@ def test_replay_keeps_the_timing(run, probe, rate):
     with SchedulingJitter() as jitter:
         player = subprocess.run(
             [sys.executable, "-m", "hexapole_bag.player_node", str(run.bag), "--rate", str(rate), "--clock", "100",
-             "--topics", TOPIC_BEAD_POSITION, TOPIC_APPLIED, "--wait-for-subscribers", "20",
+             "--topics", TOPIC_BEAD_POSITION, TOPIC_APPLIED, "--wait-for-subscribers", "20", "--delay", "1",
              "--remap", *(f"{old}:={new}" for old, new in replay.items())], capture_output=True, text=True, timeout=60)
     assert player.returncode == 0, player.stderr
     probe.wait_for(lambda: len(positions) >= TICKS and len(applied) >= TICKS, 10, "the replayed messages")
@@ -434,3 +434,10 @@ def test_play_of_a_bag_it_cannot_read_fails_with_the_file_named(tmp_path):
                             capture_output=True, text=True, timeout=60)
     assert played.returncode == 2 and str(mcap) in played.stderr and "Traceback" not in played.stderr
     assert "read failed after 0 messages" in played.stderr and "published" not in played.stdout
+
+
+def test_play_refuses_a_negative_delay(tmp_path):
+    _string_bag(tmp_path / "bag", offered=[make_qos()], n=5)
+    played = subprocess.run([sys.executable, "-m", "hexapole_bag.player_node", str(tmp_path / "bag"), "--delay", "-1"],
+                            capture_output=True, text=True, timeout=60)
+    assert played.returncode == 2 and "--delay must be >= 0" in played.stderr and "Traceback" not in played.stderr
