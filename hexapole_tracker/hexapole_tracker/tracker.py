@@ -57,7 +57,7 @@ class TrackerConfig:
     max_lateral_chi2: float | None = None  # symmetric-model misfit per pixel (about 1 for one clean, radially symmetric bead)
     max_z_chi2: float | None = None  # radius-vector misfit per bin against the z model
     threshold_scale: float = 1.0  # multiplies the z model's thresholds
-    motion_blur: bool = True  # a frame whose radius vector fails its z threshold is matched again as a blurred bead (blurred_match.py)
+    motion_blur: bool = True  # a frame failing its lateral or z threshold is fitted again as a motion-blurred bead (blurred_match.py)
     weight_by_calibrated_spread: bool = False  # z fit: down-weight bins the calibration found spread (ZModel.match, docs/tracking.md)
     # Angular structure (docs/tracking.md "Angular structure"): a calibration measures the amplitudes of these angular
     # orders of the bead's image within this radius, and the z match predicts each frame's inner bins for its own sampling
@@ -343,11 +343,10 @@ class Tracker:
         blur_px2 = 0.0
         if not match.chi2 <= max_z and self.config.motion_blur:  # a bead that moved during the exposure (blurred_match.py)
             blurred = match_blurred(self.z_model, fit.profile, fit.counts, self._extra_variance_e2, fit.angular, match.z_m)
-            if blurred.in_range and blurred.chi2 <= self.thresholds_at(blurred.z_m)[1]:
-                match = ZMatch(blurred.z_m, blurred.scale, blurred.chi2, True, blurred.sigma_z_m)
-                blur_px2 = blurred.blur_px2
+            if blurred.in_range and blurred.chi2 <= (limit := self.thresholds_at(blurred.z_m)[1]):  # judged at its own z
+                match, max_z, blur_px2 = ZMatch(blurred.z_m, blurred.scale, blurred.chi2, True, blurred.sigma_z_m), limit, blurred.blur_px2
                 values.update(z_chi2=match.chi2, brightness=match.scale)
-        if not match.chi2 <= max_z and not blur_px2:
+        if not match.chi2 <= max_z:
             return lost(f"radius vector does not match the z model (chi2 {match.chi2:.2f} > {max_z:.2f})", **values)
         if not (math.isfinite(lateral.x_m) and math.isfinite(lateral.y_m) and math.isfinite(match.z_m)):
             return lost("non-finite result", **values)
