@@ -17,7 +17,6 @@ Centres are (row, col) in pixels of the ROI array.
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass, field
 
@@ -66,48 +65,31 @@ class SymmetricFit:
     angular: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # angular sampling of the inner bins (RadialProfiler.radius_vector)
 
 
-@functools.lru_cache(maxsize=8)
-def _taper(rows: int, cols: int) -> np.ndarray:
-    """(1 - (d / R)^2)+ over a binned image: d from its centre, R its half width along each axis."""
-    dr = (np.arange(rows) - (rows - 1) / 2) / (rows / 2)
-    dc = (np.arange(cols) - (cols - 1) / 2) / (cols / 2)
-    return np.clip(1.0 - dr[:, None] ** 2 - dc[None, :] ** 2, 0.0, None).astype(np.float32)
-
-
-def coarse_centre(deviation_binned: np.ndarray, block_px: int = 4) -> tuple[float, float] | None:
+def coarse_centre(binned: np.ndarray, block_px: int = 4, background: float = 0.0) -> tuple[float, float] | None:
     """First estimate (row, col) in full-resolution pixels of a radially symmetric bead, from a block-binned image.
 
-    deviation_binned: the image minus its background, binned in blocks of
-    block_px x block_px pixels (Tracker uses 4 x 4). A point-symmetric
-    pattern g about c has its autoconvolution (g * g)(s) = sum_p g(p) g(s - p)
-    largest at s = 2 c (Cauchy-Schwarz), whatever the rings look like, so the
-    peak of the autoconvolution (one zero-padded real FFT and its inverse),
-    refined by a parabola through its neighbours (OpenCV's DFT), gives c to a fraction of a
-    block anywhere in the ROI: the capture range is the whole ROI, with no
-    model and no threshold. Before it, g is tapered by (1 - (d / R)^2)+,
-    d the distance from the ROI centre and R the half width of the ROI, so that
-    a second bead or debris near the ROI corners cannot pull the peak (the
-    cross term of two beads peaks at their midpoint). None when g is all zero.
+    binned: the image binned in blocks of block_px x block_px pixels (Tracker
+    uses 4 x 4); g = binned - background is the bead's departure from its
+    background. A point-symmetric pattern g about c has its autoconvolution
+    (g * g)(s) = sum_p g(p) g(s - p) largest at s = 2 c (Cauchy-Schwarz),
+    whatever the rings look like, so the peak of the autoconvolution (one
+    zero-padded real FFT and its inverse, OpenCV's DFT), refined by a parabola
+    through its neighbours, gives c to a fraction of a block anywhere in the
+    ROI: the capture range is the whole ROI, with no model and no threshold.
+    Before it, g is tapered by (1 - (d / R)^2)+, d the distance from the ROI
+    centre and R the half width of the ROI, so that a second bead or debris
+    near the ROI corners cannot pull the peak (the cross term of two beads
+    peaks at their midpoint). None when g is all zero. The loops before and
+    after the FFT are compiled (radial_kernels.tapered_padded,
+    autoconvolution_peak).
     """
-    g = np.asarray(deviation_binned, dtype=np.float32)
+    g = np.asarray(binned, dtype=np.float32)
     rows, cols = g.shape
-    padded = np.zeros((2 * rows, 2 * cols), dtype=np.float32)
-    np.multiply(g, _taper(rows, cols), out=padded[:rows, :cols])
+    padded = radial_kernels.tapered_padded(g, float(background))
     spectrum = cv2.dft(padded, nonzeroRows=rows)  # OpenCV's real FFT (packed spectrum): a quarter of numpy's time at 64 x 64
-    auto = cv2.idft(cv2.mulSpectrums(spectrum, spectrum, 0), flags=cv2.DFT_REAL_OUTPUT)[: 2 * rows - 1, : 2 * cols - 1]
-    peak = int(np.argmax(auto))
-    m_r, m_c = divmod(peak, auto.shape[1])
-    if not auto[m_r, m_c] > 0:
-        return None
-
-    def vertex(left: float, middle: float, right: float) -> float:
-        curvature = left - 2 * middle + right
-        return 0.5 * (left - right) / curvature if curvature < 0 else 0.0
-
-    s_r = m_r + (vertex(auto[m_r - 1, m_c], auto[m_r, m_c], auto[m_r + 1, m_c]) if 0 < m_r < auto.shape[0] - 1 else 0.0)
-    s_c = m_c + (vertex(auto[m_r, m_c - 1], auto[m_r, m_c], auto[m_r, m_c + 1]) if 0 < m_c < auto.shape[1] - 1 else 0.0)
-    offset = (block_px - 1) / 2  # binned index j covers pixels block j .. block j + block - 1
-    return float(block_px * s_r / 2 + offset), float(block_px * s_c / 2 + offset)
+    auto = cv2.idft(cv2.mulSpectrums(spectrum, spectrum, 0), flags=cv2.DFT_REAL_OUTPUT)
+    found, row, col = radial_kernels.autoconvolution_peak(auto, 2 * rows - 1, 2 * cols - 1, int(block_px))
+    return (row, col) if found else None
 
 
 def _window(centre: np.ndarray, half_width_px: float, rows: int, cols: int) -> tuple[int, int, int, int]:

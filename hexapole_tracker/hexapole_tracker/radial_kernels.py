@@ -23,9 +23,12 @@ import numpy as np
 from numba import njit
 
 CACHE = True
+SUMS_FASTMATH = {"reassoc", "contract", "arcp"}
+"""LLVM's fast-math flags of the loops whose sums may be reordered (vectorised): not "nnan" or "ninf", so that the
+NaN test of a masked pixel stays."""
 
 
-@njit(cache=CACHE, nogil=True)
+@njit(cache=CACHE, nogil=True, error_model="numpy")
 def _splat(image, r0, r1, c0, c1, centre_r, centre_c, h, n_bins, scaled):
     """(values, counts) of the linear splat (splat_profile); scaled[row - r0, col - c0] receives r / h of each pixel (clamped)."""
     sums = np.zeros(n_bins)
@@ -59,7 +62,7 @@ def _splat(image, r0, r1, c0, c1, centre_r, centre_c, h, n_bins, scaled):
     return values, counts
 
 
-@njit(cache=CACHE, nogil=True)
+@njit(cache=CACHE, nogil=True, error_model="numpy")
 def splat_profile(image, r0, r1, c0, c1, centre_r, centre_c, h, n_bins):
     """(values, counts) per bin of the pixels image[r0:r1, c0:c1] about (centre_r, centre_c) px: linear splat.
 
@@ -68,7 +71,7 @@ def splat_profile(image, r0, r1, c0, c1, centre_r, centre_c, h, n_bins):
     return _splat(image, r0, r1, c0, c1, centre_r, centre_c, h, n_bins, np.empty((r1 - r0, c1 - c0)))
 
 
-@njit(cache=CACHE, nogil=True)
+@njit(cache=CACHE, nogil=True, error_model="numpy")
 def symmetric_step(image, r0, r1, c0, c1, centre_r, centre_c, h, n_bins, extra_variance_e2, robust_k):
     """One Gauss-Newton step of the symmetric refinement over the pixels image[r0:r1, c0:c1] (centroid.refine_symmetric).
 
@@ -79,32 +82,45 @@ def symmetric_step(image, r0, r1, c0, c1, centre_r, centre_c, h, n_bins, extra_v
     squared residuals, and the number of pixels used (a NaN pixel is masked: left out of everything)."""
     scaled = np.empty((r1 - r0, c1 - c0))
     values, _ = _splat(image, r0, r1, c0, c1, centre_r, centre_c, h, n_bins, scaled)
-    k2 = robust_k * robust_k
+    return _normal_equations(image, r0, r1, c0, c1, centre_r, centre_c, h, values, scaled, extra_variance_e2, robust_k)
+
+
+@njit(cache=CACHE, nogil=True, error_model="numpy", fastmath=SUMS_FASTMATH)
+def _normal_equations(image, r0, r1, c0, c1, centre_r, centre_c, h, values, scaled, extra_variance_e2, robust_k):
+    """symmetric_step's sums over the pixels, given the profile (values) and each pixel's radius in bins (scaled).
+
+    Per row, a first loop gathers the profile's value and slope at each pixel's radius; the second then only does
+    arithmetic, branch-free, so that with SUMS_FASTMATH the compiler vectorises it and its sums (the order of the
+    additions within a row is the compiler's: the sums agree with the plain loop's to about 1e-15 of their size)."""
+    k = robust_k if robust_k > 0.0 else np.inf
     q_factor = 1.0 / (h * h)  # slope / r = (step / h) / (s h)
     a11 = a12 = a22 = b1 = b2 = misfit = 0.0
     masked = 0
+    n_cols = c1 - c0
+    model = np.empty(n_cols)
+    q = np.empty(n_cols)
     for row in range(r0, r1):
         dy = row - centre_r
         line = scaled[row - r0]
-        s_ww = s_wx = s_wxx = s_r = s_rx = 0.0  # this row's sums of w q^2 (1, dx, dx^2) and w q residual (1, dx)
-        for col in range(c0, c1):
-            dx = col - centre_c
-            s = line[col - c0]
+        for col in range(n_cols):
+            s = line[col]
             i = int(s)
             step = values[i + 1] - values[i]
-            model = values[i] + (s - i) * step
-            v = float(image[row, col])
-            if v != v:  # a masked pixel
-                masked += 1
-                continue
-            weight = 1.0 / (max(model, 0.0) + extra_variance_e2)
-            residual = v - model
-            z2 = residual * residual * weight
-            if robust_k > 0.0 and z2 > k2:
-                weight *= robust_k / math.sqrt(z2)
-            q = step * q_factor / s
-            wq = weight * q
-            wqq = wq * q
+            model[col] = values[i] + (s - i) * step
+            q[col] = step * q_factor / s
+        pixels = image[row]
+        s_ww = s_wx = s_wxx = s_r = s_rx = 0.0  # this row's sums of w q^2 (1, dx, dx^2) and w q residual (1, dx)
+        for col in range(n_cols):
+            dx = col + c0 - centre_c
+            v = np.float64(pixels[col + c0])
+            valid = v == v  # a NaN pixel is masked: weight 0
+            masked += 0 if valid else 1
+            weight = 1.0 / (max(model[col], 0.0) + extra_variance_e2)
+            residual = v - model[col] if valid else 0.0
+            z = abs(residual) * math.sqrt(weight)  # the residual in noise stds: Huber beyond k
+            weight = (weight if valid else 0.0) * (k / z if z > k else 1.0)
+            wq = weight * q[col]
+            wqq = wq * q[col]
             s_ww += wqq
             s_wx += wqq * dx
             s_wxx += wqq * dx * dx
@@ -116,10 +132,10 @@ def symmetric_step(image, r0, r1, c0, c1, centre_r, centre_c, h, n_bins, extra_v
         a22 += s_wxx
         b1 += s_r * dy
         b2 += s_rx
-    return a11, a12, a22, b1, b2, misfit, (r1 - r0) * (c1 - c0) - masked
+    return a11, a12, a22, b1, b2, misfit, (r1 - r0) * n_cols - masked
 
 
-@njit(cache=CACHE, nogil=True)
+@njit(cache=CACHE, nogil=True, error_model="numpy")
 def _angular_sums(image, index, centre_r, centre_c, h, orders, radial_terms, n_inner, values, limit, angular, ff, vf, moments):
     """Adds the pixels of the first n_inner bins (those within limit of their bin's value: every pixel when limit[i] is
     inf) to the angular sums of their bins: cos n t and sin n t for every n of orders (ascending), t = atan2(dy, dx) the
@@ -188,7 +204,7 @@ def _angular_sums(image, index, centre_r, centre_c, h, orders, radial_terms, n_i
                         ff[i, j, k] += feature[j] * feature[k]
 
 
-@njit(cache=CACHE, nogil=True)
+@njit(cache=CACHE, nogil=True, error_model="numpy")
 def _means(angular, counts):
     """The angular sums divided in place by their bins' pixel counts (0 where a bin is empty)."""
     for b in range(angular.shape[1]):
@@ -197,7 +213,7 @@ def _means(angular, counts):
     return angular
 
 
-@njit(cache=CACHE, nogil=True)
+@njit(cache=CACHE, nogil=True, error_model="numpy")
 def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_variance_e2, orders, radial_terms, n_inner, moments):
     """(values, counts, angular, ff, vf) over the whole image about (centre_r, centre_c) px, each pixel in the bin round(r / h).
 
@@ -224,13 +240,15 @@ def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_varian
     for row in range(rows):
         dy = (row - centre_r) * inv_h
         dy2 = dy * dy
-        for col in range(cols):
+        line = index[row]
+        for col in range(cols):  # the bins of a row first: a loop of its own, which the compiler vectorises
             dx = (col - centre_c) * inv_h
-            i = min(int(math.sqrt(dy2 + dx * dx) + 0.5), top)
-            index[row, col] = i
+            line[col] = min(int(math.sqrt(dy2 + dx * dx) + 0.5), top)
+        for col in range(cols):
             v = float(image[row, col])
             if v != v:  # a masked pixel (NaN): in no bin, and left out by the clipping pass's comparison too
                 continue
+            i = line[col]
             sums[i] += v
             counts[i] += 1.0
             lowest[i] = min(lowest[i], v)
@@ -244,27 +262,49 @@ def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_varian
         _angular_sums(image, index, centre_r, centre_c, h, orders, radial_terms, n_inner, values, limit, angular, ff, vf, moments)
     if not clip_sigma > 0:
         return values, counts, _means(angular, counts), ff, vf
-    any_beyond = False
     for b in range(n_bins):
         limit[b] = clip_sigma * math.sqrt(max(values[b], 0.0) + extra_variance_e2)
+    flagged = np.zeros(n_bins, dtype=np.bool_)  # the bins with a pixel beyond the limit
+    last = -1
+    for b in range(n_bins):
         if counts[b] > 0 and (highest[b] - values[b] > limit[b] or values[b] - lowest[b] > limit[b]):
-            any_beyond = True
-    if not any_beyond:
+            flagged[b] = True
+            last = b
+    if last < 0:
         return values, counts, _means(angular, counts), ff, vf
-    kept_sums = np.zeros(n_bins)
-    kept_counts = np.zeros(n_bins)
-    for row in range(rows):
-        for col in range(cols):
+    # The other bins keep their sums; a flagged bin's are summed again over its kept pixels, in the same order. A
+    # pixel of bin i <= last (round(r / h)) is within (last + 0.5) h of the centre, so only that disc is visited (the
+    # whole image when the last bin, which holds every radius beyond it, is flagged).
+    kept_sums = sums.copy()
+    kept_counts = counts.copy()
+    for b in range(n_bins):
+        if flagged[b]:
+            kept_sums[b] = 0.0
+            kept_counts[b] = 0.0
+    reach = (last + 1.0) * h if last < top else rows + cols + 1.0
+    for row in range(max(int(centre_r - reach), 0), min(int(centre_r + reach) + 2, rows)):
+        dy = row - centre_r
+        half = reach * reach - dy * dy
+        if half < 0.0:
+            continue
+        half = math.sqrt(half)
+        for col in range(max(int(centre_c - half), 0), min(int(centre_c + half) + 2, cols)):
             i = index[row, col]
-            v = float(image[row, col])
-            if abs(v - values[i]) <= limit[i]:
-                kept_sums[i] += v
-                kept_counts[i] += 1.0
-    if n_inner > 0:
-        angular[:] = 0.0
-        ff[:] = 0.0
-        vf[:] = 0.0
-        _angular_sums(image, index, centre_r, centre_c, h, orders, radial_terms, n_inner, values, limit, angular, ff, vf, moments)
+            if flagged[i]:
+                v = float(image[row, col])
+                if abs(v - values[i]) <= limit[i]:
+                    kept_sums[i] += v
+                    kept_counts[i] += 1.0
+    if n_inner > 0:  # the same for the angular sums: a flagged inner bin's again over its kept pixels, the others' kept
+        inner_limit = np.full(n_bins, -1.0)  # (no pixel is within -1 of its bin's value)
+        for b in range(n_inner):
+            if flagged[b]:
+                inner_limit[b] = limit[b]
+                angular[:, b] = 0.0
+                if moments:
+                    ff[b] = 0.0
+                    vf[b] = 0.0
+        _angular_sums(image, index, centre_r, centre_c, h, orders, radial_terms, n_inner, values, inner_limit, angular, ff, vf, moments)
     kept = np.zeros(n_bins)
     for b in range(n_bins):
         if kept_counts[b] > 0:
@@ -272,7 +312,7 @@ def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_varian
     return kept, kept_counts, _means(angular, kept_counts), ff, vf
 
 
-@njit(cache=CACHE, nogil=True)
+@njit(cache=CACHE, nogil=True, error_model="numpy")
 def _symmetric_value(values, counts, s, top):
     """The radius vector (values, counts) at s bins from the centre, linearly between its bin centres (an empty bin
     takes its neighbour's value; s clamped to the last pair of bins)."""
@@ -284,7 +324,7 @@ def _symmetric_value(values, counts, s, top):
     return low + f * (high - low)
 
 
-@njit(cache=CACHE, nogil=True)
+@njit(cache=CACHE, nogil=True, error_model="numpy")
 def symmetric_image(rows, cols, centre_r, centre_c, h, values, counts):
     """(rows, cols) float64 image of one radially symmetric bead: the radius vector (values, counts) about
     (centre_r, centre_c) px interpolated linearly between its bin centres (an empty bin takes its neighbour's value;
@@ -305,7 +345,7 @@ def symmetric_image(rows, cols, centre_r, centre_c, h, values, counts):
     return out
 
 
-@njit(cache=CACHE, nogil=True)
+@njit(cache=CACHE, nogil=True, error_model="numpy")
 def normalised_residual(image, centre_r, centre_c, h, values, counts, extra_variance_e2):
     """(image - model) / sqrt(max(model, 0) + extra_variance_e2) per pixel (float32), the model the radius vector
     (values, counts) about (centre_r, centre_c) px (symmetric_image): the image's departure from one radially
@@ -320,28 +360,106 @@ def normalised_residual(image, centre_r, centre_c, h, values, counts, extra_vari
     return out
 
 
-@njit(cache=CACHE, nogil=True)
+@njit(cache=CACHE, nogil=True, error_model="numpy")
 def photoelectrons(frame, gain_e_per_adu, offset_e, saturated_adu, inverse_flat):
     """(image, binned, saturated) of a raw frame in one pass: image = (frame * gain - offset_e) * inverse_flat
     (float32, photoelectrons divided by the flat field, flat_field.py; an array of ones without one), binned the
-    means of its 4 x 4 pixel blocks (a remainder of rows or columns left out), saturated the number of pixels at or above saturated_adu."""
+    means of its 4 x 4 pixel blocks (a remainder of rows or columns left out), saturated the number of pixels at or above
+    saturated_adu. Each row in loops of their own (the conversion, the count, the blocks' sums in order), so that the
+    compiler vectorises the first two."""
     rows, cols = frame.shape
     image = np.empty((rows, cols), dtype=np.float32)
     binned = np.zeros((rows // 4, cols // 4), dtype=np.float32)
     gain, offset = np.float32(gain_e_per_adu), np.float32(offset_e)
     saturated = 0
+    blocks = cols // 4
     for row in range(rows):
-        block_row = binned[min(row // 4, rows // 4 - 1)]
-        use = row < rows // 4 * 4
+        raw, line, flat = frame[row], image[row], inverse_flat[row]
         for col in range(cols):
-            raw = frame[row, col]
-            if raw >= saturated_adu:
-                saturated += 1
-            e = (np.float32(raw) * gain - offset) * inverse_flat[row, col]
-            image[row, col] = e
-            if use and col < cols // 4 * 4:
-                block_row[col // 4] += e
+            line[col] = (np.float32(raw[col]) * gain - offset) * flat[col]
+        for col in range(cols):
+            saturated += 1 if raw[col] >= saturated_adu else 0
+        if row < rows // 4 * 4:
+            block_row = binned[row // 4]
+            for b in range(blocks):
+                total = block_row[b]
+                for j in range(4 * b, 4 * b + 4):
+                    total += line[j]
+                block_row[b] = total
     for r in range(rows // 4):
-        for c in range(cols // 4):
+        for c in range(blocks):
             binned[r, c] *= np.float32(1.0 / 16)
     return image, binned, saturated
+
+
+@njit(cache=CACHE, nogil=True, error_model="numpy")
+def background_and_bead_bins(binned, sigmas_per_std, extra_variance_e2):
+    """(background, bead bins) of a 4 x 4-binned frame (Tracker.lateral): the median of the blocks (the mean of the two
+    middle ones for an even count), and the number of blocks that differ from it by more than sigmas_per_std times a
+    pixel's noise std, sqrt(background + extra_variance_e2)."""
+    values = np.empty(binned.size)
+    n = 0
+    for r in range(binned.shape[0]):
+        for c in range(binned.shape[1]):
+            values[n] = binned[r, c]
+            n += 1
+    background = np.median(values)
+    threshold = sigmas_per_std * math.sqrt(background + extra_variance_e2)
+    significant = 0
+    for b in range(n):
+        if abs(values[b] - background) > threshold:
+            significant += 1
+    return background, significant
+
+
+@njit(cache=CACHE, nogil=True, error_model="numpy")
+def tapered_padded(binned, background):
+    """(binned - background) (1 - (d / R)^2)+ in the first quadrant of a float32 array of twice the size, zeros
+    elsewhere (centroid.coarse_centre: d the distance from the block image's centre, R its half width along each
+    axis); the taper in float64 rounded to float32, the rest in float32."""
+    rows, cols = binned.shape
+    padded = np.zeros((2 * rows, 2 * cols), dtype=np.float32)
+    level = np.float32(background)
+    for r in range(rows):
+        dr = (r - (rows - 1) / 2) / (rows / 2)
+        for c in range(cols):
+            dc = (c - (cols - 1) / 2) / (cols / 2)
+            taper = np.float32(max(1.0 - dr * dr - dc * dc, 0.0))
+            padded[r, c] = (np.float32(binned[r, c]) - level) * taper
+    return padded
+
+
+@njit(cache=CACHE, nogil=True, error_model="numpy")
+def _vertex(left, middle, right):
+    """The offset of the vertex of the parabola through three equally spaced float32 values from the middle one (0
+    unless it is a maximum), in float32."""
+    curvature = left - np.float32(2.0) * middle + right
+    return np.float32(0.5) * (left - right) / curvature if curvature < 0 else np.float32(0.0)
+
+
+@njit(cache=CACHE, nogil=True, error_model="numpy")
+def autoconvolution_peak(auto, rows, cols, block_px):
+    """(found, row, col) of centroid.coarse_centre from the autoconvolution auto (float32; its first rows x cols values
+    are the linear autoconvolution): the first largest value, refined by the vertex of the parabola through its
+    neighbours along each axis, halved and scaled from blocks to pixels; found False when that value is not positive
+    (or not a number). In float32, as the numpy scalars it replaces."""
+    best_r, best_c = 0, 0
+    best = auto[0, 0]
+    for r in range(rows):
+        for c in range(cols):
+            v = auto[r, c]
+            if v != v:
+                return False, np.nan, np.nan
+            if v > best:
+                best, best_r, best_c = v, r, c
+    if not best > 0:
+        return False, np.nan, np.nan
+    s_r = np.float32(best_r)
+    if 0 < best_r < rows - 1:
+        s_r = s_r + _vertex(auto[best_r - 1, best_c], best, auto[best_r + 1, best_c])
+    s_c = np.float32(best_c)
+    if 0 < best_c < cols - 1:
+        s_c = s_c + _vertex(auto[best_r, best_c - 1], best, auto[best_r, best_c + 1])
+    offset = np.float32((block_px - 1) / 2)  # binned index j covers pixels block j .. block j + block - 1
+    block = np.float32(block_px)
+    return True, float(block * s_r / np.float32(2.0) + offset), float(block * s_c / np.float32(2.0) + offset)

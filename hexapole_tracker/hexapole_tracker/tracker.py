@@ -162,16 +162,6 @@ def lost(reason: str, **values) -> TrackResult:
     return TrackResult(TrackStatus.LOST, reason=reason, **values)
 
 
-def median(values: np.ndarray) -> float:
-    """np.median of all the values (the same partition without its overhead, 5x faster for 1024 values)."""
-    flat = values.ravel()
-    half = flat.size // 2
-    if flat.size % 2:
-        return float(np.partition(flat, half)[half])
-    middle = np.partition(flat, (half - 1, half))
-    return 0.5 * (float(middle[half - 1]) + float(middle[half]))
-
-
 class Tracker:
     """Tracks one bead per frame; holds only precomputed geometry (no state between frames).
 
@@ -266,15 +256,14 @@ class Tracker:
         if saturated > c.max_saturated_fraction * frame.size:
             return lost("saturated pixels")
         rows, cols = frame.shape
-        background = median(binned)
+        extra_variance_e2 = self._extra_variance_e2
+        # the median block, and the blocks that differ from it by detection_sigma stds of a block's mean (a quarter of a pixel's)
+        background, significant = radial_kernels.background_and_bead_bins(binned, c.detection_sigma / 4, extra_variance_e2)
         if not background >= c.min_background_e:
             return lost(f"too dark (background {background:.0f} e-)")
-        extra_variance_e2 = self._extra_variance_e2
-        pixel_std = math.sqrt(background + extra_variance_e2)
-        significant = np.count_nonzero(np.abs(binned - background) > c.detection_sigma * pixel_std / 4)
         if significant < c.min_bead_bins:
             return lost("no bead")
-        start = coarse_centre(binned - background)
+        start = coarse_centre(binned, background=background)
         if start is None:
             return lost("no bead")
         fit = refine_symmetric(image.ravel(), self.profiler, start, extra_variance_e2, c.max_iterations,
