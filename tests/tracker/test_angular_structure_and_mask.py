@@ -14,11 +14,14 @@ from hexapole_tracker.z_model import ZModel
 H = 0.25
 
 
-def reference(image, centre, orders, bins):
-    """Per bin round(r / h) < bins: the means of cos n t, sin n t, and the centred scatter and cross moments, by numpy."""
+def reference(image, centre, orders, bins, keep=None):
+    """Per bin round(r / h) < bins: the means of cos n t, sin n t, and the centred scatter and cross moments, by numpy
+    (over the pixels keep marks; None: all)."""
     rr, cc = np.mgrid[: image.shape[0], : image.shape[1]]
     dy, dx = rr - centre[0], cc - centre[1]
     b = np.rint(np.hypot(dy, dx) / H).astype(int)
+    if keep is not None:
+        b = np.where(keep, b, -1)
     t = np.arctan2(dy, dx)
     features = np.array([f(n * t) for n in orders for f in (np.cos, np.sin)])
     means = np.zeros((features.shape[0], bins))
@@ -42,6 +45,39 @@ def test_angular_sampling_and_moments_match_numpy(orders):
     _, _, angular = profiler.radius_vector(image, centre, None, 3.0, orders, bins)
     np.testing.assert_allclose(angular, means, atol=1e-12)
     got_scatter, got_cross, got_means = profiler.angular_moments(image, centre, None, 3.0, orders, bins)
+    np.testing.assert_allclose(got_means, means, atol=1e-12)
+    np.testing.assert_allclose(got_scatter, scatter, atol=1e-9)
+    np.testing.assert_allclose(got_cross, cross, rtol=1e-9, atol=1e-6)
+
+
+@pytest.mark.parametrize("outliers", [[], [(33, 30)], [(20, 44), (2, 61)], [(0, 0), (31, 33), (63, 63)]])
+def test_sigma_clipping_matches_numpy(outliers):
+    """One pass of 6-sigma clipping, as numpy computes it: the bins' means over all pixels, then every pixel beyond
+    6 shot-noise stds of its bin's mean left out of the values, counts, angular sampling and moments. Outliers (none; in
+    an inner bin; mid-field and near a corner; at both corners and the centre) exercise the kernel's shortcuts: the
+    sums of a bin without one are kept, and only the disc of the flagged bins is summed again."""
+    rng = np.random.default_rng(4)
+    image = rng.normal(5000, 70, (64, 64)).astype(np.float32)
+    for row, col in outliers:
+        image[row, col] += 3000.0
+    image[10, 12] = np.nan  # a masked pixel too
+    profiler, centre, orders, bins, ev = RadialProfiler((64, 64), H), (31.4, 32.7), (2, 4, 8), 41, 3.0
+    rr, cc = np.mgrid[:64, :64]
+    b = np.rint(np.hypot(rr - centre[0], cc - centre[1]) / H).astype(int)
+    valid = ~np.isnan(image)
+    n = np.bincount(b[valid], minlength=profiler.n_bins)
+    mean = np.bincount(b[valid], image[valid].astype(float), minlength=profiler.n_bins) / np.maximum(n, 1)
+    limit = 6.0 * np.sqrt(np.maximum(mean, 0) + ev)
+    keep = valid & (np.abs(image - mean[b]) <= limit[b])
+    assert np.any(valid & ~keep) == bool(outliers)  # (an outlier in a bin of a few pixels can take its neighbours with it)
+    kept_n = np.bincount(b[keep], minlength=profiler.n_bins)
+    kept_mean = np.bincount(b[keep], image[keep].astype(float), minlength=profiler.n_bins) / np.maximum(kept_n, 1)
+    values, counts, angular = profiler.radius_vector(image, centre, 6.0, ev, orders, bins)
+    np.testing.assert_array_equal(counts, kept_n)
+    np.testing.assert_allclose(values, kept_mean, rtol=1e-12)
+    means, scatter, cross = reference(image, centre, orders, bins, keep)
+    np.testing.assert_allclose(angular, means, atol=1e-12)
+    got_scatter, got_cross, got_means = profiler.angular_moments(image, centre, 6.0, ev, orders, bins)
     np.testing.assert_allclose(got_means, means, atol=1e-12)
     np.testing.assert_allclose(got_scatter, scatter, atol=1e-9)
     np.testing.assert_allclose(got_cross, cross, rtol=1e-9, atol=1e-6)

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from hexapole_tracker import radial_kernels
 from hexapole_tracker.centroid import coarse_centre, naive_centroid, refine_symmetric, thresholded_centroid
 from hexapole_tracker.cramer_rao import cramer_rao_std, fisher_information
 from hexapole_tracker.radial_profile import RadialProfiler
@@ -97,3 +98,60 @@ def test_the_tracker_s_refinement_stops_at_its_fixed_point(camera, tracker, z):
                                      first_window_px=c.first_step_half_width_px, window_px=c.lateral_half_width_px,
                                      cycle_tolerance_px=0.0)
         assert np.abs(np.subtract(fit.centre_rc, reference.centre_rc)).max() < 4e-3
+
+
+def symmetric_step_reference(image, window, centre, h, n_bins, extra_variance_e2, robust_k):
+    """radial_kernels.symmetric_step by numpy: the window's linear-splat profile about centre, interpolated back with its
+    slope, Huber weights, and the sums of the normal equations (NaN pixels left out)."""
+    r0, r1, c0, c1 = window
+    block = image[r0:r1, c0:c1].astype(float)
+    dy, dx = np.meshgrid(np.arange(r0, r1) - centre[0], np.arange(c0, c1) - centre[1], indexing="ij")
+    s = np.clip(np.sqrt((dy / h) ** 2 + (dx / h) ** 2), 1e-6 / h, n_bins - 2.0)  # (rounded as the kernel: a pixel on a bin's edge keeps its bin)
+    i, valid = s.astype(int), ~np.isnan(block)
+    f, v = s - i, np.where(valid, block, 0.0)
+    sums = np.bincount(i[valid], ((1 - f) * v)[valid], n_bins) + np.bincount(i[valid] + 1, (f * v)[valid], n_bins)
+    counts = np.bincount(i[valid], (1 - f)[valid], n_bins) + np.bincount(i[valid] + 1, f[valid], n_bins)
+    values = np.where(counts > 1e-9, sums / np.where(counts > 1e-9, counts, 1), 0.0)
+    step = values[i + 1] - values[i]
+    model = values[i] + f * step
+    weight = 1 / (np.maximum(model, 0) + extra_variance_e2)
+    residual = np.where(valid, block - model, 0.0)
+    z = np.abs(residual) * np.sqrt(weight)
+    weight = np.where(valid, weight, 0.0) * np.where(z > robust_k, robust_k / np.maximum(z, 1e-300), 1.0)
+    q = step / (h * h * s)
+    wq, wqq = weight * q, weight * q * q
+    return ((wqq * dy * dy).sum(), (wqq * dx * dy).sum(), (wqq * dx * dx).sum(), (wq * residual * dy).sum(),
+            (wq * residual * dx).sum(), (weight * residual**2).sum(), int(valid.sum()))
+
+
+@pytest.mark.parametrize("window", [(0, 64, 0, 64), (7, 56, 9, 58), (0, 30, 40, 64)])
+def test_symmetric_step_matches_numpy(camera, window):
+    """The compiled step (a vectorised loop whose sums the compiler may reorder) equals the numpy sums to 1e-12 of their
+    size, on a noisy bead image with a hot pixel (beyond the Huber limit) and masked (NaN) pixels."""
+    rng = np.random.default_rng(6)
+    image = camera.sample_frame(camera.expected_image_e([0.3e-6, -0.2e-6, 1e-6]), rng).astype(np.float32) * 2.0
+    image[33, 30] += 4000.0
+    image[20:22, 40:43] = np.nan
+    profiler = RadialProfiler(image.shape, 0.25)
+    centre = (image.shape[0] - 1) / 2 - 2.1, (image.shape[1] - 1) / 2 + 3.3
+    got = radial_kernels.symmetric_step(image, *window, *centre, 0.25, profiler.n_bins, 3.0, 4.0)
+    expected = symmetric_step_reference(image, window, centre, 0.25, profiler.n_bins, 3.0, 4.0)
+    assert got[6] == expected[6]
+    scale = np.abs(np.array(expected[:6]))
+    np.testing.assert_allclose(got[:6], expected[:6], rtol=0, atol=1e-12 * scale.max())
+
+
+def test_coarse_centre_of_a_background_and_its_deviation_agree():
+    """coarse_centre(binned, background=b) is coarse_centre(binned - b), and background_and_bead_bins is numpy's median
+    and count of the blocks beyond the threshold."""
+    rng = np.random.default_rng(7)
+    rr, cc = np.mgrid[:16, :16]
+    binned = (3000 + 800 * np.exp(-((rr - 6.3) ** 2 + (cc - 9.6) ** 2) / 4) + rng.normal(0, 15, (16, 16))).astype(np.float32)
+    background = float(np.median(binned.astype(float)))  # (the mean of the two middle blocks in float64)
+    assert coarse_centre(binned, background=background) == coarse_centre(binned - background)
+    row, col = coarse_centre(binned, background=background)
+    assert abs(row - (4 * 6.3 + 1.5)) < 1.0 and abs(col - (4 * 9.6 + 1.5)) < 1.0  # pixels of the 4 x 4 blocks
+    got_background, got_bins = radial_kernels.background_and_bead_bins(binned, 1.5, 2.5)
+    assert got_background == background
+    assert got_bins == np.count_nonzero(np.abs(binned.astype(float) - background) > 1.5 * np.sqrt(background + 2.5))
+    assert coarse_centre(np.zeros((16, 16), np.float32)) is None
