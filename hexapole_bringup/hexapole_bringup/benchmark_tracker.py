@@ -500,14 +500,20 @@ def before_after(results: list[RoiResult]) -> None:
     before = next(n for n in names if n.startswith("before"))
     print("\n### Before and after (Tracker.track, the same frames, interleaved)\n")
     print("| ROI (px) | before median (ms) | after median (ms) | after / before | CPU time before / after (ms) | "
-          "std / CRB before (x, y, z) | after (x, y, z) |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+          "std / CRB before (x, y, z) | after (x, y, z) | largest position difference x, y, z (nm) | frames with a position from one only |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in results:
         b, a = np.median(r.latency_ms[before]), np.median(r.latency_ms[OursPeer.name])
         cpu = f"{np.median(r.cpu_ms[before]):.3f} / {np.median(r.cpu_ms[OursPeer.name]):.3f}"
         ratio = {n: np.nanmedian(np.nanstd(r.static[n], axis=1, ddof=1) / r.crb_m, axis=0) for n in (before, OursPeer.name)}
+        # the same frames (static and at random positions): how far the two trackers' positions are apart
+        ours = np.concatenate([r.static[OursPeer.name].reshape(-1, 3), r.accuracy_error_m[OursPeer.name]])
+        theirs = np.concatenate([r.static[before].reshape(-1, 3), r.accuracy_error_m[before]])
+        both = np.isfinite(ours) & np.isfinite(theirs)
+        largest = [f"{np.max(np.abs(ours - theirs)[both[:, i], i]) * 1e9:.1e}" if both[:, i].any() else "-" for i in range(3)]
+        one_only = int(np.count_nonzero(np.any(np.isfinite(ours) != np.isfinite(theirs), axis=1)))
         print(f"| {r.roi} | {b:.3f} | {a:.3f} | {a / b:.2f} | {cpu} | " + ", ".join(_fmt(v) for v in ratio[before]) + " | "
-              + ", ".join(_fmt(v) for v in ratio[OursPeer.name]) + " |")
+              + ", ".join(_fmt(v) for v in ratio[OursPeer.name]) + f" | {', '.join(largest)} | {one_only} of {len(ours)} |")
 
 
 def imperfection_tables(args, baseline, magtrack, trackpy, rng) -> None:
