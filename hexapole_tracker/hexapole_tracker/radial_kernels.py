@@ -136,6 +136,17 @@ def _normal_equations(image, r0, r1, c0, c1, centre_r, centre_c, h, values, scal
 
 
 @njit(cache=CACHE, nogil=True, error_model="numpy")
+def _disc_row(centre_c, reach, dy, cols):
+    """(first, end) columns of the row dy px from the centre that hold every pixel within reach px of it, clipped to the
+    cols of the image (a column of margin each side; empty, first >= end, when the row is beyond reach)."""
+    half = reach * reach - dy * dy
+    if half < 0.0:
+        return 0, 0
+    half = math.sqrt(half)
+    return max(int(centre_c - half), 0), min(int(centre_c + half) + 2, cols)
+
+
+@njit(cache=CACHE, nogil=True, error_model="numpy")
 def _angular_sums(image, index, centre_r, centre_c, h, orders, radial_terms, n_inner, values, limit, angular, ff, vf, moments):
     """Adds the pixels of the first n_inner bins (those within limit of their bin's value: every pixel when limit[i] is
     inf) to the angular sums of their bins: cos n t and sin n t for every n of orders (ascending), t = atan2(dy, dx) the
@@ -158,11 +169,8 @@ def _angular_sums(image, index, centre_r, centre_c, h, orders, radial_terms, n_i
     step = 2 if even else 1
     for row in range(r0, r1):
         dy = row - centre_r
-        half = reach * reach - dy * dy
-        if half < 0.0:
-            continue
-        half = math.sqrt(half)
-        for col in range(max(int(centre_c - half), 0), min(int(centre_c + half) + 2, cols)):
+        c0, c1 = _disc_row(centre_c, reach, dy, cols)
+        for col in range(c0, c1):
             i = index[row, col]
             if i >= n_inner:
                 continue
@@ -283,12 +291,8 @@ def radius_vector(image, centre_r, centre_c, h, n_bins, clip_sigma, extra_varian
             kept_counts[b] = 0.0
     reach = (last + 1.0) * h if last < top else rows + cols + 1.0
     for row in range(max(int(centre_r - reach), 0), min(int(centre_r + reach) + 2, rows)):
-        dy = row - centre_r
-        half = reach * reach - dy * dy
-        if half < 0.0:
-            continue
-        half = math.sqrt(half)
-        for col in range(max(int(centre_c - half), 0), min(int(centre_c + half) + 2, cols)):
+        c0, c1 = _disc_row(centre_c, reach, row - centre_r, cols)
+        for col in range(c0, c1):
             i = index[row, col]
             if flagged[i]:
                 v = float(image[row, col])
