@@ -1,6 +1,7 @@
 """Compiled per-pixel loops of the tracker (numba): the radial profile by linear splat, one symmetric
 Gauss-Newton step, and the nearest-bin radius vector with its sigma clipping and the angular sampling of its
-inner bins.
+inner bins; before them the frame's photoelectrons with its 4 x 4 blocks, the blocks' background, and the loops
+around the coarse centre's FFT (its tapered input and its peak).
 
 Why compiled (docs/tracking.md "Latency"): each of these walks the pixels of the ROI once or twice,
 doing a dozen arithmetic operations per pixel. As numpy expressions every operation is a pass over
@@ -12,7 +13,10 @@ The formulas are those of radial_profile.py and centroid.py (where they are docu
 functions only evaluate them. Radii of the linear splat are clamped to [1e-6 px, (n_bins - 2) h]
 (1 / r finite for a pixel on the centre; every pixel has a next bin). Compiled on first use and
 cached on disk (numba's cache=True, beside the module), so a process after the first starts in
-milliseconds.
+milliseconds. error_model="numpy" throughout: a division by zero gives inf or NaN, which the callers
+test, instead of an exception in the middle of a frame. Loops are split so that the compiler can
+vectorise them: the arithmetic of a row apart from its gathers and scatters; only the step's sums
+(SUMS_FASTMATH) are reordered, everything else keeps numpy's or the plain loop's order and floats.
 """
 
 from __future__ import annotations
