@@ -30,7 +30,10 @@ its ROI), while the controller and the output work: its exposure is complete a
 tick ahead when d >= 2, so the images are those rendered at their own tick,
 only sooner (BeadPlant.upcoming_exposure). Real time: a
 wall-clock timer at t_s advances the plant with the newest applied current and publishes the
-next frame; an answer that has not arrived by then is a missed deadline.
+next frame; an answer that has not arrived by then is a missed deadline. With the camera
+backend the frame a tick publishes was rendered at the end of the tick before (camera_render_ahead,
+its ROI placed by the tracker's newest answer then): the render, 0.5-1 ms, is not in the loop's
+path from frame to answer, which on 2 CPUs made a quarter or more of the frames late.
 Either way, applied currents older than input_timeout_s count as zero, as an
 amplifier with no input would give.
 """
@@ -98,8 +101,9 @@ class SimulatorNode(Node):
         self._frame = self.plant.measurement
         self.camera = make_camera_backend(p) if p["measurement_backend"] == CAMERA_BACKEND else None
         self.roi_follower = make_roi_follower(p) if self.camera is not None and p["camera_roi_follows_bead"] else None
-        # lock-step, camera: the next frame is rendered while the others work on this one (_render_next; module doc)
-        self._render_ahead = (self.camera is not None and p["time_mode"] == LOCKSTEP and bool(p["camera_render_ahead"])
+        # camera: the next frame is rendered while the others work on this one (lock-step: _render_next; real time: at
+        # the end of each tick, so that the next tick publishes at once; module doc)
+        self._render_ahead = (self.camera is not None and bool(p["camera_render_ahead"])
                               and not self.late_frames.active and self.plant.upcoming_exposure() is not None)
         self._rendered = None  # (frame key, CameraInfo, Image) of the next frame, rendered ahead
         self.ts = p["sample_time_s"]
@@ -369,6 +373,8 @@ class SimulatorNode(Node):
         frame_stamp = time_to_msg(self._tick_times[0] if full else now - self.params["measurement_delay_steps"] * self.ts)
         self._pending_key = stamp_key(frame_stamp)
         self._publish_frame(frame_stamp, time_to_msg(now))
+        if self._render_ahead and full:  # the next tick's frame now, stamped with its exposure tick (its wall time is known)
+            self._rendered = self._render(self.plant.upcoming_exposure(), time_to_msg(self._tick_times[1]))
 
     def stop(self) -> None:
         self._stopping.set()

@@ -114,9 +114,10 @@ DESCRIPTIONS = {
     "camera_roi_follows_bead": "camera backend: centre each frame's ROI on the tracker's last position (false: fixed about the origin)",
     "camera_search_roi_px": "camera backend: rows, columns of the wider ROI that searches for a lost bead",
     "camera_search_after_lost_frames": "camera backend: frames in a row without a tracked position before the search starts",
-    "camera_render_ahead": "camera backend, lock-step: render the next frame while the tracker, controller and output work on this one "
-                           "(as soon as the tracker's answer places its ROI; needs measurement_delay_steps >= 2 and no late frames); "
-                           "the same images either way, false renders each frame at its own tick",
+    "camera_render_ahead": "camera backend: render the next frame while the tracker, controller and output work on this one "
+                           "(lock-step: as soon as the tracker's answer places its ROI; real time: at the end of each tick, so that "
+                           "the next tick publishes at once; needs measurement_delay_steps >= 2 and no late frames); false renders "
+                           "each frame at its own tick",
     "camera_renderer": "camera backend: 'table' (precomputed pixel profiles, about 0.6 ms per frame) or 'reference' "
                        "(the optics at every frame with Poisson noise at every pixel, about 4 ms: the earlier renderer, for comparisons)",
 }

@@ -18,7 +18,7 @@ from geometry_msgs.msg import PointStamped
 from hexapole_msgs.msg import BeadPosition, CoilCurrents
 
 from hexapole_common.ros_conventions import CONTROL_QOS, TOPIC_APPLIED, TOPIC_BEAD_POSITION, TOPIC_TRUE_POSITION, point_to_array, stamp_key
-from hexapole_bringup.graph import SIMULATOR, TRACKER, Graph
+from hexapole_bringup.graph import CONTROLLER, SIMULATOR, TRACKER, Graph
 
 SIGMA = 63e-9  # minimum-variance spread per axis with the position backend (exact theory 62-66 nm)
 FRAMES = 500
@@ -202,3 +202,33 @@ def test_replayed_images_reproduce_the_recorded_positions(probe, params_file, tm
     rms_new, rms_old = np.sqrt(((new - true) ** 2).mean(axis=0)), np.sqrt(((old - true) ** 2).mean(axis=0))
     print(f"\nre-analysed with another z model: rms vs truth {rms_new * 1e9} nm (live {rms_old * 1e9} nm)")
     assert np.all(rms_new < 30e-9)
+
+
+def test_real_time_images_are_rendered_from_their_own_exposure(probe, params_file, tmp_path, z_model_file):
+    """In real time the simulator renders each frame at the end of the tick before it is published (camera_render_ahead):
+    every tracked position must still be the exposure of its own stamp. Against the true bead at that stamp the
+    tracked positions are off by the exposure averaging (about 11 nm rms); against the true bead one tick later by
+    the bead's motion in a tick (about 90 nm for a trapped bead), which a frame rendered from the wrong exposure would
+    show. The P law, as in test_realtime_graph.py: robust to the late answers of a busy machine."""
+    # no buoyant weight: the bead would sink out of this z model's +-3 um in the second or two before the loop closes
+    path = params_file({SIMULATOR: {"seed": 7, "buoyancy": False}, CONTROLLER: {"mode": "proportional", "proportional_gain_n_per_m": 1.0e-6},
+                        TRACKER: {"z_model_file": str(z_model_file)}})
+    positions = probe.collect(BeadPosition, TOPIC_BEAD_POSITION, CONTROL_QOS)
+    truth = probe.collect(PointStamped, TOPIC_TRUE_POSITION, CONTROL_QOS)
+    with Graph(path, tmp_path / "logs", time_mode="realtime", with_tracker=True):
+        probe.wait_for(lambda: sum(m.status == BeadPosition.STATUS_TRACKING for m in list(positions)) >= 700, 120,
+                       "700 tracked frames in real time")
+    true_stamps = [stamp_key(m.header.stamp) for m in truth]
+    index = {key: i for i, key in enumerate(true_stamps)}
+    same, next_tick = [], []
+    for m in list(positions)[100:]:
+        i = index.get(stamp_key(m.header.stamp))
+        if m.status == BeadPosition.STATUS_TRACKING and i is not None and i + 1 < len(truth):
+            tracked = point_to_array(m.position)
+            same.append(tracked - point_to_array(truth[i].point))
+            next_tick.append(tracked - point_to_array(truth[i + 1].point))
+    assert len(same) >= 300, f"{len(same)} tracked frames paired with the true bead"
+    rms, rms_next = (np.sqrt((np.array(d) ** 2).mean(axis=0)) for d in (same, next_tick))
+    print(f"\nreal time through images: tracked - true rms {rms * 1e9} nm, against the next tick's {rms_next * 1e9} nm")
+    assert np.all(rms < 30e-9), rms
+    assert np.all(rms_next > 2 * rms), (rms, rms_next)  # the pairing can tell a frame one tick off
