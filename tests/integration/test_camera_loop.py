@@ -208,8 +208,9 @@ def test_real_time_images_are_rendered_from_their_own_exposure(probe, params_fil
     """In real time the simulator renders each frame at the end of the tick before it is published (camera_render_ahead):
     every tracked position must still be the exposure of its own stamp. Against the true bead at that stamp the
     tracked positions are off by the exposure averaging (about 11 nm rms); against the true bead one tick later by
-    the bead's motion in a tick (about 90 nm for a trapped bead), which a frame rendered from the wrong exposure would
-    show. The P law, as in test_realtime_graph.py: robust to the late answers of a busy machine."""
+    the bead's motion in a tick (37-40 nm measured under this P law), which a frame rendered from the wrong exposure
+    would show (38-44 nm from its own stamp's truth when the render was broken on purpose). The P law, as in
+    test_realtime_graph.py: robust to the late answers of a busy machine."""
     # no buoyant weight: the bead would sink out of this z model's +-3 um in the second or two before the loop closes
     path = params_file({SIMULATOR: {"seed": 7, "buoyancy": False}, CONTROLLER: {"mode": "proportional", "proportional_gain_n_per_m": 1.0e-6},
                         TRACKER: {"z_model_file": str(z_model_file)}})
